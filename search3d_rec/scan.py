@@ -1,0 +1,237 @@
+"""The data model every loader produces: frames, meshes, ground truth and the lazily read `Scan`.
+
+Conventions (see DESIGN.md): metres; depth float32 with 0 = invalid; `cam_to_world` 4×4 in the OpenCV
+camera frame (x right, y down, z forward); K for the image as delivered; colour RGB uint8 at the depth's
+resolution; timestamps integer nanoseconds.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from search3d_rec.errors import FrameReadError
+
+log = logging.getLogger("search3d_rec")
+
+
+@dataclass
+class FrameInfo:
+    """What is known about a frame without reading its pixels (cheap to hold for a long recording)."""
+
+    index: int
+    timestamp: int  # ns
+    K: np.ndarray  # (3, 3) float64
+    cam_to_world: np.ndarray | None  # (4, 4) float64; None when the source has no pose for it
+    width: int
+    height: int
+    name: str = ""  # source-specific id (file name, message stamp, ...)
+
+
+@dataclass
+class Frame:
+    """One posed RGB-D frame, pixels in memory."""
+
+    index: int
+    timestamp: int
+    color: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) float32 metres, 0 = invalid
+    K: np.ndarray  # (3, 3) float64
+    cam_to_world: np.ndarray | None  # (4, 4) float64
+    name: str = ""
+
+    @property
+    def width(self) -> int:
+        return int(self.color.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.color.shape[0])
+
+    @property
+    def world_to_cam(self) -> np.ndarray:
+        if self.cam_to_world is None:
+            raise ValueError(f"frame {self.index} has no pose")
+        return np.linalg.inv(self.cam_to_world)
+
+
+@dataclass
+class Mesh:
+    """A triangle mesh; vertex order is meaningful (ground truth and masks index into it)."""
+
+    vertices: np.ndarray  # (N, 3) float32
+    faces: np.ndarray  # (F, 3) int32
+    colors: np.ndarray | None = None  # (N, 3) uint8 RGB
+
+    def __post_init__(self) -> None:
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int32).reshape(-1, 3)
+        if self.colors is not None:
+            self.colors = np.ascontiguousarray(self.colors, dtype=np.uint8)
+
+    @property
+    def num_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+
+@dataclass
+class GroundTruth:
+    """Per-vertex annotations. Class arrays index into the label lists; -1 means none/unknown.
+
+    `object_instance` is -1 on structure (floor, walls, ceiling), whose `object_class` still names it.
+    `part_instance` ids are unique over the scene, and every part lies inside one object.
+    """
+
+    object_instance: np.ndarray  # (N,) int32
+    part_instance: np.ndarray  # (N,) int32
+    object_class: np.ndarray  # (N,) int32 -> object_labels
+    part_class: np.ndarray  # (N,) int32 -> part_labels
+    material: np.ndarray  # (N,) int32 -> material_labels
+    color_name: np.ndarray  # (N,) int32 -> color_labels
+    object_labels: list[str] = field(default_factory=list)
+    part_labels: list[str] = field(default_factory=list)
+    material_labels: list[str] = field(default_factory=list)
+    color_labels: list[str] = field(default_factory=list)
+
+    def object_class_of(self, instance: int) -> str:
+        """Class name of one object instance."""
+        idx = np.flatnonzero(self.object_instance == instance)
+        return self.object_labels[int(self.object_class[idx[0]])]
+
+    def part_name_of(self, part: int) -> tuple[str, str]:
+        """(object class, part class) of one part instance."""
+        idx = np.flatnonzero(self.part_instance == part)
+        i = int(idx[0])
+        return self.object_labels[int(self.object_class[i])], self.part_labels[int(self.part_class[i])]
+
+
+PixelReader = Callable[[FrameInfo], tuple[np.ndarray, np.ndarray]]
+
+
+class Scan:
+    """A recording: frame metadata in memory, pixels read on demand by `read_pixels(info)`.
+
+    `scan[i]` reads one frame; iterating reads them one at a time, so a long recording is never held in
+    memory. A frame whose pixels cannot be read raises `FrameReadError` from `scan[i]`; `iter_frames`
+    skips such frames, counts them in `skipped_frames` and logs one warning line.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        source: str,
+        infos: Sequence[FrameInfo],
+        read_pixels: PixelReader,
+        *,
+        mesh: Mesh | None = None,
+        gt: GroundTruth | None = None,
+        metadata: dict | None = None,
+        loader: str = "",
+        pose_source: str = "",
+    ) -> None:
+        self.name = name
+        self.source = source
+        self.infos = list(infos)
+        self._read_pixels = read_pixels
+        self.mesh = mesh
+        self.gt = gt
+        self.metadata = dict(metadata or {})
+        self.loader = loader
+        self.pose_source = pose_source
+        self.skipped_frames: list[str] = []
+
+    def __len__(self) -> int:
+        return len(self.infos)
+
+    def __getitem__(self, i: int) -> Frame:
+        info = self.infos[i]
+        color, depth = self._read_pixels(info)
+        if color.shape[:2] != depth.shape[:2]:
+            raise FrameReadError(
+                f"frame {info.name or info.index}: colour {color.shape[:2]} and depth {depth.shape[:2]} differ"
+            )
+        return Frame(
+            index=info.index,
+            timestamp=info.timestamp,
+            color=np.ascontiguousarray(color, dtype=np.uint8),
+            depth=np.ascontiguousarray(depth, dtype=np.float32),
+            K=info.K,
+            cam_to_world=info.cam_to_world,
+            name=info.name,
+        )
+
+    def __iter__(self) -> Iterator[Frame]:
+        return self.iter_frames()
+
+    def iter_frames(self, positions: Iterable[int] | None = None) -> Iterator[Frame]:
+        """Frames at the given positions (default: all), skipping and counting unreadable ones."""
+        skipped_before = len(self.skipped_frames)
+        for i in range(len(self)) if positions is None else positions:
+            try:
+                yield self[i]
+            except FrameReadError as err:
+                self.skipped_frames.append(str(err))
+        new = self.skipped_frames[skipped_before:]
+        if new:
+            log.warning("skipped %d unreadable frame(s): %s", len(new), "; ".join(new[:5]))
+
+    @property
+    def has_poses(self) -> bool:
+        return all(info.cam_to_world is not None for info in self.infos)
+
+    @property
+    def resolution(self) -> tuple[int, int] | None:
+        """(width, height) of the first frame, or None for an empty scan."""
+        if not self.infos:
+            return None
+        return self.infos[0].width, self.infos[0].height
+
+    def with_infos(self, infos: Sequence[FrameInfo], pose_source: str | None = None) -> Scan:
+        """The same recording with other frame metadata (e.g. estimated poses, a frame subset)."""
+        scan = Scan(
+            self.name,
+            self.source,
+            infos,
+            self._read_pixels,
+            mesh=self.mesh,
+            gt=self.gt,
+            metadata=self.metadata,
+            loader=self.loader,
+            pose_source=self.pose_source if pose_source is None else pose_source,
+        )
+        return scan
+
+    def with_mesh(self, mesh: Mesh | None) -> Scan:
+        scan = self.with_infos(self.infos)
+        scan.mesh = mesh
+        return scan
+
+
+def scale_intrinsics(K: np.ndarray, src_wh: tuple[int, int], dst_wh: tuple[int, int]) -> np.ndarray:
+    """K for an image resized from src (W, H) to dst (W, H), each axis by its own ratio.
+
+    Simple form (fx·sx, cx·sx; fy·sy, cy·sy), used everywhere in this project. The reference code passes
+    (H, W) to a (W, H) function; we do not copy that bug.
+    """
+    sx = dst_wh[0] / src_wh[0]
+    sy = dst_wh[1] / src_wh[1]
+    out = np.array(K, dtype=np.float64, copy=True)
+    out[0, 0] *= sx
+    out[0, 2] *= sx
+    out[1, 1] *= sy
+    out[1, 2] *= sy
+    return out
+
+
+def is_valid_pose(T: np.ndarray | None) -> bool:
+    """A finite 4×4 rigid transform (ScanNet marks invalid poses with all -inf rows)."""
+    if T is None:
+        return False
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        return False
+    R = T[:3, :3]
+    return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1.0) < 1e-3)
