@@ -191,7 +191,7 @@ class Scan:
 
     def with_infos(self, infos: Sequence[FrameInfo], pose_source: str | None = None) -> Scan:
         """The same recording with other frame metadata (e.g. estimated poses, a frame subset)."""
-        scan = Scan(
+        return Scan(
             self.name,
             self.source,
             infos,
@@ -202,6 +202,15 @@ class Scan:
             loader=self.loader,
             pose_source=self.pose_source if pose_source is None else pose_source,
         )
+
+    def read_pixels(self, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
+        """(colour, depth) of one frame, straight from the source."""
+        return self._read_pixels(info)
+
+    def with_reader(self, read_pixels: PixelReader) -> Scan:
+        """The same recording read through another pixel reader (e.g. one that also records frames)."""
+        scan = self.with_infos(self.infos)
+        scan._read_pixels = read_pixels
         return scan
 
     def with_mesh(self, mesh: Mesh | None) -> Scan:
