@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from search3d_rec.errors import FrameReadError, InputError
-from search3d_rec.scan import Frame, FrameInfo, Mesh, Scan
+from search3d_rec.scan import FrameInfo, Mesh, Scan
 from search3d_rec.visibility import (
     frame_object_pixels,
     object_views,
