@@ -1,0 +1,253 @@
+"""The versioned `.s3d` scene file: everything a query needs, no images.
+
+Layout: a zip archive holding `header.json` (first) and one `.npy` array per entry.
+
+    header.json           {"format": "search3d-rec scene", "version": 1, "encoder": {"name", "dim"},
+                           "num_objects", "params", "hierarchy_params", "provenance", "arrays": [...]}
+    vertices.npy          (N, 3) float32        colors.npy (N, 3) uint8 (optional)
+    faces.npy             (F, 3) int32
+    object_ids.npy        (N,) int32            segment_ids.npy (N,) int32
+    segment_object.npy    (S,) int32            object_scores.npy (M,) float32 (optional)
+    object_features.npy   (M, D) float16        segment_features.npy (S, D) float16 (optional)
+    merges_int.npy        (K, 6) int64 step, object_id, a, b, size_a, size_b          (optional)
+    merges_float.npy      (K, 8) float64 distance, cosine, centroid_a xyz, centroid_b xyz
+
+Features are float16 on disk and float32, re-normalised, in memory. Files are written to a temporary
+name in the target folder and renamed into place, so a reader never sees a partial file.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from search3d_rec import __version__
+from search3d_rec.errors import InputError
+from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.merging import MergeRecord
+from search3d_rec.scan import Mesh
+
+FORMAT_NAME = "search3d-rec scene"
+FORMAT_VERSION = 1
+HEADER = "header.json"
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed entry times: same content, same bytes
+
+
+@dataclass
+class SceneFile:
+    mesh: Mesh
+    hierarchy: Hierarchy
+    encoder_name: str
+    encoder_dim: int
+    params: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+    merges: list[MergeRecord] | None = None
+    path: str = ""
+    format_version: int = FORMAT_VERSION
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _to_json(header: dict) -> bytes:
+    try:
+        return json.dumps(header, default=_json_default, indent=1, sort_keys=True).encode()
+    except (TypeError, ValueError) as err:
+        raise InputError(f"scene parameters cannot be saved ({err}); pass plain numbers, strings, lists, dicts") from None
+
+
+def _unit16(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32)
+    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    return np.divide(x, norm, out=np.zeros_like(x), where=norm > 0).astype(np.float16)
+
+
+def _unit32(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float32)
+    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    return np.divide(x, norm, out=np.zeros_like(x), where=norm > 0)
+
+
+def _merge_arrays(merges: list[MergeRecord]) -> dict[str, np.ndarray]:
+    ints = np.array([[m.step, m.object_id, m.a, m.b, m.size_a, m.size_b] for m in merges], np.int64)
+    floats = np.array(
+        [[m.distance, m.cosine, *np.asarray(m.centroid_a, float), *np.asarray(m.centroid_b, float)] for m in merges],
+        np.float64,
+    )
+    return {"merges_int": ints.reshape(-1, 6), "merges_float": floats.reshape(-1, 8)}
+
+
+def _merge_records(ints: np.ndarray, floats: np.ndarray) -> list[MergeRecord]:
+    return [
+        MergeRecord(int(i[0]), int(i[1]), int(i[2]), int(i[3]), float(f[0]), float(f[1]), int(i[4]), int(i[5]),
+                    f[2:5].copy(), f[5:8].copy())
+        for i, f in zip(ints, floats, strict=True)
+    ]
+
+
+def _check_shapes(arrays: dict[str, np.ndarray], num_objects: int, dim: int) -> str | None:
+    """What is inconsistent about a set of scene arrays, or None."""
+    n = arrays["vertices"].shape[0]
+    s = arrays["segment_object"].shape[0]
+    want = {"vertices": (n, 3), "faces": (arrays["faces"].shape[0], 3), "object_ids": (n,), "segment_ids": (n,),
+            "colors": (n, 3), "object_scores": (num_objects,), "object_features": (num_objects, dim),
+            "segment_features": (s, dim)}
+    for name, shape in want.items():
+        if name in arrays and arrays[name].shape != shape:
+            return f"{name} has shape {arrays[name].shape}, expected {shape}"
+    if "merges_int" in arrays and arrays["merges_int"].shape[0] != arrays["merges_float"].shape[0]:
+        return "merge log arrays differ in length"
+    if arrays["faces"].size and (arrays["faces"].min() < 0 or arrays["faces"].max() >= n):
+        return "faces index missing vertices"
+    if s and (arrays["segment_object"].min() < 0 or arrays["segment_object"].max() >= num_objects):
+        return "segment_object names missing objects"
+    if n and arrays["segment_ids"].max(initial=-1) >= s:
+        return "segment_ids name missing segments"
+    return None
+
+
+def save_scene(
+    path: str | os.PathLike,
+    mesh: Mesh,
+    hierarchy: Hierarchy,
+    encoder_name: str,
+    encoder_dim: int,
+    params: dict,
+    provenance: dict,
+    merges: list[MergeRecord] | None = None,
+) -> None:
+    """Write a scene file atomically (temporary name in the same folder, then os.replace)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError(f"{path}: folder {path.parent} does not exist; create it or choose another --scene-out")
+    h = hierarchy
+    arrays: dict[str, np.ndarray] = {
+        "vertices": np.asarray(mesh.vertices, np.float32),
+        "faces": np.asarray(mesh.faces, np.int32).reshape(-1, 3),
+        "object_ids": np.asarray(h.object_ids, np.int32),
+        "segment_ids": np.asarray(h.segment_ids, np.int32),
+        "segment_object": np.asarray(h.segment_object, np.int32),
+    }
+    if mesh.colors is not None:
+        arrays["colors"] = np.asarray(mesh.colors, np.uint8)
+    if h.object_scores is not None:
+        arrays["object_scores"] = np.asarray(h.object_scores, np.float32)
+    if h.object_features is not None:
+        arrays["object_features"] = _unit16(h.object_features)
+    if h.segment_features is not None:
+        arrays["segment_features"] = _unit16(h.segment_features)
+    if merges:
+        arrays.update(_merge_arrays(merges))
+    problem = _check_shapes(arrays, int(h.num_objects), int(encoder_dim))
+    if problem:
+        raise InputError(f"{path}: cannot save an inconsistent scene: {problem}")
+
+    prov = {"tool_version": __version__, "written_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    prov.update(provenance or {})
+    header = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "encoder": {"name": str(encoder_name), "dim": int(encoder_dim)},
+        "num_objects": int(h.num_objects),
+        "params": params or {},
+        "provenance": prov,
+        "arrays": sorted(arrays),
+    }
+    if h.params and h.params is not params and h.params != params:
+        header["hierarchy_params"] = h.params
+    header_bytes = _to_json(header)
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+            zf.writestr(zipfile.ZipInfo(HEADER, _ZIP_TIME), header_bytes, zipfile.ZIP_DEFLATED)
+            for name in sorted(arrays):
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+                zf.writestr(zipfile.ZipInfo(f"{name}.npy", _ZIP_TIME), buf.getvalue(), zipfile.ZIP_DEFLATED)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a scene file is meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _read_header(zf: zipfile.ZipFile, path: str) -> dict:
+    if HEADER not in zf.namelist():
+        raise InputError(f"{path}: not a search3d-rec scene file (no {HEADER}); write one with `run --scene-out`")
+    header = json.loads(zf.read(HEADER))
+    if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+        raise InputError(f"{path}: not a search3d-rec scene file (format {header.get('format')!r})")
+    version = header.get("version")
+    if not isinstance(version, int) or version < 1:
+        raise InputError(f"{path}: corrupt scene file (bad format version {version!r}); write it again")
+    if version > FORMAT_VERSION:
+        raise InputError(
+            f"{path}: written by a newer search3d-rec (format v{version}); upgrade "
+            f"(this one reads up to v{FORMAT_VERSION})"
+        )
+    return header
+
+
+def load_scene(path: str | os.PathLike) -> SceneFile:
+    """Read a scene file; InputError naming the file when it is missing, foreign, corrupt or too new."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: scene file not found; write one with `search3d-rec run INPUT --scene-out {path}`")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            header = _read_header(zf, path)
+            arrays = {
+                name: np.lib.format.read_array(io.BytesIO(zf.read(f"{name}.npy")), allow_pickle=False)
+                for name in header["arrays"]
+            }
+        dim = int(header["encoder"]["dim"])
+        num_objects = int(header["num_objects"])
+        problem = _check_shapes(arrays, num_objects, dim)
+    except InputError:
+        raise
+    except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError, EOFError) as err:
+        raise InputError(f"{path}: not a search3d-rec scene file or corrupt ({type(err).__name__}: {err})") from None
+    if problem:
+        raise InputError(f"{path}: corrupt scene file: {problem}; write it again")
+
+    mesh = Mesh(arrays["vertices"], arrays["faces"], arrays.get("colors"))
+    params = header.get("params", {})
+    hierarchy = Hierarchy(
+        object_ids=arrays["object_ids"].astype(np.int32),
+        segment_ids=arrays["segment_ids"].astype(np.int32),
+        segment_object=arrays["segment_object"].astype(np.int32),
+        num_objects=num_objects,
+        object_scores=arrays["object_scores"].astype(np.float32) if "object_scores" in arrays else None,
+        object_features=_unit32(arrays["object_features"]) if "object_features" in arrays else None,
+        segment_features=_unit32(arrays["segment_features"]) if "segment_features" in arrays else None,
+        params=header.get("hierarchy_params", params),
+    )
+    merges = _merge_records(arrays["merges_int"], arrays["merges_float"]) if "merges_int" in arrays else None
+    return SceneFile(mesh, hierarchy, header["encoder"]["name"], dim, params, header.get("provenance", {}),
+                     merges, path, header["version"])
+
+
+def check_encoder(scene: SceneFile, encoder) -> None:
+    """InputError when the query encoder is not the one the scene's features were built with."""
+    if encoder.name != scene.encoder_name or int(encoder.dim) != scene.encoder_dim:
+        raise InputError(
+            f"{scene.path or 'scene'}: scene built with {scene.encoder_name} (dim {scene.encoder_dim}) but the "
+            f"query encoder is {encoder.name} (dim {encoder.dim}); query with --encoder {scene.encoder_name}"
+        )

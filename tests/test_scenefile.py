@@ -1,0 +1,184 @@
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from search3d_rec import scenefile
+from search3d_rec.errors import InputError
+from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.merging import MergeRecord
+from search3d_rec.scan import Mesh
+from search3d_rec.scenefile import check_encoder, load_scene, save_scene
+from search3d_rec.search import search
+
+
+def _unit_rows(rng, n, d):
+    x = rng.normal(size=(n, d)).astype(np.float32)
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def _scene(rng=None, d=32):
+    rng = rng or np.random.default_rng(0)
+    n = 60
+    mesh = Mesh(rng.random((n, 3)).astype(np.float32), rng.integers(0, n, (40, 3)), rng.integers(0, 255, (n, 3)))
+    obj = np.repeat([0, 1, 2, -1], 15).astype(np.int32)
+    seg = np.repeat([0, 1, 2, 3, 4, -1], 10).astype(np.int32)
+    obj_f = _unit_rows(rng, 3, d)
+    obj_f[2] = 0  # an object never seen
+    h = Hierarchy(obj, seg, np.array([0, 0, 1, 1, 2], np.int32), 3, np.array([0.9, 0.5, 0.1], np.float32),
+                  obj_f, _unit_rows(rng, 5, d), params={"merging": {"threshold": 0.13, "old_to_new": [0, 1]}})
+    merges = [MergeRecord(0, 1, 2, 5, 0.012, 0.8, 10, 4, np.array([0.1, 0.2, 0.3]), np.array([1.0, 2, 3]))]
+    return mesh, h, merges
+
+
+PROV = {"input": "synthetic:small?seed=1", "loader": "synthetic", "frames": 12, "written_at": "fixed"}
+
+
+def test_round_trip(tmp_path):
+    mesh, h, merges = _scene()
+    path = tmp_path / "scene.s3d"
+    params = {"merge_threshold_used": 0.13, "search_mode": "avg", "np": np.float32(0.5)}
+    save_scene(path, mesh, h, "demo", 32, params, PROV, merges)
+    sc = load_scene(path)
+    np.testing.assert_array_equal(sc.mesh.vertices, mesh.vertices)
+    np.testing.assert_array_equal(sc.mesh.faces, mesh.faces)
+    np.testing.assert_array_equal(sc.mesh.colors, mesh.colors)
+    for name in ("object_ids", "segment_ids", "segment_object", "object_scores"):
+        np.testing.assert_array_equal(getattr(sc.hierarchy, name), getattr(h, name))
+    assert sc.hierarchy.num_objects == 3
+    for name in ("object_features", "segment_features"):
+        got = getattr(sc.hierarchy, name)
+        assert got.dtype == np.float32
+        np.testing.assert_allclose(got, getattr(h, name), atol=2e-3)
+    np.testing.assert_allclose(np.linalg.norm(sc.hierarchy.segment_features, axis=1), 1, atol=1e-6)
+    assert not sc.hierarchy.object_features[2].any()  # zero stays zero
+    assert (sc.encoder_name, sc.encoder_dim) == ("demo", 32)
+    assert sc.params == {"merge_threshold_used": 0.13, "search_mode": "avg", "np": 0.5}
+    assert sc.hierarchy.params == h.params
+    assert sc.provenance["input"] == "synthetic:small?seed=1" and sc.provenance["frames"] == 12
+    assert "tool_version" in sc.provenance
+    (m,) = sc.merges
+    assert (m.step, m.object_id, m.a, m.b, m.size_a, m.size_b) == (0, 1, 2, 5, 10, 4)
+    assert (m.distance, m.cosine) == (0.012, 0.8)
+    np.testing.assert_array_equal(m.centroid_b, [1, 2, 3])
+    # querying the loaded scene gives the same ranking as the original
+    t = _unit_rows(np.random.default_rng(3), 2, 32)
+    a = search(h, t, ["x of y", "z"])
+    b = search(sc.hierarchy, t, ["x of y", "z"])
+    assert [[x.id for x in r.hits] for r in a] == [[x.id for x in r.hits] for r in b]
+
+
+def test_same_content_same_bytes(tmp_path):
+    mesh, h, merges = _scene()
+    save_scene(tmp_path / "a.s3d", mesh, h, "demo", 32, {}, PROV, merges)
+    save_scene(tmp_path / "b.s3d", mesh, h, "demo", 32, {}, PROV, merges)
+    assert (tmp_path / "a.s3d").read_bytes() == (tmp_path / "b.s3d").read_bytes()
+
+
+def test_optional_parts_absent(tmp_path):
+    mesh, h, _ = _scene()
+    h.segment_features = None
+    h.object_scores = None
+    mesh.colors = None
+    save_scene(tmp_path / "s.s3d", mesh, h, "demo", 32, {}, {})
+    sc = load_scene(tmp_path / "s.s3d")
+    assert sc.merges is None and sc.hierarchy.segment_features is None
+    assert sc.hierarchy.object_scores is None and sc.mesh.colors is None
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path, monkeypatch):
+    mesh, h, merges = _scene()
+    path = tmp_path / "scene.s3d"
+    calls = []
+
+    def failing_write(buf, arr, allow_pickle=False):
+        calls.append(arr.shape)
+        if len(calls) == 3:
+            raise OSError("disk full")
+        np.save(buf, arr)
+
+    monkeypatch.setattr(scenefile.np.lib.format, "write_array", failing_write)
+    with pytest.raises(OSError, match="disk full"):
+        save_scene(path, mesh, h, "demo", 32, {}, PROV, merges)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_write_keeps_old_file_on_error(tmp_path):
+    mesh, h, merges = _scene()
+    path = tmp_path / "scene.s3d"
+    save_scene(path, mesh, h, "demo", 32, {}, PROV)
+    before = path.read_bytes()
+    with pytest.raises(InputError, match="cannot be saved"):
+        save_scene(path, mesh, h, "demo", 32, {"bad": object()}, PROV)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["scene.s3d"]
+
+
+def test_inconsistent_scene_refused_on_save(tmp_path):
+    mesh, h, _ = _scene()
+    with pytest.raises(InputError, match="features has shape"):
+        save_scene(tmp_path / "s.s3d", mesh, h, "demo", 16, {}, {})
+    with pytest.raises(InputError, match="does not exist"):
+        save_scene(tmp_path / "no" / "s.s3d", mesh, h, "demo", 32, {}, {})
+
+
+def _rewrite_header(src, dst, **changes):
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "header.json":
+                header = json.loads(data)
+                header.update(changes)
+                data = json.dumps(header).encode()
+            zout.writestr(item, data)
+
+
+def test_newer_version_refused(tmp_path):
+    mesh, h, _ = _scene()
+    save_scene(tmp_path / "s.s3d", mesh, h, "demo", 32, {}, {})
+    _rewrite_header(tmp_path / "s.s3d", tmp_path / "new.s3d", version=scenefile.FORMAT_VERSION + 1)
+    with pytest.raises(InputError, match=r"newer search3d-rec \(format v2\); upgrade"):
+        load_scene(tmp_path / "new.s3d")
+
+
+def test_not_a_scene_file(tmp_path):
+    junk = tmp_path / "junk.s3d"
+    junk.write_bytes(b"hello")
+    with pytest.raises(InputError, match="junk.s3d: not a search3d-rec scene"):
+        load_scene(junk)
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(other, "w") as zf:
+        zf.writestr("a.txt", "x")
+    with pytest.raises(InputError, match="other.zip: not a search3d-rec scene"):
+        load_scene(other)
+    with pytest.raises(InputError, match="not found"):
+        load_scene(tmp_path / "missing.s3d")
+
+
+def test_corrupt_arrays(tmp_path):
+    mesh, h, _ = _scene()
+    save_scene(tmp_path / "s.s3d", mesh, h, "demo", 32, {}, {})
+    _rewrite_header(tmp_path / "s.s3d", tmp_path / "bad.s3d", num_objects=7)
+    with pytest.raises(InputError, match="bad.s3d: corrupt"):
+        load_scene(tmp_path / "bad.s3d")
+    truncated = tmp_path / "cut.s3d"
+    truncated.write_bytes((tmp_path / "s.s3d").read_bytes()[:500])
+    with pytest.raises(InputError, match="cut.s3d"):
+        load_scene(truncated)
+
+
+class _Enc:
+    def __init__(self, name, dim):
+        self.name, self.dim = name, dim
+
+
+def test_check_encoder(tmp_path):
+    mesh, h, _ = _scene()
+    save_scene(tmp_path / "s.s3d", mesh, h, "siglip", 32, {}, {})
+    sc = load_scene(tmp_path / "s.s3d")
+    check_encoder(sc, _Enc("siglip", 32))
+    with pytest.raises(InputError, match="scene built with siglip.*query with --encoder siglip"):
+        check_encoder(sc, _Enc("demo", 32))
+    with pytest.raises(InputError, match="dim 32"):
+        check_encoder(sc, _Enc("siglip", 64))
