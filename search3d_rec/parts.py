@@ -1,0 +1,257 @@
+"""Geometric part segments (paper step 3): Felzenszwalb graph segmentation with ScanNet Segmentator semantics.
+
+A port of the algorithm described for ScanNet's `segmentator.cpp` (normals as a running mean of unit face
+normals, three directed edges per face, convexity-aware weights, union by rank with the threshold update
+τ = w + k/size, one small-segment merge pass). Search3D runs it per object with k = 0.05 and ≥ 100 vertices
+and then dissolves segments under 30 vertices into the nearest kept segment. All geometry is float32, like
+the C++; the union-find loops are compiled with numba.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+from search3d_rec.errors import InputError
+from search3d_rec.scan import Mesh
+
+SCANNET_K = 0.01
+SCANNET_MIN_VERTICES = 20
+SEARCH3D_K = 0.05
+SEARCH3D_MIN_VERTICES = 100
+SEARCH3D_CLEANUP_MIN = 30
+
+
+@numba.njit(cache=True, error_model="numpy")  # 0/0 gives NaN, as in C++
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Running (unweighted) mean of the unit normals of each vertex's faces, in face order, not re-normalised.
+
+    A zero-area face has a NaN normal (0/0, as in the C++), which poisons its vertices' normals; the edge
+    weights of such vertices become NaN and are handled in `_edge_weights`.
+    """
+    n = vertices.shape[0]
+    normals = np.zeros((n, 3), dtype=np.float32)
+    counts = np.zeros(n, dtype=np.int64)
+    for f in range(faces.shape[0]):
+        i1, i2, i3 = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax = vertices[i2, 0] - vertices[i1, 0]
+        ay = vertices[i2, 1] - vertices[i1, 1]
+        az = vertices[i2, 2] - vertices[i1, 2]
+        bx = vertices[i3, 0] - vertices[i1, 0]
+        by = vertices[i3, 1] - vertices[i1, 1]
+        bz = vertices[i3, 2] - vertices[i1, 2]
+        cx = np.float32(ay * bz - az * by)
+        cy = np.float32(az * bx - ax * bz)
+        cz = np.float32(ax * by - ay * bx)
+        norm = np.float32(np.sqrt(cx * cx + cy * cy + cz * cz))
+        cx, cy, cz = cx / norm, cy / norm, cz / norm
+        for v in (i1, i2, i3):
+            c = np.float32(counts[v] + 1)
+            normals[v, 0] += (cx - normals[v, 0]) / c
+            normals[v, 1] += (cy - normals[v, 1]) / c
+            normals[v, 2] += (cz - normals[v, 2]) / c
+            counts[v] += 1
+    return normals
+
+
+def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The three directed edges of every face, (i1→i2), (i1→i3), (i3→i2); duplicates kept (3·F edges)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    a = np.stack([faces[:, 0], faces[:, 0], faces[:, 2]], axis=1).reshape(-1)
+    b = np.stack([faces[:, 1], faces[:, 2], faces[:, 1]], axis=1).reshape(-1)
+    return a, b
+
+
+def edge_weights(vertices: np.ndarray, normals: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """w = 1 − n_a·n_b, squared when the edge is convex (n_b·d > 0, d the unit direction a→b); float32.
+
+    NaN weights (degenerate faces, duplicate vertex positions) are set to +inf: in the C++ every comparison
+    with NaN is false, so such edges never join in the main pass; as +inf they sort last, never pass the
+    threshold test, and can still join in the small-segment pass — a defined version of the same behaviour.
+    """
+    na = normals[a]
+    nb = normals[b]
+    d = vertices[b] - vertices[a]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = d / np.linalg.norm(d, axis=1, keepdims=True).astype(np.float32)
+        w = (np.float32(1.0) - np.einsum("ij,ij->i", na, nb)).astype(np.float32)
+        convex = np.einsum("ij,ij->i", nb, d) > 0
+    w[convex] = w[convex] * w[convex]
+    w[np.isnan(w)] = np.inf
+    return w
+
+
+@numba.njit(cache=True)
+def _find(parent: np.ndarray, x: int) -> int:
+    """Root of x; compresses only the queried node (as the Segmentator does)."""
+    y = x
+    while parent[y] != y:
+        y = parent[y]
+    parent[x] = y
+    return y
+
+
+@numba.njit(cache=True)
+def _join(parent: np.ndarray, rank: np.ndarray, size: np.ndarray, x: int, y: int) -> None:
+    """Union by rank of two roots: y becomes the parent unless x has the higher rank."""
+    if rank[x] > rank[y]:
+        parent[y] = x
+        size[x] += size[y]
+    else:
+        parent[x] = y
+        size[y] += size[x]
+        if rank[x] == rank[y]:
+            rank[y] += 1
+
+
+@numba.njit(cache=True)
+def _felzenszwalb(
+    num_vertices: int, a: np.ndarray, b: np.ndarray, w: np.ndarray, k: float, min_vertices: int
+) -> np.ndarray:
+    """Main pass with τ = w + k/size and the small-segment pass over edges already sorted by weight."""
+    parent = np.arange(num_vertices)
+    rank = np.zeros(num_vertices, dtype=np.int64)
+    size = np.ones(num_vertices, dtype=np.int64)
+    kf = np.float32(k)
+    tau = np.full(num_vertices, kf, dtype=np.float32)
+    for e in range(a.shape[0]):
+        ra = _find(parent, a[e])
+        rb = _find(parent, b[e])
+        if ra != rb and w[e] <= tau[ra] and w[e] <= tau[rb]:
+            _join(parent, rank, size, ra, rb)
+            r = _find(parent, ra)
+            tau[r] = w[e] + kf / np.float32(size[r])
+    for e in range(a.shape[0]):
+        ra = _find(parent, a[e])
+        rb = _find(parent, b[e])
+        if ra != rb and (size[ra] < min_vertices or size[rb] < min_vertices):
+            _join(parent, rank, size, ra, rb)
+    roots = np.empty(num_vertices, dtype=np.int64)
+    for v in range(num_vertices):
+        roots[v] = _find(parent, v)
+    return roots
+
+
+def relabel_by_first_vertex(roots: np.ndarray) -> np.ndarray:
+    """Contiguous labels 0..S-1, numbered in order of each segment's smallest vertex index (stable ids)."""
+    _, first, inverse = np.unique(roots, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.shape[0])
+    return rank[inverse].astype(np.int32)
+
+
+def segment_mesh(
+    vertices: np.ndarray, faces: np.ndarray, k: float = SCANNET_K, min_vertices: int = SCANNET_MIN_VERTICES
+) -> np.ndarray:
+    """Felzenszwalb segmentation of a triangle mesh → (N,) int32 labels 0..S-1 (Segmentator semantics).
+
+    Edges are sorted with a stable sort so that labels are deterministic (the C++ sort is unstable, so
+    results match it in statistics, not label for label). Vertices in no face stay singleton segments.
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+    faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+    n = vertices.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.int32)
+    if faces.size and (faces.min() < 0 or faces.max() >= n):
+        raise InputError(f"mesh faces index vertices outside 0..{n - 1}; fix the mesh's face array")
+    if k <= 0:
+        raise InputError(f"segmentation threshold k must be > 0 (got {k}); pass e.g. k=0.05")
+    normals = _vertex_normals(vertices, faces)
+    a, b = face_edges(faces)
+    w = edge_weights(vertices, normals, a, b)
+    order = np.argsort(w, kind="stable")
+    roots = _felzenszwalb(n, a[order], b[order], w[order], float(k), int(min_vertices))
+    return relabel_by_first_vertex(roots)
+
+
+def submesh_faces(faces: np.ndarray, vertex_indices: np.ndarray, num_vertices: int) -> np.ndarray:
+    """Faces whose three vertices are all in `vertex_indices` (sorted), re-indexed into that subset."""
+    local = np.full(num_vertices, -1, dtype=np.int64)
+    local[vertex_indices] = np.arange(vertex_indices.shape[0])
+    f = local[np.asarray(faces, dtype=np.int64)]
+    return f[(f >= 0).all(axis=1)]
+
+
+def absorb_small_segments(points: np.ndarray, labels: np.ndarray, min_size: int) -> np.ndarray:
+    """Dissolve segments under `min_size` vertices: each vertex takes the label of the nearest (Euclidean)
+    vertex of a kept segment; relabel contiguously. No kept segment → one segment (label 0 everywhere)."""
+    if labels.size == 0:
+        return labels.astype(np.int32)
+    counts = np.bincount(labels)
+    kept = counts[labels] >= min_size
+    if not kept.any():
+        # The release drops such an object from its segment tree; we keep it whole as one segment.
+        return np.zeros(labels.shape[0], dtype=np.int32)
+    out = labels.copy()
+    if not kept.all():
+        _, nearest = cKDTree(points[kept]).query(points[~kept], k=1)
+        out[~kept] = labels[kept][nearest]
+    return relabel_by_first_vertex(out)
+
+
+def segment_object_stages(
+    mesh: Mesh,
+    vertex_indices: np.ndarray,
+    k: float = SEARCH3D_K,
+    min_vertices: int = SEARCH3D_MIN_VERTICES,
+    cleanup_min: int = SEARCH3D_CLEANUP_MIN,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(labels after clean-up, labels before clean-up) for one object, both aligned with sorted indices."""
+    idx = np.unique(np.asarray(vertex_indices, dtype=np.int64))
+    if idx.size and (idx[0] < 0 or idx[-1] >= mesh.num_vertices):
+        raise InputError(f"object vertex indices fall outside the mesh's {mesh.num_vertices} vertices")
+    sub_faces = submesh_faces(mesh.faces, idx, mesh.num_vertices)
+    points = mesh.vertices[idx]
+    raw = segment_mesh(points, sub_faces, k, min_vertices)
+    return absorb_small_segments(points, raw, cleanup_min), raw
+
+
+def segment_object(
+    mesh: Mesh,
+    vertex_indices: np.ndarray,
+    k: float = SEARCH3D_K,
+    min_vertices: int = SEARCH3D_MIN_VERTICES,
+    cleanup_min: int = SEARCH3D_CLEANUP_MIN,
+) -> np.ndarray:
+    """Segments of one object (Search3D step 3): Felzenszwalb on the sub-mesh of faces wholly inside the
+    object, then the < `cleanup_min` clean-up. Returns (len(vertex_indices),) labels for the sorted indices."""
+    return segment_object_stages(mesh, vertex_indices, k, min_vertices, cleanup_min)[0]
+
+
+def scene_superpoints(mesh: Mesh, k: float = SCANNET_K, min_vertices: int = SCANNET_MIN_VERTICES) -> np.ndarray:
+    """Whole-scene superpoints with ScanNet's defaults (k = 0.01, ≥ 20 vertices)."""
+    return segment_mesh(mesh.vertices, mesh.faces, k, min_vertices)
+
+
+def write_segs_json(
+    path: str | Path, labels: np.ndarray, scene_id: str, k: float = SCANNET_K, min_vertices: int = SCANNET_MIN_VERTICES
+) -> Path:
+    """Write ScanNet's `.segs.json` (params{kThresh, segMinVerts}, sceneId, segIndices), atomically.
+
+    segIndices hold our contiguous labels rather than the C++ root vertex ids; both identify the same
+    partition, which is all that readers of these files use.
+    """
+    path = Path(path)
+    doc = {
+        "params": {"kThresh": float(k), "segMinVerts": int(min_vertices)},
+        "sceneId": scene_id,
+        "segIndices": [int(x) for x in np.asarray(labels).reshape(-1)],
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(doc, fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -1,0 +1,141 @@
+"""Scene geometry (paper step 1): TSDF fusion of posed RGB-D frames into a coloured triangle mesh.
+
+Uses Open3D's tensor `VoxelBlockGrid` (a sparse, growing voxel hash), streaming one frame at a time so
+memory stays bounded by the reconstructed surface, not by the recording. The legacy
+`ScalableTSDFVolume` of open3d 0.20 integrates nothing (see tests/test_reconstruct.py), so it is not used.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from search3d_rec.errors import InputError
+from search3d_rec.scan import Mesh, Scan, is_valid_pose
+
+log = logging.getLogger("search3d_rec")
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class FusionStats:
+    """What fusion used: frames integrated, frames skipped (no/invalid pose, unreadable) and why."""
+
+    integrated: int = 0
+    skipped_no_pose: int = 0
+    skipped_unreadable: int = 0
+    skipped_names: list[str] = field(default_factory=list)
+
+
+def _make_grid(voxel_size: float, block_count: int, device):
+    import open3d as o3d
+    import open3d.core as o3c
+
+    return o3d.t.geometry.VoxelBlockGrid(
+        attr_names=("tsdf", "weight", "color"),
+        attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+        attr_channels=((1), (1), (3)),
+        voxel_size=voxel_size,
+        block_resolution=16,
+        block_count=block_count,
+        device=device,
+    )
+
+
+def _grid_to_mesh(vbg, weight_threshold: float) -> Mesh:
+    """Marching-cubes mesh of the grid as a `Mesh` (colours scaled to uint8)."""
+    tmesh = vbg.extract_triangle_mesh(weight_threshold=weight_threshold).cpu()
+    if "positions" not in tmesh.vertex or tmesh.vertex.positions.shape[0] == 0:
+        return Mesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+    verts = tmesh.vertex.positions.numpy().astype(np.float32)
+    faces = tmesh.triangle.indices.numpy().astype(np.int32) if "indices" in tmesh.triangle else np.zeros((0, 3))
+    colors = None
+    if "colors" in tmesh.vertex:
+        c = tmesh.vertex.colors.numpy().astype(np.float32)
+        colors = np.clip(np.rint(c * 255.0), 0, 255).astype(np.uint8)
+    return Mesh(verts, faces, colors)
+
+
+def fuse_tsdf_with_stats(
+    scan: Scan,
+    voxel_size: float = 0.02,
+    sdf_trunc: float | None = None,
+    depth_max: float = 5.0,
+    frame_step: int = 1,
+    weight_threshold: float | None = None,
+    device: str = "CPU:0",
+    progress: Progress | None = None,
+    block_count: int = 20000,
+) -> tuple[Mesh, FusionStats]:
+    """`fuse_tsdf`, also returning `FusionStats`."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    if voxel_size <= 0 or depth_max <= 0 or frame_step < 1:
+        raise InputError(
+            f"fusion needs voxel_size > 0, depth_max > 0 and frame_step ≥ 1 (got {voxel_size}, {depth_max}, "
+            f"{frame_step}); fix the fusion options"
+        )
+    sdf_trunc = 4 * voxel_size if sdf_trunc is None else sdf_trunc
+    trunc_mult = float(sdf_trunc / voxel_size)
+    dev = o3c.Device(device)
+    vbg = _make_grid(voxel_size, block_count, dev)
+    stats = FusionStats()
+
+    positions = list(range(0, len(scan), frame_step))
+    posed = []
+    for i in positions:
+        if is_valid_pose(scan.infos[i].cam_to_world):
+            posed.append(i)
+        else:
+            stats.skipped_no_pose += 1
+            stats.skipped_names.append(scan.infos[i].name or str(scan.infos[i].index))
+    unreadable_before = len(scan.skipped_frames)
+    for step, frame in enumerate(scan.iter_frames(posed)):
+        depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0).astype(np.float32)
+        depth_img = o3d.t.geometry.Image(o3c.Tensor(depth)).to(dev)
+        color_img = o3d.t.geometry.Image(o3c.Tensor(frame.color.astype(np.float32) / 255.0)).to(dev)
+        K = o3c.Tensor(np.asarray(frame.K, dtype=np.float64))
+        extrinsic = o3c.Tensor(np.linalg.inv(np.asarray(frame.cam_to_world, dtype=np.float64)))
+        coords = vbg.compute_unique_block_coordinates(depth_img, K, extrinsic, 1.0, depth_max, trunc_mult)
+        vbg.integrate(coords, depth_img, color_img, K, K, extrinsic, 1.0, depth_max, trunc_mult)
+        stats.integrated += 1
+        if progress is not None:
+            progress(step + 1, len(posed))
+    stats.skipped_unreadable = len(scan.skipped_frames) - unreadable_before
+    stats.skipped_names.extend(scan.skipped_frames[unreadable_before:])
+    if stats.skipped_no_pose:
+        log.warning("fusion skipped %d frame(s) without a valid pose", stats.skipped_no_pose)
+    if stats.integrated == 0:
+        raise InputError(f"no frame of {scan.name or scan.source} has a pose and readable pixels; give posed frames")
+    if weight_threshold is None:
+        weight_threshold = 1.5 if stats.integrated >= 2 else 0.5
+    return _grid_to_mesh(vbg, weight_threshold), stats
+
+
+def fuse_tsdf(
+    scan: Scan,
+    voxel_size: float = 0.02,
+    sdf_trunc: float | None = None,
+    depth_max: float = 5.0,
+    frame_step: int = 1,
+    weight_threshold: float | None = None,
+    device: str = "CPU:0",
+    progress: Progress | None = None,
+) -> Mesh:
+    """TSDF-fuse every `frame_step`-th posed frame into a triangle mesh with uint8 vertex colours.
+
+    sdf_trunc defaults to 4 voxels. A voxel is on the surface when its integration weight (one per frame
+    observing it) exceeds `weight_threshold`; the default 1.5 asks for two observations, which removes
+    single-frame noise (Open3D's own default, 3, asks for four and empties short recordings; with one frame
+    the default drops to 0.5). Frames without a valid pose are skipped and counted (see
+    `fuse_tsdf_with_stats`); `progress(i, n)` is called after each integrated frame.
+    """
+    mesh, _ = fuse_tsdf_with_stats(
+        scan, voxel_size, sdf_trunc, depth_max, frame_step, weight_threshold, device, progress
+    )
+    return mesh

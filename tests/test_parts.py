@@ -1,0 +1,183 @@
+"""Felzenszwalb segmentation (ScanNet Segmentator semantics) on hand-built meshes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from search3d_rec.errors import InputError
+from search3d_rec.parts import (
+    absorb_small_segments,
+    edge_weights,
+    face_edges,
+    scene_superpoints,
+    segment_mesh,
+    segment_object,
+    write_segs_json,
+)
+from search3d_rec.scan import Mesh
+
+
+def grid(nx: int, ny: int, sx: float, sy: float) -> tuple[np.ndarray, np.ndarray]:
+    """A flat nx × ny vertex grid in z = 0 with upward-facing triangles."""
+    xs, ys = np.meshgrid(np.linspace(0, sx, nx), np.linspace(0, sy, ny), indexing="ij")
+    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(nx * ny)], axis=1).astype(np.float32)
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+    return v, f
+
+
+def box(lo, hi, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Closed box with n × n vertices per side, outward winding, coincident edge vertices welded."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    verts, faces = [], []
+    for axis in range(3):
+        u, w = [a for a in range(3) if a != axis]
+        for side in (0, 1):
+            g, f = grid(n, n, 1.0, 1.0)
+            p = np.zeros((len(g), 3))
+            p[:, u] = lo[u] + g[:, 0] * (hi[u] - lo[u])
+            p[:, w] = lo[w] + g[:, 1] * (hi[w] - lo[w])
+            p[:, axis] = hi[axis] if side else lo[axis]
+            faces.append(f + sum(len(x) for x in verts))
+            verts.append(p)
+    return weld(np.concatenate(verts), np.concatenate(faces), centre=(lo + hi) / 2)
+
+
+def weld(v: np.ndarray, f: np.ndarray, centre=None) -> tuple[np.ndarray, np.ndarray]:
+    """Merge coincident vertices; optionally orient faces away from `centre`."""
+    _, first, inv = np.unique(np.round(v * 1e5).astype(np.int64), axis=0, return_index=True, return_inverse=True)
+    v, f = v[first], inv.reshape(-1)[f]
+    if centre is not None:
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), (a + b + c) / 3 - centre) < 0
+        f[inward] = f[inward][:, ::-1]
+    return v.astype(np.float32), f.astype(np.int32)
+
+
+def bent_plane(angle_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 2 m × 1 m grid folded by `angle_deg` along x = 1; returns (vertices, faces, side-of-crease)."""
+    v, f = grid(41, 20, 2.0, 1.0)
+    x = v[:, 0].copy()
+    t = np.radians(angle_deg)
+    m = x > 1
+    v[m, 0] = 1 + (x[m] - 1) * np.cos(t)
+    v[m, 2] = (x[m] - 1) * np.sin(t)
+    return v, f, x
+
+
+def test_flat_plane_is_one_segment():
+    v, f = grid(40, 40, 1.0, 1.0)
+    assert np.all(segment_mesh(v, f, k=0.05, min_vertices=100) == 0)
+    assert np.all(segment_mesh(v, f, k=0.01, min_vertices=20) == 0)
+
+
+@pytest.mark.parametrize("angle", [45, 90])
+def test_sharp_crease_splits(angle):
+    v, f, x = bent_plane(angle)
+    labels = segment_mesh(v, f, k=0.05, min_vertices=100)
+    assert labels.max() + 1 == 2
+    left, right = np.unique(labels[x < 0.99]), np.unique(labels[x > 1.01])
+    assert len(left) == 1 and len(right) == 1 and left[0] != right[0]
+
+
+def test_two_boxes_joined_at_an_edge_split_into_two():
+    a = box((0, 0, 0), (1, 1, 1), 8)
+    b = box((1, 1, 0), (2, 2, 1), 8)  # shares the edge x = 1, y = 1 with box a
+    v, f = weld(np.concatenate([a[0], b[0]]), np.concatenate([a[1], b[1] + len(a[0])]))
+    assert len(v) < len(a[0]) + len(b[0])  # the shared edge is welded: one connected mesh
+    labels = segment_mesh(v, f, k=0.05, min_vertices=100)
+    assert labels.max() + 1 == 2
+    in_a = (v <= 1.0 + 1e-6).all(axis=1) & ~((v[:, 0] >= 1 - 1e-6) & (v[:, 1] >= 1 - 1e-6))
+    in_b = (v >= [1 - 1e-6, 1 - 1e-6, -1]).all(axis=1) & ~((v[:, 0] <= 1 + 1e-6) & (v[:, 1] <= 1 + 1e-6))
+    assert len(np.unique(labels[in_a])) == 1 and len(np.unique(labels[in_b])) == 1
+    assert labels[in_a][0] != labels[in_b][0]
+
+
+def test_min_size_rule_holds():
+    v, f = box((0, 0, 0), (1, 1, 1), 21)  # faces of 441 vertices: six segments at k = 0.01
+    labels = segment_mesh(v, f, k=0.01, min_vertices=20)
+    assert labels.max() + 1 == 6
+    for min_vertices in (20, 500, 1000):
+        labels = segment_mesh(v, f, k=0.01, min_vertices=min_vertices)
+        sizes = np.bincount(labels)
+        assert sizes.min() >= min(min_vertices, len(v)), (min_vertices, sizes)
+    assert segment_mesh(v, f, k=0.01, min_vertices=len(v)).max() == 0
+
+
+def test_labels_are_deterministic_and_contiguous():
+    v, f = box((0, 0, 0), (1, 2, 0.5), 15)
+    rng = np.random.default_rng(0)
+    v = v + rng.normal(0, 0.003, v.shape).astype(np.float32)
+    first = segment_mesh(v, f, k=0.01, min_vertices=20)
+    for _ in range(3):
+        assert np.array_equal(first, segment_mesh(v, f, k=0.01, min_vertices=20))
+    assert set(np.unique(first)) == set(range(first.max() + 1))
+    # numbered in order of the smallest vertex of each segment
+    firsts = [np.flatnonzero(first == s)[0] for s in range(first.max() + 1)]
+    assert firsts == sorted(firsts)
+
+
+def test_edge_weights_follow_the_segmentator():
+    faces = np.array([[0, 1, 2]])
+    a, b = face_edges(faces)
+    assert a.tolist() == [0, 0, 2] and b.tolist() == [1, 2, 1]
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    n = np.array([[0, 0, 1], [0, 0.6, 0.8], [0, 0, 1]], np.float32)
+    w = edge_weights(v, n, np.array([0, 1]), np.array([1, 0]))
+    assert w.dtype == np.float32
+    # 0→1: n_b·d = 0 → not convex → 1 − 0.8; 1→0: n_0·d = 0 too
+    assert np.allclose(w, [0.2, 0.2])
+    n2 = np.array([[0, 0, 1], [0.6, 0, 0.8], [0, 0, 1]], np.float32)
+    w2 = edge_weights(v, n2, np.array([0, 1]), np.array([1, 0]))
+    assert np.allclose(w2, [0.2**2, 0.2])  # 0→1 convex (n_1·d = 0.6 > 0): squared
+    degenerate = edge_weights(v, np.full((3, 3), np.nan, np.float32), np.array([0]), np.array([1]))
+    assert np.isinf(degenerate[0])
+
+
+def test_degenerate_faces_do_not_break_segmentation():
+    v, f = grid(30, 30, 1.0, 1.0)
+    f = np.concatenate([f, [[0, 0, 1]]]).astype(np.int32)  # zero-area face → NaN normals at 0 and 1
+    labels = segment_mesh(v, f, k=0.05, min_vertices=100)
+    assert labels.max() == 0
+
+
+def test_segment_object_uses_only_inner_faces_and_cleans_up():
+    v, f, x = bent_plane(90)
+    extra_v, extra_f = grid(4, 4, 0.05, 0.05)  # a 16-vertex flake floating nearby
+    extra_v = extra_v + np.float32([0.2, 0.2, 0.3])
+    mesh = Mesh(np.concatenate([v, extra_v]), np.concatenate([f, extra_f + len(v)]))
+    everything = np.arange(mesh.num_vertices)
+    labels = segment_object(mesh, everything, k=0.05, min_vertices=100, cleanup_min=30)
+    assert labels.shape == (mesh.num_vertices,)
+    assert labels.max() + 1 == 2  # the flake (< 30 vertices) joined its nearest kept segment
+    assert len(np.unique(labels[len(v) :])) == 1
+    left = np.flatnonzero(x < 0.99)
+    assert np.all(segment_object(mesh, left) == 0)
+
+
+def test_object_without_a_big_segment_is_kept_whole():
+    v, f = grid(4, 4, 0.1, 0.1)  # 16 vertices: no segment reaches 30
+    mesh = Mesh(v, f)
+    labels = segment_object(mesh, np.arange(16))
+    assert labels.shape == (16,) and np.all(labels == 0)
+    assert np.all(absorb_small_segments(v, np.arange(16), 30) == 0)
+
+
+def test_segment_mesh_rejects_bad_faces():
+    v, f = grid(3, 3, 1, 1)
+    with pytest.raises(InputError, match="outside"):
+        segment_mesh(v, f + 100)
+
+
+def test_scene_superpoints_and_segs_json(tmp_path):
+    v, f = box((0, 0, 0), (1, 1, 1), 11)
+    labels = scene_superpoints(Mesh(v, f))
+    assert labels.shape == (len(v),) and labels.max() + 1 == 6
+    path = write_segs_json(tmp_path / "scene0000_00.segs.json", labels, "scene0000_00")
+    doc = json.loads(path.read_text())
+    assert doc["params"] == {"kThresh": 0.01, "segMinVerts": 20}
+    assert doc["sceneId"] == "scene0000_00"
+    assert doc["segIndices"] == labels.tolist()
+    assert not list(tmp_path.glob("*.tmp"))
