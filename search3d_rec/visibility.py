@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from search3d_rec.errors import InputError
@@ -37,18 +38,18 @@ def project(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pinhole projection of world points: (u, v) in pixels (float64) and camera depth z.
 
-    u = (K·X_c)_x / z, v = (K·X_c)_y / z. Points with z == 0 get u = v = NaN (they fail every test).
+    u = (K·X_c)_x / z, v = (K·X_c)_y / z with P = K·[R|t] applied term by term (the same arithmetic as
+    the fused per-frame kernel below, so both give identical pixels). Points with z == 0 get u = v = NaN.
     """
     X = np.asarray(vertices, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3:
         raise InputError(f"vertices must be (N, 3), got {X.shape}")
-    T = np.asarray(world_to_cam, dtype=np.float64)
-    cam = X @ T[:3, :3].T + T[:3, 3]
-    p = cam @ np.asarray(K, dtype=np.float64).T
-    z = cam[:, 2]
+    P = np.asarray(K, dtype=np.float64) @ np.asarray(world_to_cam, dtype=np.float64)[:3, :]
+    x, y, zw = X[:, 0], X[:, 1], X[:, 2]
+    px, py, z = (P[r, 0] * x + P[r, 1] * y + P[r, 2] * zw + P[r, 3] for r in range(3))
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.where(z != 0, 1.0 / np.where(z != 0, z, 1.0), np.nan)
-    return p[:, 0] * inv, p[:, 1] * inv, z
+    return px * inv, py * inv, z
 
 
 def object_visible(
@@ -96,6 +97,36 @@ def segment_visible(
     return idx[ok], vi[ok] * W + ui[ok]
 
 
+@numba.njit(cache=True)
+def _object_keys(
+    vertices: np.ndarray, object_ids: np.ndarray, P: np.ndarray, depth: np.ndarray, depth_tol: float
+) -> np.ndarray:
+    """Fused `project` + `object_visible` for one frame: object_id·H·W + v·W + u of every visible vertex.
+
+    Same arithmetic as the numpy functions (float64, P = K·[R|t]); one pass, no (N, 3) temporaries.
+    """
+    H, W = depth.shape
+    out = np.empty(vertices.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(vertices.shape[0]):
+        x, y, zw = float(vertices[i, 0]), float(vertices[i, 1]), float(vertices[i, 2])
+        px = P[0, 0] * x + P[0, 1] * y + P[0, 2] * zw + P[0, 3]
+        py = P[1, 0] * x + P[1, 1] * y + P[1, 2] * zw + P[1, 3]
+        z = P[2, 0] * x + P[2, 1] * y + P[2, 2] * zw + P[2, 3]
+        if not z > 0:
+            continue
+        u = px * (1.0 / z)
+        v = py * (1.0 / z)
+        if not (u >= 0 and u < W and v >= 0 and v < H):
+            continue
+        ui, vi = int(u), int(v)
+        d = depth[vi, ui]
+        if d > 0 and abs(d - z) <= depth_tol:
+            out[n] = object_ids[i] * (H * W) + vi * W + ui
+            n += 1
+    return out[:n]
+
+
 @dataclass
 class ObjectViews:
     """Sparse result of the object visibility pass.
@@ -133,9 +164,9 @@ def frame_object_pixels(
     exclusive (x2 = max column + 1); objects not seen get a zero box. Memory O(vertices).
     """
     H, W = frame.depth.shape
-    u, v, z = project(vertices, frame.K, frame.world_to_cam)
-    idx, lin = object_visible(u, v, z, frame.depth, depth_tol)
-    keys = np.unique(object_ids[idx].astype(np.int64) * (H * W) + lin)  # sorted: by object, then pixel
+    P = np.asarray(frame.K, dtype=np.float64) @ frame.world_to_cam[:3, :]
+    keys = _object_keys(vertices, object_ids, P, frame.depth, float(depth_tol))
+    keys = np.unique(keys)  # sorted: by object, then pixel
     obj = keys // (H * W)
     pix = keys % (H * W)
     counts = np.bincount(obj, minlength=num_objects).astype(np.int32)
