@@ -86,11 +86,15 @@ def hit_label(query: str, score: float) -> str:
 
 @dataclass
 class SearchIndex:
-    """Normalised feature matrices of a hierarchy, prepared once for many searches."""
+    """Normalised feature matrices of a hierarchy, prepared once for many searches.
 
-    object_features: np.ndarray  # (M, D) float32 unit rows (zero rows: unseen)
+    Features are kept transposed, (D, K) contiguous: the product with one query then streams the matrix
+    in memory order, which is what bounds the latency for a large scene.
+    """
+
+    object_matrix: np.ndarray  # (D, M) float32 unit columns (zero columns: unseen)
     object_valid: np.ndarray  # (M,) bool
-    segment_features: np.ndarray | None  # (S, D)
+    segment_matrix: np.ndarray | None  # (D, S)
     segment_valid: np.ndarray | None  # (S,)
     segment_object: np.ndarray  # (S,) int
 
@@ -107,27 +111,28 @@ class SearchIndex:
                     f"dim {obj.shape[1]}; rebuild the scene"
                 )
             seg, seg_valid = normalize(h.segment_features)
-        return cls(obj, obj_valid, seg, seg_valid, np.asarray(h.segment_object, dtype=np.intp))
+            seg = np.ascontiguousarray(seg.T)
+        return cls(np.ascontiguousarray(obj.T), obj_valid, seg, seg_valid, np.asarray(h.segment_object, dtype=np.intp))
 
     @property
     def dim(self) -> int:
-        return int(self.object_features.shape[1])
+        return int(self.object_matrix.shape[0])
 
-    def cosines(self, text: np.ndarray, feats: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """(Q, K) cosines; columns of zero features get ZERO_FEATURE_SCORE."""
-        scores = text @ feats.T
+    def cosines(self, text: np.ndarray, matrix: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """(Q, K) cosines against a (D, K) matrix; columns of zero features get ZERO_FEATURE_SCORE."""
+        scores = text @ matrix
         if not valid.all():
             scores[:, ~valid] = ZERO_FEATURE_SCORE
         return scores
 
     def resolve(self, query: str, target: str, classify: Classifier | None) -> str:
         if target == "auto":
-            if self.segment_features is None:
+            if self.segment_matrix is None:
                 return "object"
             target = (classify or part_query_rule)(query)
             if target not in ("object", "segment"):
                 raise InputError(f"query classifier returned {target!r} for {query!r}; expected object or segment")
-        if target == "segment" and self.segment_features is None:
+        if target == "segment" and self.segment_matrix is None:
             raise InputError("the scene has no segment features; search with --level object")
         return target
 
@@ -143,13 +148,13 @@ class SearchIndex:
         """Score every query against both levels; see the module docstring."""
         text = _check_args(text_embeddings, queries, target, mode, top, self.dim)
         targets = [self.resolve(q, target, classify) for q in queries]
-        obj_scores = self.cosines(text, self.object_features, self.object_valid)  # (Q, M)
+        obj_scores = self.cosines(text, self.object_matrix, self.object_valid)  # (Q, M)
         seg_scores = None
         rows = [i for i, t in enumerate(targets) if t == "segment"]
         if rows:
             every = len(rows) == len(queries)
             sub_text, sub_obj = (text, obj_scores) if every else (text[rows], obj_scores[rows])
-            seg_cos = self.cosines(sub_text, self.segment_features, self.segment_valid)  # (Q', S)
+            seg_cos = self.cosines(sub_text, self.segment_matrix, self.segment_valid)  # (Q', S)
             parent = sub_obj[:, self.segment_object]
             if mode == "avg":
                 seg_scores = (parent + seg_cos) * np.float32(0.5)
