@@ -1,0 +1,64 @@
+"""KISS-ICP poses for unposed RGB-D: accuracy against known trajectories, alignment maths."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from loaders.kiss_icp import absolute_trajectory_error, align_umeyama, backproject, estimate_poses
+from search3d_rec.errors import InputError
+from search3d_rec.scan import FrameInfo, Scan
+
+
+def _redwood_unposed(root: Path) -> tuple[Scan, list[np.ndarray]]:
+    lines = (root / "trajectory.log").read_text().split("\n")
+    poses = [np.array([[float(x) for x in lines[5 * k + 1 + r].split()] for r in range(4)]) for k in range(5)]
+    K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+    infos = [FrameInfo(i, i * 33_333_333, K, None, 640, 480, f"{i:05d}") for i in range(5)]
+
+    def read(info):
+        color = cv2.imread(str(root / "color" / f"{info.name}.jpg"))[:, :, ::-1]
+        depth = cv2.imread(str(root / "depth" / f"{info.name}.png"), cv2.IMREAD_UNCHANGED) / 1000.0
+        return color, depth.astype(np.float32)
+
+    return Scan("redwood", str(root), infos, read), poses
+
+
+def test_umeyama_recovers_a_similarity():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(50, 3))
+    R = Rotation.from_euler("xyz", [10, -20, 30], degrees=True).as_matrix()
+    dst = 2.5 * src @ R.T + np.array([1.0, 2.0, 3.0])
+    R2, t2, s2 = align_umeyama(src, dst, with_scale=True)
+    assert np.allclose(R2, R, atol=1e-9) and s2 == pytest.approx(2.5) and np.allclose(t2, [1, 2, 3])
+
+
+def test_backproject_inverts_projection():
+    K = np.array([[500.0, 0, 4], [0, 500.0, 3], [0, 0, 1]])
+    depth = np.full((6, 8), 2.0, np.float32)
+    depth[0, 0] = 0
+    pts = backproject(depth, K, stride=1)
+    assert len(pts) == 47
+    uv = (pts @ K.T)[:, :2] / pts[:, 2:]
+    v, u = np.mgrid[0:6, 0:8]
+    expected = np.stack([u.ravel(), v.ravel()], axis=1)[1:]  # every pixel but the invalid (0, 0)
+    assert np.allclose(uv, expected) and np.allclose(pts[:, 2], 2.0)
+
+
+def test_kiss_icp_tracks_real_redwood_frames(redwood_dir):
+    scan, reference = _redwood_unposed(redwood_dir)
+    posed = estimate_poses(scan, initial_pose=reference[0])
+    assert posed.pose_source == "kiss-icp" and posed.has_poses
+    estimated = [info.cam_to_world for info in posed.infos]
+    assert np.allclose(estimated[0], reference[0])
+    assert absolute_trajectory_error(estimated, reference) < 0.03
+
+
+def test_no_depth_is_an_error():
+    K = np.eye(3)
+    infos = [FrameInfo(0, 0, K, None, 8, 6)]
+    scan = Scan("empty", "test", infos, lambda info: (np.zeros((6, 8, 3), np.uint8), np.zeros((6, 8), np.float32)))
+    with pytest.raises(InputError, match="enough valid depth"):
+        estimate_poses(scan)
