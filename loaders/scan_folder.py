@@ -1,0 +1,264 @@
+"""Scan folders on disk → `Scan`: the shared pieces, and the registration of every folder layout.
+
+The layouts live in their own modules (imported at the bottom, which registers them):
+
+* `loaders.scannet`    ScanNet SensReader export and the OpenMask3D processed layout
+* `loaders.threerscan` 3RScan `sequence/` folders
+* `loaders.redwood`    Redwood / Open3D RGB-D folders with `.log` trajectories
+* `loaders.tum`        TUM RGB-D sequences
+
+Every layout indexes its frames in one pass without reading pixels (only the first frame is probed for
+its size), skips frames with a missing file or an invalid pose (one warning line says how many and which),
+and reads pixels lazily: colour RGB uint8 resized to the depth resolution, depth float32 metres, 0 invalid.
+An image that cannot be decoded at read time raises `FrameReadError`, which `Scan` iteration skips.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from search3d_rec.errors import FrameReadError, InputError
+from search3d_rec.scan import FrameInfo, Mesh
+
+log = logging.getLogger("search3d_rec")
+
+IMAGE_EXTS = (".jpg", ".jpeg", ".png")
+DEFAULT_FPS = 30.0  # stamps are synthesised at this rate for layouts that store none
+
+
+# ---------------------------------------------------------------------------------------------- paths
+
+
+def as_dir(uri: str) -> Path | None:
+    """The folder a URI names, or None when it is not an existing folder."""
+    if "://" in uri or (":" in uri and not Path(uri).exists()):
+        return None
+    path = Path(uri)
+    return path if path.is_dir() else None
+
+
+def files_by_id(folder: Path, exts: Iterable[str]) -> dict[int, Path]:
+    """`<int>.<ext>` files of a folder keyed by their integer id (ScanNet-style unpadded names)."""
+    exts = tuple(e.lower() for e in exts)
+    out: dict[int, Path] = {}
+    if not folder.is_dir():
+        return out
+    for path in folder.iterdir():
+        if path.suffix.lower() in exts and path.stem.isdigit():
+            out.setdefault(int(path.stem), path)
+    return out
+
+
+def require_paths(folder: Path, layout: str, names: Iterable[str]) -> None:
+    """An InputError naming what is missing when `folder` lacks the files/folders a layout needs."""
+    missing = [n for n in names if not (folder / n).exists()]
+    if missing:
+        raise InputError(f"{folder} is not a {layout} folder: {', '.join(missing)} missing")
+
+
+def single_file(folder: Path, pattern: str) -> Path | None:
+    """The one file matching a glob pattern, or None when there are none or several."""
+    found = sorted(folder.glob(pattern))
+    return found[0] if len(found) == 1 else None
+
+
+# ---------------------------------------------------------------------------------------------- text files
+
+
+def read_matrix(path: Path, shape: tuple[int, int] = (4, 4)) -> np.ndarray | None:
+    """A whitespace-separated numeric matrix (e.g. a 4×4 pose), or None when the file does not parse."""
+    try:
+        values = np.array(path.read_text().split(), dtype=np.float64)
+    except (OSError, ValueError):
+        return None
+    if values.size != shape[0] * shape[1]:
+        return None
+    return values.reshape(shape)
+
+
+def read_key_values(path: Path) -> dict[str, str]:
+    """`key = value` lines (ScanNet `<scan>.txt`, 3RScan `_info.txt`)."""
+    out: dict[str, str] = {}
+    for line in path.read_text().splitlines():
+        if "=" in line:
+            key, value = line.split("=", 1)
+            out[key.strip()] = value.strip()
+    return out
+
+
+def K_from_4x4(M: np.ndarray) -> np.ndarray:
+    """The 3×3 pinhole K in the top-left of a 4×4 intrinsic matrix."""
+    K = np.array(M, dtype=np.float64)[:3, :3].copy()
+    K[2] = (0.0, 0.0, 1.0)
+    return K
+
+
+def K_from_values(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+# ---------------------------------------------------------------------------------------------- images
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file (decodes it once; used to probe the first frame only)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"cannot read image {path}; check that the file is a valid image")
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def read_color(path: Path, size: tuple[int, int]) -> np.ndarray:
+    """Colour image as RGB uint8 at `size` (W, H), resized with area interpolation when needed."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FrameReadError(f"cannot decode colour image {path.name}")
+    if (img.shape[1], img.shape[0]) != tuple(size):
+        img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth(path: Path, scale: float, size: tuple[int, int]) -> np.ndarray:
+    """Depth image (raw units / `scale` → metres, 0 invalid) as float32 at `size`, nearest resize."""
+    import cv2
+
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None or raw.ndim != 2:
+        raise FrameReadError(f"cannot decode depth image {path.name} as a single-channel image")
+    depth = raw.astype(np.float32) / np.float32(scale)
+    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    if (depth.shape[1], depth.shape[0]) != tuple(size):
+        depth = cv2.resize(depth, tuple(size), interpolation=cv2.INTER_NEAREST)
+    return depth
+
+
+@dataclass
+class FolderReader:
+    """`read_pixels` for folder layouts: frame name → (colour path, depth path)."""
+
+    paths: dict[str, tuple[Path, Path]]
+    depth_scale: float
+
+    def __call__(self, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            color_path, depth_path = self.paths[info.name]
+        except KeyError:
+            raise FrameReadError(f"frame {info.name!r} is not part of this folder") from None
+        size = (info.width, info.height)
+        return read_color(color_path, size), read_depth(depth_path, self.depth_scale, size)
+
+
+# ---------------------------------------------------------------------------------------------- indexing
+
+
+@dataclass
+class Skips:
+    """Frames left out while indexing, grouped by reason, reported in one warning line."""
+
+    reasons: dict[str, list[str]] = field(default_factory=dict)
+
+    def add(self, reason: str, name: str) -> None:
+        self.reasons.setdefault(reason, []).append(name)
+
+    @property
+    def count(self) -> int:
+        return sum(len(v) for v in self.reasons.values())
+
+    def messages(self) -> list[str]:
+        return [f"frame {name}: {reason}" for reason, names in self.reasons.items() for name in names]
+
+    def summary(self) -> str:
+        parts = []
+        for reason, names in self.reasons.items():
+            shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+            parts.append(f"{len(names)} {reason} ({shown})")
+        return "; ".join(parts)
+
+    def report(self, layout: str, folder: Path, kept: int) -> None:
+        if self.count:
+            log.warning("%s %s: skipped %d of %d frame(s): %s", layout, folder.name, self.count,
+                        self.count + kept, self.summary())
+
+
+def select(ids: list, stride: int = 1, max_frames: int | None = None) -> list:
+    """Every `stride`-th candidate id (before validity checks; `max_frames` is applied by the caller)."""
+    stride = int(stride)
+    if stride < 1:
+        raise InputError(f"stride must be >= 1, got {stride}")
+    if max_frames is not None and int(max_frames) < 1:
+        raise InputError(f"max_frames must be >= 1, got {max_frames}")
+    return ids[::stride]
+
+
+def synthetic_stamp(frame_id: int, fps: float) -> int:
+    """Nanosecond stamp for a layout without timestamps: frame id at `fps`."""
+    return int(round(frame_id * 1e9 / float(fps)))
+
+
+def require_frames(infos: list, layout: str, folder: Path, skips: Skips) -> None:
+    """A folder with no usable frame is an InputError that says why."""
+    if infos:
+        return
+    why = skips.summary() if skips.count else "no frame files were found"
+    raise InputError(f"{layout} folder {folder} has no usable frame: {why}")
+
+
+# ---------------------------------------------------------------------------------------------- meshes
+
+
+def read_mesh(path: Path) -> Mesh:
+    """A triangle mesh in file vertex order (no merging: ground-truth files index these vertices)."""
+    if path.suffix.lower() == ".obj":
+        return _load_obj(path)
+    import open3d as o3d
+
+    m = o3d.io.read_triangle_mesh(str(path), enable_post_processing=False, print_progress=False)
+    vertices = np.asarray(m.vertices)
+    if vertices.size == 0:
+        raise InputError(f"mesh {path} has no vertices; check the file or remove it from the folder")
+    colors = None
+    if m.has_vertex_colors():
+        colors = np.clip(np.round(np.asarray(m.vertex_colors) * 255.0), 0, 255).astype(np.uint8)
+    return Mesh(vertices, np.asarray(m.triangles), colors)
+
+
+_OBJ_V = re.compile(r"^v\s")
+_OBJ_F = re.compile(r"^f\s")
+
+
+def _load_obj(path: Path) -> Mesh:
+    """Wavefront OBJ: `v x y z [r g b]` and polygon `f` lines (fan-triangulated), vertex order kept."""
+    vertices, colors, faces = [], [], []
+    with path.open() as fh:
+        for line in fh:
+            if _OBJ_V.match(line):
+                vals = [float(x) for x in line.split()[1:]]
+                vertices.append(vals[:3])
+                colors.append(vals[3:6] if len(vals) >= 6 else None)
+            elif _OBJ_F.match(line):
+                idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+                idx = [i - 1 if i > 0 else len(vertices) + i for i in idx]
+                faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
+    if not vertices:
+        raise InputError(f"mesh {path} has no vertices; check the file or remove it from the folder")
+    rgb = None
+    if all(c is not None for c in colors):
+        c = np.array(colors, dtype=np.float64)
+        rgb = np.clip(np.round(c * 255.0 if c.max() <= 1.0 else c), 0, 255).astype(np.uint8)
+    return Mesh(np.array(vertices), np.array(faces, dtype=np.int64).reshape(-1, 3), rgb)
+
+
+# Importing the layout modules registers them (they import the helpers above).
+from loaders import redwood, scannet, threerscan, tum  # noqa: E402
+
+__all__ = ["redwood", "scannet", "threerscan", "tum"]

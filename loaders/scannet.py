@@ -1,0 +1,211 @@
+"""ScanNet SensReader exports and OpenMask3D processed scenes (the same `pose/ color/ depth/` family).
+
+Both layouts hold `pose/<i>.txt` (4×4 camera-to-world), `color/<i>.jpg|png|jpeg`, `depth/<i>.png` (uint16,
+millimetres) with unpadded ids; frames are paired by id, never by sorted position. Detector rule:
+
+* `scannet`     has `intrinsic/intrinsic_depth.txt` (SensReader writes colour and depth intrinsics);
+* `openmask3d`  has `intrinsic/intrinsic_color.txt` only; the resolution that K refers to is given by the
+  option `intrinsic_resolution=(W, H)` (default: the colour image size).
+
+Colour is resized to the depth resolution and its K scaled per axis. Invalid poses (ScanNet writes all
+`-inf` rows) and frames missing a file are skipped and counted. The mesh (`<scene>_vh_clean_2.ply`,
+`<scene>.ply`, or the single `*.ply` of the folder) is read in file vertex order. Folders written by
+`loaders.export.export_scan_folder` also carry `scan_info.json` (name, timestamps) and `<name>_gt.npz`
+(per-vertex ground truth), which are read back when present.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from loaders.registry import register
+from loaders.scan_folder import (
+    DEFAULT_FPS,
+    IMAGE_EXTS,
+    FolderReader,
+    K_from_4x4,
+    Skips,
+    as_dir,
+    files_by_id,
+    image_size,
+    read_matrix,
+    read_mesh,
+    require_frames,
+    require_paths,
+    select,
+    single_file,
+    synthetic_stamp,
+)
+from search3d_rec.errors import InputError
+from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan, is_valid_pose, scale_intrinsics
+
+GT_ARRAYS = ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name")
+GT_LABELS = ("object_labels", "part_labels", "material_labels", "color_labels")
+SCAN_INFO = "scan_info.json"
+
+
+def _has_frame_dirs(d: Path) -> bool:
+    return all((d / sub).is_dir() for sub in ("pose", "color", "depth"))
+
+
+def detect_scannet(uri: str) -> bool:
+    d = as_dir(uri)
+    return bool(d and _has_frame_dirs(d) and (d / "intrinsic" / "intrinsic_depth.txt").is_file())
+
+
+def detect_openmask3d(uri: str) -> bool:
+    d = as_dir(uri)
+    intr = d / "intrinsic" if d else None
+    return bool(
+        d and _has_frame_dirs(d) and (intr / "intrinsic_color.txt").is_file()
+        and not (intr / "intrinsic_depth.txt").is_file()
+    )
+
+
+@register("scannet", detect_scannet, "ScanNet SensReader export folder (pose/ color/ depth/ intrinsic/)", 10)
+def open_scannet(
+    path: str,
+    intrinsics: str = "color",
+    depth_scale: float = 1000.0,
+    stride: int = 1,
+    max_frames: int | None = None,
+    fps: float = DEFAULT_FPS,
+    load_mesh: bool = True,
+) -> Scan:
+    """Open a ScanNet export. `intrinsics="color"` scales intrinsic_color.txt to the depth size (the
+    Search3D/OpenMask3D practice); `"depth"` uses intrinsic_depth.txt as is."""
+    folder = Path(path)
+    if intrinsics not in ("color", "depth"):
+        raise InputError(f"intrinsics must be 'color' or 'depth', got {intrinsics!r}")
+    name = "intrinsic_color.txt" if intrinsics == "color" else "intrinsic_depth.txt"
+    return _open_family(folder, "scannet", name, None if intrinsics == "color" else "depth", depth_scale,
+                        stride, max_frames, fps, load_mesh, f"{folder.name}_vh_clean_2.ply")
+
+
+@register("openmask3d", detect_openmask3d, "OpenMask3D processed scene (pose/ color/ depth/ intrinsic_color.txt)", 10)
+def open_openmask3d(
+    path: str,
+    intrinsic_resolution: tuple[int, int] | None = None,
+    depth_scale: float = 1000.0,
+    stride: int = 1,
+    max_frames: int | None = None,
+    fps: float = DEFAULT_FPS,
+    load_mesh: bool = True,
+) -> Scan:
+    """Open an OpenMask3D scene; K in intrinsic_color.txt refers to `intrinsic_resolution` (W, H)
+    (default: the colour image size; ScanNet scenes need (1296, 968)). Replica uses depth_scale=6553.5."""
+    folder = Path(path)
+    res = None if intrinsic_resolution is None else (int(intrinsic_resolution[0]), int(intrinsic_resolution[1]))
+    return _open_family(folder, "openmask3d", "intrinsic_color.txt", res, depth_scale, stride, max_frames,
+                        fps, load_mesh, f"{folder.name}.ply")
+
+
+def _open_family(
+    folder: Path,
+    layout: str,
+    intrinsic_file: str,
+    k_resolution: tuple[int, int] | str | None,
+    depth_scale: float,
+    stride: int,
+    max_frames: int | None,
+    fps: float,
+    want_mesh: bool,
+    mesh_name: str,
+) -> Scan:
+    """Shared body: `k_resolution` None = colour size, "depth" = depth size, or an explicit (W, H)."""
+    require_paths(folder, layout, ("pose", "color", "depth", f"intrinsic/{intrinsic_file}"))
+    M = read_matrix(folder / "intrinsic" / intrinsic_file)
+    if M is None:
+        raise InputError(f"{folder / 'intrinsic' / intrinsic_file} is missing or not a 4x4 matrix")
+    info_json = _read_scan_info(folder)
+    stamps = {int(k): int(v) for k, v in info_json.get("timestamps", {}).items()}
+
+    poses = files_by_id(folder / "pose", [".txt"])
+    colors = files_by_id(folder / "color", IMAGE_EXTS)
+    depths = files_by_id(folder / "depth", [".png"])
+    ids = select(sorted(set(poses) | set(colors) | set(depths)), stride, max_frames)
+    both = [i for i in ids if i in colors and i in depths]
+    if not both:
+        raise InputError(f"{layout} folder {folder} has no frame with both color/<i> and depth/<i>.png files")
+    depth_wh, color_wh = image_size(depths[both[0]]), image_size(colors[both[0]])
+    if k_resolution is None:
+        src_wh = color_wh
+    elif k_resolution == "depth":
+        src_wh = depth_wh
+    else:
+        src_wh = k_resolution
+    K = scale_intrinsics(K_from_4x4(M), src_wh, depth_wh)
+
+    skips, infos, paths = Skips(), [], {}
+    for i in ids:
+        if max_frames is not None and len(infos) >= int(max_frames):
+            break
+        reason = _missing(i, colors, depths, poses)
+        T = None if reason else read_matrix(poses[i])
+        if not reason and not is_valid_pose(T):
+            reason = "invalid pose"
+        if reason:
+            skips.add(reason, str(i))
+            continue
+        ts = stamps.get(i, synthetic_stamp(i, fps))
+        infos.append(FrameInfo(i, ts, K.copy(), T, depth_wh[0], depth_wh[1], name=str(i)))
+        paths[str(i)] = (colors[i], depths[i])
+    require_frames(infos, layout, folder, skips)
+    skips.report(layout, folder, len(infos))
+
+    mesh = _find_mesh(folder, mesh_name) if want_mesh else None
+    gt = _read_gt(folder, mesh) if mesh is not None else None
+    metadata = {
+        "layout": layout,
+        "depth_scale": float(depth_scale),
+        "intrinsics": intrinsic_file,
+        "timestamps": "scan_info.json" if stamps else f"synthesised from frame ids at {fps:g} Hz",
+        "skipped_at_open": skips.count,
+    }
+    scan = Scan(info_json.get("name", folder.name), str(folder), infos, FolderReader(paths, depth_scale),
+                mesh=mesh, gt=gt, metadata=metadata, loader=layout, pose_source=f"{layout} pose/*.txt")
+    scan.skipped_frames.extend(skips.messages())
+    return scan
+
+
+def _missing(i: int, colors: dict, depths: dict, poses: dict) -> str:
+    for what, table in (("missing colour", colors), ("missing depth", depths), ("missing pose", poses)):
+        if i not in table:
+            return what
+    return ""
+
+
+def _read_scan_info(folder: Path) -> dict:
+    path = folder / SCAN_INFO
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise InputError(f"{path} is not valid JSON ({err}); fix or delete it") from None
+
+
+def _find_mesh(folder: Path, preferred: str) -> Mesh | None:
+    path = folder / preferred
+    if not path.is_file():
+        path = single_file(folder, "*.ply")
+    return read_mesh(path) if path is not None else None
+
+
+def _read_gt(folder: Path, mesh: Mesh) -> GroundTruth | None:
+    """`<name>_gt.npz` (as written by the exporter) when there is exactly one and it fits the mesh."""
+    path = single_file(folder, "*_gt.npz")
+    if path is None:
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        missing = [k for k in GT_ARRAYS + GT_LABELS if k not in z]
+        if missing:
+            raise InputError(f"{path} lacks {', '.join(missing)}; re-export the scan")
+        arrays = {k: z[k].astype(np.int32) for k in GT_ARRAYS}
+        labels = {k: [str(s) for s in z[k].tolist()] for k in GT_LABELS}
+    if any(a.shape != (mesh.num_vertices,) for a in arrays.values()):
+        raise InputError(f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan")
+    return GroundTruth(**arrays, **labels)
