@@ -2,7 +2,8 @@
 
 Search: latency of one query (text already embedded) against 1k / 10k / 100k segments with random unit
 features of dim 1152 (SigLIP So400m) and 256, median over repeats, using a prepared `SearchIndex` (what
-`Searcher` holds). Merging: time of `merge_segments` for a row of small point patches.
+`Searcher` holds). Merging: time of `merge_segments` on a flat grid
+cut into square segments.
 
     python examples/bench_search.py [--repeats 50] [--merge 1000 3000]
 """
@@ -67,31 +68,42 @@ def bench_search(repeats: int) -> None:
             print(f"{n:>9} {dim:>5} {seg:>14.3f} {obj:>13.3f} {batch:>15.3f}")
 
 
-def patch_scene(rng: np.random.Generator, num_segments: int, dim: int = 256, per_object: int = 50):
-    """Segments as 4×4 point patches on a line 6 cm apart (each neighbours the next), features drawn
-    around one direction per object so that a part of the pairs merge."""
-    g = np.arange(4) * 0.01
+def grid_scene(rng: np.random.Generator, num_segments: int, dim: int = 256, cell: int = 10, block: int = 5):
+    """A flat 1 cm vertex grid cut into cell×cell-vertex square segments (each touches up to 8 others),
+    grouped into objects of block×block segments; features drawn around one direction per object so
+    that most, not all, neighbouring pairs merge."""
+    side = int(np.ceil(np.sqrt(num_segments)))
+    g = np.arange(side * cell)
     xx, yy = np.meshgrid(g, g, indexing="ij")
-    patch = np.stack([xx.ravel(), yy.ravel(), np.zeros(16)], axis=1)
-    verts = (patch[None] + np.arange(num_segments)[:, None, None] * np.array([0.06, 0, 0])).reshape(-1, 3)
-    seg_ids = np.repeat(np.arange(num_segments), 16).astype(np.int32)
-    seg_obj = (np.arange(num_segments) // per_object).astype(np.int32)
-    centres = unit_rows(rng, int(seg_obj.max()) + 1, dim)
-    feats = centres[seg_obj] + 0.07 * rng.standard_normal((num_segments, dim), dtype=np.float32)
-    h = Hierarchy(seg_obj[seg_ids], seg_ids, seg_obj, int(seg_obj.max()) + 1,
+    verts = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=1) * 0.01
+    sx, sy = xx.ravel() // cell, yy.ravel() // cell
+    seg_ids = (sx * side + sy).astype(np.int32)
+    seg_obj = ((np.arange(side * side) // side // block) * (side // block + 1)
+               + (np.arange(side * side) % side) // block)
+    _, seg_obj = np.unique(seg_obj, return_inverse=True)
+    seg_obj = seg_obj.astype(np.int32)
+    # number segments object by object, as the hierarchy does
+    order = np.argsort(seg_obj, kind="stable")
+    new_id = np.empty_like(order)
+    new_id[order] = np.arange(order.size)
+    seg_ids, seg_obj = new_id[seg_ids].astype(np.int32), seg_obj[order]
+    m = int(seg_obj.max()) + 1
+    feats = unit_rows(rng, m, dim)[seg_obj] + 0.07 * rng.standard_normal((seg_obj.size, dim), dtype=np.float32)
+    h = Hierarchy(seg_obj[seg_ids], seg_ids, seg_obj, m,
                   segment_features=feats / np.linalg.norm(feats, axis=1, keepdims=True))
     return Mesh(verts.astype(np.float32), np.zeros((0, 3), np.int32)), h
 
 
 def bench_merge(sizes: list[int]) -> None:
     rng = np.random.default_rng(0)
-    print("\nsemantic merging (threshold 0.5, 16 vertices per segment, 50 segments per object)")
-    print(f"{'segments':>9} {'merges':>7} {'seconds':>8}")
+    print("\nsemantic merging (threshold 0.5; 10×10-vertex grid segments, 25 per object)")
+    print(f"{'segments':>9} {'vertices':>9} {'merges':>7} {'seconds':>8}")
     for n in sizes:
-        mesh, h = patch_scene(rng, n)
+        mesh, h = grid_scene(rng, n)
         t0 = time.perf_counter()
-        out, records = merge_segments(mesh, h, threshold=0.5)
-        print(f"{n:>9} {len(records):>7} {time.perf_counter() - t0:>8.2f}")
+        _, records = merge_segments(mesh, h, threshold=0.5)
+        dt = time.perf_counter() - t0
+        print(f"{h.num_segments:>9} {mesh.num_vertices:>9} {len(records):>7} {dt:>8.2f}")
 
 
 def main() -> None:

@@ -15,7 +15,8 @@ apart (0.07 m). Neighbouring segments whose features have a cosine above `thresh
 
 Merging stops when no neighbouring pair has a cosine above the threshold. During merging segment ids are
 the original ids (what `on_merge` sees). At the end the surviving ids are renumbered contiguously in
-ascending order of their original id (so segments stay numbered object by object); the mapping
+ascending order of their original id (a merged segment keeps its smallest member's id, so segments stay
+numbered object by object and, within an object, by smallest vertex index); the mapping
 old → new is `params["merging"]["old_to_new"]` of the returned hierarchy (see `relabel_map`).
 """
 

@@ -7,6 +7,7 @@ Layout: a zip archive holding `header.json` (first) and one `.npy` array per ent
     vertices.npy          (N, 3) float32        colors.npy (N, 3) uint8 (optional)
     faces.npy             (F, 3) int32
     object_ids.npy        (N,) int32            segment_ids.npy (N,) int32
+    segment_ids_raw.npy   (N,) int32 segment ids before the small-segment clean-up (optional)
     segment_object.npy    (S,) int32            object_scores.npy (M,) float32 (optional)
     object_features.npy   (M, D) float16        segment_features.npy (S, D) float16 (optional)
     merges_int.npy        (K, 6) int64 step, object_id, a, b, size_a, size_b          (optional)
@@ -105,6 +106,7 @@ def _check_shapes(arrays: dict[str, np.ndarray], num_objects: int, dim: int) -> 
     n = arrays["vertices"].shape[0]
     s = arrays["segment_object"].shape[0]
     want = {"vertices": (n, 3), "faces": (arrays["faces"].shape[0], 3), "object_ids": (n,), "segment_ids": (n,),
+            "segment_ids_raw": (n,),
             "colors": (n, 3), "object_scores": (num_objects,), "object_features": (num_objects, dim),
             "segment_features": (s, dim)}
     for name, shape in want.items():
@@ -145,6 +147,8 @@ def save_scene(
     }
     if mesh.colors is not None:
         arrays["colors"] = np.asarray(mesh.colors, np.uint8)
+    if getattr(h, "segment_ids_raw", None) is not None:
+        arrays["segment_ids_raw"] = np.asarray(h.segment_ids_raw, np.int32)
     if h.object_scores is not None:
         arrays["object_scores"] = np.asarray(h.object_scores, np.float32)
     if h.object_features is not None:
@@ -238,6 +242,7 @@ def load_scene(path: str | os.PathLike) -> SceneFile:
         object_features=_unit32(arrays["object_features"]) if "object_features" in arrays else None,
         segment_features=_unit32(arrays["segment_features"]) if "segment_features" in arrays else None,
         params=header.get("hierarchy_params", params),
+        segment_ids_raw=arrays["segment_ids_raw"].astype(np.int32) if "segment_ids_raw" in arrays else None,
     )
     merges = _merge_records(arrays["merges_int"], arrays["merges_float"]) if "merges_int" in arrays else None
     return SceneFile(mesh, hierarchy, header["encoder"]["name"], dim, params, header.get("provenance", {}),

@@ -27,7 +27,8 @@ def _scene(rng=None, d=32):
     obj_f = _unit_rows(rng, 3, d)
     obj_f[2] = 0  # an object never seen
     h = Hierarchy(obj, seg, np.array([0, 0, 1, 1, 2], np.int32), 3, np.array([0.9, 0.5, 0.1], np.float32),
-                  obj_f, _unit_rows(rng, 5, d), params={"merging": {"threshold": 0.13, "old_to_new": [0, 1]}})
+                  obj_f, _unit_rows(rng, 5, d), params={"merging": {"threshold": 0.13, "old_to_new": [0, 1]}},
+                  segment_ids_raw=np.repeat(np.arange(12), 5).astype(np.int32))
     merges = [MergeRecord(0, 1, 2, 5, 0.012, 0.8, 10, 4, np.array([0.1, 0.2, 0.3]), np.array([1.0, 2, 3]))]
     return mesh, h, merges
 
@@ -44,7 +45,7 @@ def test_round_trip(tmp_path):
     np.testing.assert_array_equal(sc.mesh.vertices, mesh.vertices)
     np.testing.assert_array_equal(sc.mesh.faces, mesh.faces)
     np.testing.assert_array_equal(sc.mesh.colors, mesh.colors)
-    for name in ("object_ids", "segment_ids", "segment_object", "object_scores"):
+    for name in ("object_ids", "segment_ids", "segment_object", "object_scores", "segment_ids_raw"):
         np.testing.assert_array_equal(getattr(sc.hierarchy, name), getattr(h, name))
     assert sc.hierarchy.num_objects == 3
     for name in ("object_features", "segment_features"):
