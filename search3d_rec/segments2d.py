@@ -1,0 +1,284 @@
+"""2D segment backends for segment features (paper step 5, §5.1).
+
+Every backend returns one non-overlapping int32 label map per frame (0 = no region, 1..R regions):
+
+* ``default`` — weight-free Felzenszwalb–Huttenlocher graph segmentation over the 8-connected pixel grid.
+  Edge weights add the Lab colour difference, a relative depth jump and the angle between normals
+  estimated from depth (via K), so parts that differ in colour/material *or* meet at a crease or depth step
+  separate. Search3D uses Semantic-SAM here; this backend needs no weights.
+* ``sam:CKPT`` — the segment-anything (or sam2) automatic mask generator with the §5.1 settings, when the
+  package is installed and the checkpoint exists.
+
+Shared post-processing (`paint_masks`, `finalize_labels`): masks painted largest-first so smaller ones
+overwrite larger ones, regions under 75 px dropped, labels made contiguous. A frame left without any
+region becomes one whole-image region and is logged (the release's fallback never fires, §12 #13).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numba
+import numpy as np
+
+from search3d_rec.errors import InputError
+
+log = logging.getLogger("search3d_rec")
+
+MIN_REGION = 75  # px, §5.1
+
+
+class Segmenter(Protocol):
+    name: str
+
+    def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) int32 label map, 0 = none, 1..R regions."""
+        ...
+
+
+# --------------------------------------------------------------------------- shared post-processing
+
+
+def finalize_labels(labels: np.ndarray, min_area: int = MIN_REGION) -> np.ndarray:
+    """Drop regions under `min_area` px (label → 0) and relabel the rest 1..R in raster order of first pixel.
+
+    An empty result becomes a single whole-image region (logged).
+    """
+    labels = np.asarray(labels)
+    flat = labels.reshape(-1)
+    ids, first, inverse, counts = np.unique(flat, return_index=True, return_inverse=True, return_counts=True)
+    keep = (ids > 0) & (counts >= min_area)
+    new_ids = np.zeros(ids.size, dtype=np.int32)
+    order = np.argsort(first[keep], kind="stable")  # number regions by first appearance
+    new_ids[np.flatnonzero(keep)[order]] = np.arange(1, order.size + 1, dtype=np.int32)
+    out = new_ids[inverse].reshape(labels.shape)
+    if order.size == 0:
+        log.info("2D segmentation left no region of >= %d px; using the whole image as one region", min_area)
+        out = np.ones(labels.shape, dtype=np.int32)
+    return out
+
+
+def paint_masks(masks: Sequence[np.ndarray], shape: tuple[int, int], min_area: int = MIN_REGION) -> np.ndarray:
+    """Boolean masks → non-overlapping label map: largest painted first, so smaller masks overwrite larger."""
+    labels = np.zeros(shape, dtype=np.int32)
+    areas = np.array([int(np.count_nonzero(m)) for m in masks], dtype=np.int64)
+    for rank, i in enumerate(np.argsort(-areas, kind="stable")):
+        m = np.asarray(masks[i], dtype=bool)
+        if m.shape != tuple(shape):
+            raise InputError(f"mask {i} has shape {m.shape}, expected {tuple(shape)}")
+        labels[m] = rank + 1
+    return finalize_labels(labels, min_area)
+
+
+# --------------------------------------------------------------------------- graph segmentation (default)
+
+
+@numba.njit(cache=True)
+def _find(parent: np.ndarray, x: int) -> int:
+    root = x
+    while parent[root] != root:
+        root = parent[root]
+    while parent[x] != root:  # path compression
+        nxt = parent[x]
+        parent[x] = root
+        x = nxt
+    return root
+
+
+@numba.njit(cache=True)
+def _felzenszwalb(n: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_size: int) -> np.ndarray:
+    """Union-find over edges already sorted by weight; returns the root of every node."""
+    parent = np.arange(n)
+    rank = np.zeros(n, dtype=np.int32)
+    size = np.ones(n, dtype=np.int64)
+    thr = np.full(n, k, dtype=np.float64)
+    for e in range(ea.shape[0]):
+        a = _find(parent, ea[e])
+        b = _find(parent, eb[e])
+        if a != b and w[e] <= thr[a] and w[e] <= thr[b]:
+            if rank[a] > rank[b]:
+                a, b = b, a
+            parent[a] = b
+            size[b] += size[a]
+            if rank[a] == rank[b]:
+                rank[b] += 1
+            thr[b] = w[e] + k / size[b]
+    for e in range(ea.shape[0]):  # merge components below min_size along the cheapest edges
+        a = _find(parent, ea[e])
+        b = _find(parent, eb[e])
+        if a != b and (size[a] < min_size or size[b] < min_size):
+            if rank[a] > rank[b]:
+                a, b = b, a
+            parent[a] = b
+            size[b] += size[a]
+            if rank[a] == rank[b]:
+                rank[b] += 1
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[i] = _find(parent, i)
+    return out
+
+
+def depth_normals(depth: np.ndarray, K: np.ndarray, max_jump: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (H, W, 3) from depth by central differences of back-projected points, and a validity mask.
+
+    A normal is invalid where a 4-neighbour has no depth or differs by more than `max_jump`·d (the
+    difference would straddle a depth step and give a meaningless normal).
+    """
+    H, W = depth.shape
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    u = (np.arange(W, dtype=np.float32) - cx) / fx
+    v = (np.arange(H, dtype=np.float32) - cy) / fy
+    P = np.stack([u[None, :] * depth, v[:, None] * depth, depth], axis=-1)
+    pad = np.pad(P, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    dpad = np.pad(depth, 1, mode="edge")  # one-sided differences at the image border
+    du = pad[1:-1, 2:] - pad[1:-1, :-2]
+    dv = pad[2:, 1:-1] - pad[:-2, 1:-1]
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1)
+    ok = (depth > 0) & (norm > 0)
+    for nb in (dpad[1:-1, 2:], dpad[1:-1, :-2], dpad[2:, 1:-1], dpad[:-2, 1:-1]):
+        ok &= (nb > 0) & (np.abs(nb - depth) <= max_jump * depth)
+    n = n / np.where(norm > 0, norm, 1.0)[..., None]
+    n[~ok] = 0
+    return n.astype(np.float32), ok
+
+
+def _grid_edges(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """8-connected grid edges (each once) as flat pixel index pairs."""
+    idx = np.arange(H * W, dtype=np.int64).reshape(H, W)
+    pairs = [
+        (idx[:, :-1], idx[:, 1:]),  # right
+        (idx[:-1, :], idx[1:, :]),  # down
+        (idx[:-1, :-1], idx[1:, 1:]),  # down-right
+        (idx[:-1, 1:], idx[1:, :-1]),  # down-left
+    ]
+    return np.concatenate([a.ravel() for a, _ in pairs]), np.concatenate([b.ravel() for _, b in pairs])
+
+
+@dataclass
+class GraphSegmenter:
+    """Felzenszwalb–Huttenlocher over pixels with colour + geometry edge weights.
+
+    weight = |ΔLab| + depth_weight·max(0, |Δd|/min(d) − depth_jump) + normal_weight·(1 − n_a·n_b)
+    (geometry terms only where both pixels have valid depth). Threshold τ = k / |component|.
+    """
+
+    k: float = 200.0
+    min_size: int = 150
+    sigma: float = 0.8
+    depth_weight: float = 400.0
+    depth_jump: float = 0.02
+    normal_weight: float = 40.0
+    normal_max_jump: float = 0.05
+    min_area: int = MIN_REGION
+    name: str = "default"
+
+    def edge_weights(
+        self, color: np.ndarray, depth: np.ndarray | None, K: np.ndarray | None, ea: np.ndarray, eb: np.ndarray
+    ) -> np.ndarray:
+        img = color.astype(np.float32) / 255.0
+        if self.sigma > 0:
+            img = cv2.GaussianBlur(img, (0, 0), self.sigma)
+        lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab).reshape(-1, 3)
+        w = np.linalg.norm(lab[ea] - lab[eb], axis=1)
+        if depth is not None and K is not None and (self.depth_weight > 0 or self.normal_weight > 0):
+            d = depth.reshape(-1)
+            both = (d[ea] > 0) & (d[eb] > 0)
+            dmin = np.where(both, np.minimum(d[ea], d[eb]), 1.0)
+            jump = np.maximum(0.0, np.abs(d[ea] - d[eb]) / dmin - self.depth_jump)
+            normals, ok = depth_normals(depth, K, self.normal_max_jump)
+            n = normals.reshape(-1, 3)
+            okf = ok.reshape(-1)
+            crease = np.where(okf[ea] & okf[eb], 1.0 - np.einsum("ij,ij->i", n[ea], n[eb]), 0.0)
+            w = w + np.where(both, self.depth_weight * jump, 0.0) + self.normal_weight * crease
+        return w.astype(np.float64)
+
+    def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+        if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
+            raise InputError(f"2D segmentation needs an (H, W, 3) uint8 image, got {color.shape} {color.dtype}")
+        H, W = color.shape[:2]
+        if depth is not None and depth.shape != (H, W):
+            raise InputError(f"depth {depth.shape} does not match the colour image {(H, W)}")
+        ea, eb = _grid_edges(H, W)
+        w = self.edge_weights(color, depth, K, ea, eb)
+        order = np.argsort(w, kind="stable")
+        roots = _felzenszwalb(H * W, ea[order], eb[order], w[order], float(self.k), int(self.min_size))
+        return finalize_labels(roots.reshape(H, W) + 1, self.min_area)
+
+
+# --------------------------------------------------------------------------- SAM (optional)
+
+# §5.1 automatic-generator settings
+SAM_SETTINGS = {
+    "points_per_side": 32,
+    "pred_iou_thresh": 0.88,
+    "stability_score_thresh": 0.92,
+    "box_nms_thresh": 0.7,
+    "min_mask_region_area": 10,
+}
+
+_SAM2_CONFIGS = {"tiny": "t", "small": "s", "base_plus": "b+", "large": "l"}
+
+
+@dataclass
+class SamSegmenter:
+    """segment-anything / sam2 automatic masks → one label map (largest-first painting, ≥ 75 px).
+
+    Deviation: the release runs Semantic-SAM on an image resized to a 640 px short side and counts the
+    75 px there; here masks come at the frame's own resolution and are counted there.
+    """
+
+    generator: object
+    min_area: int = MIN_REGION
+    name: str = "sam"
+
+    def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+        masks = [m["segmentation"] for m in self.generator.generate(color)]
+        return paint_masks(masks, color.shape[:2], self.min_area)
+
+
+def _sam_generator(ckpt: Path) -> object:
+    """Build the automatic mask generator; imports are local so the package stays optional."""
+    import torch
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    stem = ckpt.name.lower()
+    if stem.startswith("sam2"):
+        try:
+            from sam2.automatic_mask_generator import SAM2AutomaticMaskGenerator
+            from sam2.build_sam import build_sam2
+        except ImportError as err:
+            raise InputError(f"sam:{ckpt} needs the sam2 package (pip install sam2)") from err
+        size = next((v for k, v in _SAM2_CONFIGS.items() if k in stem), None)
+        if size is None:
+            raise InputError(f"cannot tell the sam2 model size from {ckpt.name} (expected tiny/small/base_plus/large)")
+        version = "sam2.1" if stem.startswith("sam2.1") else "sam2"
+        model = build_sam2(f"configs/{version}/{version}_hiera_{size}.yaml", str(ckpt), device=device)
+        return SAM2AutomaticMaskGenerator(model, **SAM_SETTINGS)
+    try:
+        from segment_anything import SamAutomaticMaskGenerator, sam_model_registry
+    except ImportError as err:
+        raise InputError(f"sam:{ckpt} needs the segment-anything package (pip install segment-anything)") from err
+    kind = next((k for k in ("vit_h", "vit_l", "vit_b") if k in stem), "vit_h")
+    model = sam_model_registry[kind](checkpoint=str(ckpt)).to(device)
+    return SamAutomaticMaskGenerator(model, **SAM_SETTINGS)
+
+
+def get_segmenter(spec: str = "default") -> Segmenter:
+    """'default' (graph segmentation, no weights) or 'sam:CKPT_PATH'."""
+    if spec == "default":
+        return GraphSegmenter()
+    if spec.startswith("sam:"):
+        ckpt = Path(spec[4:]).expanduser()
+        if not spec[4:]:
+            raise InputError("sam needs a checkpoint path: --segmenter sam:PATH/TO/sam_vit_h_4b8939.pth")
+        if not ckpt.is_file():
+            raise InputError(f"SAM checkpoint not found: {ckpt}")
+        return SamSegmenter(_sam_generator(ckpt), name=f"sam:{ckpt.name}")
+    raise InputError(f"unknown 2D segmenter {spec!r}: use 'default' or 'sam:CKPT_PATH'")
