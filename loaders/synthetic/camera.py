@@ -1,0 +1,86 @@
+"""Camera model and trajectory: a hand-held walk around the room at human height, looking across it.
+
+The camera walks one loop of an ellipse about 1 m inside the walls at 1.4–1.6 m height, looking at a
+point on the far side of the room that pans left and right, so every wall and every free-standing
+object is seen from several sides. Poses are cam_to_world in OpenCV axes (x right, y down, z forward).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from loaders.synthetic.layout import CAMERA_MARGIN
+
+MIN_CLEARANCE = 0.3  # metres between the camera and any surface
+
+
+def intrinsics(width: int, height: int) -> np.ndarray:
+    """Pinhole K like a consumer RGB-D sensor (fx = fy = 0.9·width, ~58° horizontal field of view)."""
+    f = 0.9 * width
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+_WORLD_UP = np.array([0.0, 0.0, 1.0])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = _WORLD_UP) -> np.ndarray:
+    """cam_to_world 4×4 of a camera at `eye` looking at `target`, no roll (OpenCV axes, world z up)."""
+    forward = target - eye
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    right = right / np.linalg.norm(right)
+    down = np.cross(forward, right)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([right, down, forward], axis=1)
+    pose[:3, 3] = eye
+    return pose
+
+
+def _loop(size, frames: int, centre: np.ndarray, radii: np.ndarray, phase: np.ndarray, direction: float):
+    """Eye positions and look-at targets of one loop (arrays (frames, 3))."""
+    sx, sy, _ = size
+    s = phase[0] + direction * 2 * np.pi * np.arange(frames) / max(frames, 1)
+    eye = np.stack([centre[0] + radii[0] * np.cos(s), centre[1] + radii[1] * np.sin(s),
+                    1.5 + 0.08 * np.sin(2 * s + phase[1])], axis=1)
+    look = s + np.pi + 0.4 * np.sin(2 * s + phase[2])
+    reach = np.array([sx / 2 - 0.5, sy / 2 - 0.5])
+    target = np.stack([sx / 2 + reach[0] * np.cos(look), sy / 2 + reach[1] * np.sin(look),
+                       0.6 + 0.15 * np.sin(2 * s + phase[3])], axis=1)
+    return eye, target
+
+
+def look_at_trajectory(size: tuple[float, float, float], frames: int, rng: np.random.Generator,
+                       object_positions: np.ndarray,
+                       distance: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray]:
+    """Camera poses for `frames` frames; the loop shrinks until it keeps MIN_CLEARANCE from all surfaces."""
+    sx, sy, _ = size
+    centre = np.array([sx / 2, sy / 2]) + rng.uniform(-0.1, 0.1, 2)
+    radii = np.maximum(np.array([sx / 2, sy / 2]) - CAMERA_MARGIN, 0.35)
+    phase = rng.uniform(0, 2 * np.pi, 4)
+    direction = float(rng.choice([-1.0, 1.0]))
+    best, best_clearance = None, -1.0
+    for shrink in (1.0, 0.85, 0.7, 0.55, 0.4):
+        eye, target = _loop(size, frames, centre, radii * shrink, phase, direction)
+        clearance = float(distance(eye).min())
+        if clearance > best_clearance:
+            best, best_clearance = (eye, target), clearance
+        if clearance >= MIN_CLEARANCE:
+            break
+    eye, target = best
+    return [look_at(e, t) for e, t in zip(eye, target, strict=True)]
+
+
+def perturb_poses(poses: list[np.ndarray], sigma: float, rng: np.random.Generator) -> list[np.ndarray]:
+    """Poses with independent noise: translation N(0, sigma) metres, rotation N(0, sigma) radians per axis."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for pose in poses:
+        noisy = pose.copy()
+        if sigma > 0:
+            noisy[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, sigma, 3)).as_matrix() @ pose[:3, :3]
+            noisy[:3, 3] = pose[:3, 3] + rng.normal(0.0, sigma, 3)
+        out.append(noisy)
+    return out

@@ -1,0 +1,329 @@
+"""`make_scene`: one procedural room (structure + furniture), its ground truth, camera path and renderer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from loaders.synthetic import shapes
+from loaders.synthetic.camera import intrinsics, look_at_trajectory, perturb_poses
+from loaders.synthetic.catalog import (
+    COLOR_LABELS,
+    MATERIALS,
+    OBJECT_LABELS,
+    PART_LABELS,
+    ROOM_KINDS,
+)
+from loaders.synthetic.furniture import Furniture, Style, build, pick_style, vary_rgb
+from loaders.synthetic.layout import ROOM_SPECS, FloorPlan, Placement, choose_classes
+from loaders.synthetic.materials import PATTERN_PLAIN, PATTERN_PLANKS, PATTERN_TILES
+from loaders.synthetic.render import Renderer, TextureTable
+from search3d_rec.errors import InputError
+from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan
+
+FURNITURE_SPACING = 0.02  # metres between neighbouring vertices on furniture
+STRUCTURE_SPACING = 0.03  # ... on floor, walls and ceiling
+FPS = 30
+
+# Placement order: big wall pieces first, then free pieces, chairs next to their tables, monitors last.
+_PLACEMENT_ORDER = ["bed", "sofa", "desk", "bookshelf", "cabinet", "washing machine", "table", "armchair",
+                    "lamp", "trash can", "chair", "monitor"]
+
+
+@dataclass
+class PartInfo:
+    instance: int  # GroundTruth.part_instance id
+    name: str  # part class
+    material: str
+    color: str
+
+
+@dataclass
+class ObjectInfo:
+    instance: int  # GroundTruth.object_instance id
+    cls: str
+    parts: list[PartInfo]
+    material: str  # of the object's largest part (what a caption like "a wooden chair" names)
+    color: str
+    yaw: float
+    position: np.ndarray  # (3,) world position of the object's local origin (floor centre of its footprint)
+
+
+@dataclass
+class _Surface:
+    """One connected piece of the mesh with its texture frame, before concatenation."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    style: Style
+    axes: np.ndarray  # (3, 3) texture axes (columns) in world
+    origin: np.ndarray
+    pattern: int = PATTERN_PLAIN
+    object_instance: int = -1
+    part_instance: int = -1
+    object_class: int = -1
+    part_class: int = -1
+
+
+@dataclass
+class SyntheticScene:
+    """A procedural room with exact ground truth; frames are rendered on demand."""
+
+    kind: str
+    seed: int
+    mesh: Mesh
+    gt: GroundTruth
+    K: np.ndarray
+    width: int
+    height: int
+    poses: list[np.ndarray]  # true cam_to_world used for rendering
+    reported_poses: list[np.ndarray]  # what `scan()` reports: poses plus `pose_noise`
+    objects: list[ObjectInfo]
+    room_size: tuple[float, float, float]
+    depth_noise: float = 0.0
+    pose_noise: float = 0.0
+    face_surface: np.ndarray = field(repr=False, default=None)
+    textures: TextureTable = field(repr=False, default=None)
+    _renderer: Renderer | None = field(repr=False, default=None)
+
+    @property
+    def renderer(self) -> Renderer:
+        if self._renderer is None:
+            self._renderer = Renderer(self.mesh.vertices, self.mesh.faces, self.face_surface, self.textures)
+        return self._renderer
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def _pose(self, i: int) -> np.ndarray:
+        if not 0 <= i < len(self.poses):
+            raise InputError(f"frame {i} out of range: this synthetic scene has {len(self.poses)} frames")
+        return self.poses[i]
+
+    def render(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(colour uint8 RGB HxWx3, depth float32 HxW metres, 0 = no hit) of frame i."""
+        cast = self.renderer.cast(self.K, self._pose(i), self.width, self.height)
+        color = self.renderer.shade(cast, float(self.K[0, 0]))
+        depth = cast["t"].reshape(self.height, self.width)
+        if self.depth_noise > 0:
+            rng = np.random.default_rng([self.seed, i, 1])
+            noisy = depth + rng.normal(0.0, 1.0, depth.shape).astype(np.float32) * self.depth_noise * depth**2
+            depth = np.where(depth > 0, np.maximum(noisy, 1e-3), 0.0).astype(np.float32)
+        return color, depth
+
+    def render_labels(self, i: int) -> dict[str, np.ndarray]:
+        """Per-pixel ground truth of frame i (H×W int32, -1 = structure or no hit): object_instance,
+        part_instance, object_class, part_class, material, color_name, face, vertex (nearest corner)."""
+        cast = self.renderer.cast(self.K, self._pose(i), self.width, self.height)
+        face = cast["face"]
+        hit = face >= 0
+        uv = cast["uv"]
+        corner = np.argmax(np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1), axis=1)
+        vertex = np.full(face.shape, -1, dtype=np.int64)
+        vertex[hit] = self.mesh.faces[face[hit], corner[hit]]
+        out = {"face": face, "vertex": vertex}
+        gt = self.gt
+        for name in ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name"):
+            values = np.full(face.shape, -1, dtype=np.int32)
+            values[hit] = getattr(gt, name)[vertex[hit]]
+            out[name] = values
+        return {k: v.reshape(self.height, self.width).astype(np.int32) for k, v in out.items()}
+
+    def scan(self, source: str = "") -> Scan:
+        """The scene as a lazily rendered `Scan` (30 Hz timestamps, mesh and ground truth attached)."""
+        infos = [
+            FrameInfo(index=i, timestamp=int(round(i * 1e9 / FPS)), K=self.K.copy(), cam_to_world=pose.copy(),
+                      width=self.width, height=self.height, name=f"frame_{i:05d}")
+            for i, pose in enumerate(self.reported_poses)
+        ]
+        metadata = {
+            "kind": self.kind, "seed": self.seed, "frames": len(self.poses), "width": self.width,
+            "height": self.height, "objects": len(self.objects), "depth_noise": self.depth_noise,
+            "pose_noise": self.pose_noise, "room_size": list(self.room_size), "fps": FPS,
+        }
+        return Scan(
+            name=f"synthetic-{self.kind}-seed{self.seed}",
+            source=source or f"synthetic:{self.kind}?seed={self.seed}",
+            infos=infos,
+            read_pixels=lambda info: self.render(info.index),
+            mesh=self.mesh,
+            gt=self.gt,
+            metadata=metadata,
+            loader="synthetic",
+            pose_source="ground truth" if self.pose_noise == 0 else "ground truth + noise",
+        )
+
+
+def _check_args(kind: str, seed: int, frames: int, width: int, height: int, num_objects: int | None,
+                depth_noise: float, pose_noise: float) -> None:
+    if kind not in ROOM_SPECS:
+        raise InputError(f"unknown synthetic room kind {kind!r}; choose one of: {', '.join(ROOM_KINDS)}")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"synthetic seed must be a non-negative integer, got {seed!r}")
+    if frames < 1 or frames > 100_000:
+        raise InputError(f"synthetic frames must be between 1 and 100000, got {frames}")
+    if not (16 <= width <= 4096 and 16 <= height <= 4096):
+        raise InputError(f"synthetic image size must be 16..4096 pixels per side, got {width}x{height}")
+    if num_objects is not None and not 1 <= num_objects <= 40:
+        raise InputError(f"synthetic objects must be between 1 and 40, got {num_objects}")
+    if depth_noise < 0 or pose_noise < 0:
+        raise InputError("synthetic depth_noise and pose_noise must be >= 0")
+
+
+def _grain_axes(vertices: np.ndarray) -> np.ndarray:
+    """Texture axes for a part in its local frame: texture x along the longest extent (wood grain)."""
+    extent = vertices.max(0) - vertices.min(0)
+    order = np.argsort(-extent, kind="stable")
+    return np.eye(3)[:, order]
+
+
+def _structure(size: tuple[float, float, float], rng: np.random.Generator, floor_material: str) -> list[_Surface]:
+    sx, sy, sz = size
+    h = STRUCTURE_SPACING
+    floor_colors = {"wood": ["brown", "beige", "orange"], "marble": ["white", "gray", "beige", "black"],
+                    "fabric": ["gray", "beige", "blue", "green", "red", "brown"]}[floor_material]
+    floor_style = pick_style(rng, [floor_material], floor_colors)
+    wall_style = pick_style(rng, ["plaster"])
+    ceiling_style = Style("plaster", "white", vary_rgb(rng, "white"))
+    pattern = {"wood": PATTERN_PLANKS, "marble": PATTERN_TILES}.get(floor_material, PATTERN_PLAIN)
+    floor_yaw = float(rng.choice([0.0, np.pi / 2]))
+    floor_axes = shapes.rotation_z(floor_yaw)
+    eye = np.eye(3)
+    floor_cls, wall_cls, ceil_cls = (OBJECT_LABELS.index(n) for n in ("floor", "wall", "ceiling"))
+    surfaces = [
+        _Surface(*shapes.plane((0, 0, 0), (sx, 0, 0), (0, sy, 0), h), floor_style, floor_axes, np.zeros(3),
+                 pattern, object_class=floor_cls),
+        _Surface(*shapes.plane((0, 0, sz), (0, sy, 0), (sx, 0, 0), h), ceiling_style, eye, np.zeros(3),
+                 object_class=ceil_cls),
+    ]
+    corners = [(0, 0), (sx, 0), (sx, sy), (0, sy)]
+    for k in range(4):
+        a, b = np.array([*corners[k], 0.0]), np.array([*corners[(k + 1) % 4], 0.0])
+        u, v = b - a, np.array([0.0, 0.0, sz])
+        # normal u x v points into the room for counter-clockwise corners
+        axes = np.stack([u / np.linalg.norm(u), v / sz, np.cross(u, v) / np.linalg.norm(np.cross(u, v))], axis=1)
+        surfaces.append(_Surface(*shapes.plane(a, u, v, h), wall_style, axes, a, object_class=wall_cls))
+    return surfaces
+
+
+def _furnish(kind: str, size: tuple[float, float, float], rng: np.random.Generator,
+             num_objects: int | None) -> list[Placement]:
+    spec = ROOM_SPECS[kind]
+    classes = choose_classes(spec, rng, num_objects)
+    built = [build(c, rng, FURNITURE_SPACING) for c in classes]
+    built.sort(key=lambda f: _PLACEMENT_ORDER.index(f.cls))
+    plan = FloorPlan(size[:2], rng)
+    hosts_used: set[int] = set()
+    chaired: dict[int, int] = {}
+    for f in built:
+        placed = None
+        if f.cls == "monitor":
+            hosts = [p for p in plan.placed if p.furniture.cls in ("desk", "table") and id(p) not in hosts_used]
+            hosts.sort(key=lambda p: p.furniture.cls != "desk")
+            if hosts:
+                placed = plan.place_on(f, hosts[0])
+                hosts_used.add(id(hosts[0]))
+        elif f.cls == "chair":
+            hosts = [p for p in plan.placed if p.furniture.cls in ("desk", "table")]
+            hosts.sort(key=lambda p: (chaired.get(id(p), 0), p.furniture.cls != "desk"))
+            for host in hosts:
+                if chaired.get(id(host), 0) >= (1 if host.furniture.cls == "desk" else 4):
+                    continue
+                placed = plan.place_near(f, host)
+                if placed is not None:
+                    chaired[id(host)] = chaired.get(id(host), 0) + 1
+                    break
+            if placed is None:
+                placed = plan.place(f)
+        else:
+            placed = plan.place(f)
+    return plan.placed
+
+
+def _object_surfaces(placements: list[Placement], rng: np.random.Generator) -> tuple[list[_Surface], list[ObjectInfo]]:
+    surfaces, objects = [], []
+    part_id = 0
+    for instance, placement in enumerate(placements):
+        f: Furniture = placement.furniture
+        rotation = shapes.rotation_z(placement.yaw)
+        cls = OBJECT_LABELS.index(f.cls)
+        parts, sizes = [], []
+        for part in f.parts:
+            world = shapes.transform(part.vertices, rotation, placement.position)
+            axes = rotation @ _grain_axes(part.vertices)
+            origin = shapes.transform(part.vertices.min(0, keepdims=True), rotation, placement.position)[0]
+            surfaces.append(_Surface(world, part.faces, part.style, axes, origin, object_instance=instance,
+                                     part_instance=part_id, object_class=cls, part_class=PART_LABELS.index(part.name)))
+            parts.append(PartInfo(part_id, part.name, part.style.material, part.style.color))
+            sizes.append(len(part.vertices))
+            part_id += 1
+        main = parts[int(np.argmax(sizes))]
+        objects.append(ObjectInfo(instance, f.cls, parts, main.material, main.color, placement.yaw,
+                                  placement.position.copy()))
+    return surfaces, objects
+
+
+def _assemble(surfaces: list[_Surface], rng: np.random.Generator) -> tuple[Mesh, GroundTruth, np.ndarray, TextureTable]:
+    counts = np.array([len(s.vertices) for s in surfaces])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    vertices = np.concatenate([s.vertices for s in surfaces])
+    faces = np.concatenate([s.faces + start for s, start in zip(surfaces, starts, strict=True)])
+    face_surface = np.repeat(np.arange(len(surfaces)), [len(s.faces) for s in surfaces])
+    vertex_surface = np.repeat(np.arange(len(surfaces)), counts)
+
+    def per_vertex(values: list[int]) -> np.ndarray:
+        return np.asarray(values, dtype=np.int32)[vertex_surface]
+
+    textures = TextureTable(
+        material=np.array([MATERIALS.index(s.style.material) for s in surfaces]),
+        base_rgb=np.stack([s.style.rgb for s in surfaces]),
+        origin=np.stack([s.origin for s in surfaces]),
+        axes=np.stack([s.axes for s in surfaces]),
+        offset=rng.uniform([0.0, 0.2, 0.1], [64.0, 1.5, 1.0], (len(surfaces), 3)),
+        pattern=np.array([s.pattern for s in surfaces]),
+    )
+    albedo = textures.albedo_at(vertex_surface, vertices, np.full(len(vertices), FURNITURE_SPACING))
+    mesh = Mesh(vertices.astype(np.float32), faces.astype(np.int32), (albedo * 255 + 0.5).astype(np.uint8))
+    gt = GroundTruth(
+        object_instance=per_vertex([s.object_instance for s in surfaces]),
+        part_instance=per_vertex([s.part_instance for s in surfaces]),
+        object_class=per_vertex([s.object_class for s in surfaces]),
+        part_class=per_vertex([s.part_class for s in surfaces]),
+        material=per_vertex([MATERIALS.index(s.style.material) for s in surfaces]),
+        color_name=per_vertex([COLOR_LABELS.index(s.style.color) for s in surfaces]),
+        object_labels=list(OBJECT_LABELS),
+        part_labels=list(PART_LABELS),
+        material_labels=list(MATERIALS),
+        color_labels=list(COLOR_LABELS),
+    )
+    return mesh, gt, face_surface, textures
+
+
+def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = None, width: int | None = None,
+               height: int | None = None, num_objects: int | None = None, depth_noise: float = 0.0,
+               pose_noise: float = 0.0) -> SyntheticScene:
+    """Build one procedural room. None picks the kind's default (120 frames at 640×480 for every kind but
+    "small", which is 30 frames at 320×240 with 4 objects). The same arguments give identical output."""
+    spec = ROOM_SPECS.get(kind)
+    frames = frames if frames is not None else (spec.frames if spec else 120)
+    width = width if width is not None else (spec.width if spec else 640)
+    height = height if height is not None else (spec.height_px if spec else 480)
+    _check_args(kind, seed, frames, width, height, num_objects, depth_noise, pose_noise)
+    streams = np.random.SeedSequence([int(seed), ROOM_KINDS.index(kind)]).spawn(4)
+    layout_rng, style_rng, texture_rng, camera_rng = (np.random.default_rng(s) for s in streams)
+    size = (layout_rng.uniform(*spec.size_x), layout_rng.uniform(*spec.size_y), layout_rng.uniform(*spec.height))
+    size = tuple(float(round(v, 2)) for v in size)
+    floor_material = str(style_rng.choice(spec.floors))
+    placements = _furnish(kind, size, layout_rng, num_objects)
+    object_surfaces, objects = _object_surfaces(placements, style_rng)
+    mesh, gt, face_surface, textures = _assemble(_structure(size, style_rng, floor_material) + object_surfaces,
+                                                 texture_rng)
+    K = intrinsics(width, height)
+    scene = SyntheticScene(kind, int(seed), mesh, gt, K, width, height, [], [], objects, size, float(depth_noise),
+                           float(pose_noise), face_surface, textures)
+    targets = np.array([o.position for o in objects]) if objects else np.zeros((0, 3))
+    scene.poses = look_at_trajectory(size, frames, camera_rng, targets, scene.renderer.distance)
+    scene.reported_poses = perturb_poses(scene.poses, pose_noise, np.random.default_rng([int(seed), 7]))
+    return scene
+
