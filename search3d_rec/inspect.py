@@ -1,0 +1,131 @@
+"""What a `Scan` holds, without reading any pixels: a JSON-ready dict and a short text for people.
+
+`search3d-rec inspect INPUT [--json]` prints `format_description(describe_scan(scan))` (or the dict).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from search3d_rec.scan import Scan
+
+
+def _matrix(M: np.ndarray | None) -> list | None:
+    return None if M is None else np.asarray(M, dtype=np.float64).tolist()
+
+
+def _time_span(scan: Scan) -> dict | None:
+    if not scan.infos:
+        return None
+    stamps = [int(i.timestamp) for i in scan.infos]
+    first, last = min(stamps), max(stamps)
+    duration = (last - first) / 1e9
+    rate = (len(stamps) - 1) / duration if duration > 0 else None
+    return {"first_ns": first, "last_ns": last, "duration_s": duration, "rate_hz": rate}
+
+
+def _intrinsics(scan: Scan) -> dict | None:
+    if not scan.infos:
+        return None
+    K0 = scan.infos[0].K
+    varies = any(not np.allclose(i.K, K0) for i in scan.infos) or len({(i.width, i.height) for i in scan.infos}) > 1
+    return {"K": _matrix(K0), "varies": bool(varies)}
+
+
+def _mesh(scan: Scan) -> dict | None:
+    m = scan.mesh
+    if m is None:
+        return None
+    return {"vertices": m.num_vertices, "faces": int(m.faces.shape[0]), "colors": m.colors is not None}
+
+
+def _label_counts(index: np.ndarray, labels: list[str]) -> dict[str, int]:
+    """Vertices per label name (only labels that occur; -1 = none is left out)."""
+    counts = Counter(int(v) for v in np.asarray(index).ravel() if v >= 0)
+    return {labels[k] if k < len(labels) else str(k): n for k, n in sorted(counts.items())}
+
+
+def _ground_truth(scan: Scan) -> dict | None:
+    gt = scan.gt
+    if gt is None:
+        return None
+    objects = np.unique(gt.object_instance[gt.object_instance >= 0])
+    parts = np.unique(gt.part_instance[gt.part_instance >= 0])
+    return {
+        "objects": int(objects.size),
+        "parts": int(parts.size),
+        "object_classes": _label_counts(gt.object_class, gt.object_labels),
+        "part_classes": _label_counts(gt.part_class, gt.part_labels),
+        "materials": _label_counts(gt.material, gt.material_labels),
+        "colors": _label_counts(gt.color_name, gt.color_labels),
+    }
+
+
+def _json_value(value):
+    """Metadata as JSON-ready values (arrays → lists, other objects → str)."""
+    if isinstance(value, dict):
+        return {str(k): _json_value(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_value(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return str(value)
+
+
+def describe_scan(scan: Scan, per_frame: bool = False) -> dict:
+    """Counts and metadata of a scan (JSON-serialisable); `per_frame` adds index/timestamp/K/pose lists."""
+    posed = sum(i.cam_to_world is not None for i in scan.infos)
+    out = {
+        "loader": scan.loader,
+        "name": scan.name,
+        "source": scan.source,
+        "frames": len(scan),
+        "resolution": list(scan.resolution) if scan.resolution else None,
+        "intrinsics": _intrinsics(scan),
+        "time": _time_span(scan),
+        "pose_source": scan.pose_source or None,
+        "posed_frames": posed,
+        "mesh": _mesh(scan),
+        "ground_truth": _ground_truth(scan),
+        "skipped_frames": len(scan.skipped_frames),
+        "metadata": _json_value(scan.metadata),
+    }
+    if per_frame:
+        out["per_frame"] = [
+            {"index": int(i.index), "timestamp": int(i.timestamp), "K": _matrix(i.K), "cam_to_world": _matrix(i.cam_to_world)}
+            for i in scan.infos
+        ]
+    return out
+
+
+def format_description(d: dict) -> str:
+    """A few lines for a terminal."""
+    lines = [f"{d['name']}  ({d['loader'] or 'unknown loader'}: {d['source']})"]
+    res = "x".join(str(v) for v in d["resolution"]) if d["resolution"] else "-"
+    lines.append(f"frames      {d['frames']} at {res}, {d['posed_frames']} posed"
+                 + (f" ({d['pose_source']})" if d["pose_source"] else "")
+                 + (f", {d['skipped_frames']} skipped" if d["skipped_frames"] else ""))
+    if d["intrinsics"]:
+        K = d["intrinsics"]["K"]
+        lines.append(f"intrinsics  fx={K[0][0]:.2f} fy={K[1][1]:.2f} cx={K[0][2]:.2f} cy={K[1][2]:.2f}"
+                     + (" (varies per frame)" if d["intrinsics"]["varies"] else ""))
+    t = d["time"]
+    if t:
+        rate = f", {t['rate_hz']:.2f} Hz" if t["rate_hz"] else ""
+        lines.append(f"time        {t['duration_s']:.3f} s{rate} (first stamp {t['first_ns']} ns)")
+    m = d["mesh"]
+    lines.append(f"mesh        {m['vertices']} vertices, {m['faces']} faces" + (", coloured" if m["colors"] else "")
+                 if m else "mesh        none")
+    g = d["ground_truth"]
+    if g:
+        top = ", ".join(f"{k} {v}" for k, v in sorted(g["object_classes"].items(), key=lambda kv: -kv[1])[:6])
+        lines.append(f"ground truth {g['objects']} objects, {g['parts']} parts; vertices per class: {top}")
+    else:
+        lines.append("ground truth none")
+    return "\n".join(lines)
