@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 
-def build_model(image_dir: Path, work_dir: Path, K: np.ndarray | None = None) -> "pycolmap.Reconstruction":  # noqa: F821
+def build_model(image_dir: Path, work_dir: Path, K: np.ndarray | None = None):
     """Feature extraction, exhaustive matching and incremental mapping; returns the largest model."""
     import pycolmap
 
