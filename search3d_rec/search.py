@@ -102,6 +102,10 @@ class SearchIndex:
     def from_hierarchy(cls, h: Hierarchy) -> SearchIndex:
         if h.object_features is None:
             raise InputError("the scene has no object features; build it with features before searching")
+        if h.object_features.ndim != 2 or h.object_features.shape[0] != h.num_objects:
+            raise InputError(
+                f"object features {h.object_features.shape} do not match {h.num_objects} objects; rebuild the scene"
+            )
         obj, obj_valid = normalize(h.object_features)
         seg = seg_valid = None
         if h.segment_features is not None:
