@@ -29,7 +29,7 @@ from loaders.scan_folder import (
     K_from_values,
     Skips,
     as_dir,
-    image_size,
+    probe_size,
     require_frames,
     select,
     synthetic_stamp,
@@ -140,7 +140,7 @@ def open_redwood(
     probe = next((p for p in pairs if p[1] and p[2]), None)
     if probe is None:
         raise InputError(f"redwood folder {d} has no frame with both a colour and a depth file")
-    wh = image_size(probe[2])
+    wh = probe_size(p[2] for p in pairs if p[1] and p[2])
     K, k_source = _intrinsics(d, intrinsic, wh)
 
     skips, infos, paths = Skips(), [], {}

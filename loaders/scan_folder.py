@@ -92,6 +92,19 @@ def read_key_values(path: Path) -> dict[str, str]:
     return out
 
 
+def parse_numbers(value, count: int, what: str) -> tuple[float, ...]:
+    """A tuple of `count` numbers from a sequence or a "a,b" / "axb" string (options may come from a CLI)."""
+    if isinstance(value, str):
+        value = re.split(r"[,x\s]+", value.strip("()[] "))
+    try:
+        numbers = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        numbers = ()
+    if len(numbers) != count:
+        raise InputError(f"{what} must be {count} numbers, got {value!r}")
+    return numbers
+
+
 def K_from_4x4(M: np.ndarray) -> np.ndarray:
     """The 3×3 pinhole K in the top-left of a 4×4 intrinsic matrix."""
     K = np.array(M, dtype=np.float64)[:3, :3].copy()
@@ -106,14 +119,21 @@ def K_from_values(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- images
 
 
-def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file (decodes it once; used to probe the first frame only)."""
+def probe_size(paths: Iterable[Path], tries: int = 20) -> tuple[int, int]:
+    """(width, height) of the first image among `paths` that decodes (only a few are tried)."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError(f"cannot read image {path}; check that the file is a valid image")
-    return int(img.shape[1]), int(img.shape[0])
+    first = None
+    for k, path in enumerate(paths):
+        if k >= tries:
+            break
+        first = first or path
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is not None:
+            return int(img.shape[1]), int(img.shape[0])
+    if first is None:
+        raise InputError("no image to read the frame size from; check the folder layout")
+    raise InputError(f"cannot decode {first} (nor the next images); check that the files are valid images")
 
 
 def read_color(path: Path, size: tuple[int, int]) -> np.ndarray:

@@ -30,7 +30,8 @@ from loaders.scan_folder import (
     Skips,
     as_dir,
     files_by_id,
-    image_size,
+    parse_numbers,
+    probe_size,
     read_matrix,
     read_mesh,
     require_frames,
@@ -98,7 +99,10 @@ def open_openmask3d(
     """Open an OpenMask3D scene; K in intrinsic_color.txt refers to `intrinsic_resolution` (W, H)
     (default: the colour image size; ScanNet scenes need (1296, 968)). Replica uses depth_scale=6553.5."""
     folder = Path(path)
-    res = None if intrinsic_resolution is None else (int(intrinsic_resolution[0]), int(intrinsic_resolution[1]))
+    res = None
+    if intrinsic_resolution is not None:
+        w, h = parse_numbers(intrinsic_resolution, 2, "intrinsic_resolution (W, H)")
+        res = (int(w), int(h))
     return _open_family(folder, "openmask3d", "intrinsic_color.txt", res, depth_scale, stride, max_frames,
                         fps, load_mesh, f"{folder.name}.ply")
 
@@ -130,13 +134,16 @@ def _open_family(
     both = [i for i in ids if i in colors and i in depths]
     if not both:
         raise InputError(f"{layout} folder {folder} has no frame with both color/<i> and depth/<i>.png files")
-    depth_wh, color_wh = image_size(depths[both[0]]), image_size(colors[both[0]])
+    depth_wh, color_wh = probe_size(depths[i] for i in both), probe_size(colors[i] for i in both)
     if k_resolution is None:
         src_wh = color_wh
     elif k_resolution == "depth":
         src_wh = depth_wh
     else:
         src_wh = k_resolution
+        if (src_wh[0] < src_wh[1]) != (color_wh[0] < color_wh[1]):
+            raise InputError(f"intrinsic_resolution is (W, H); {src_wh} looks swapped for {color_wh[0]}x{color_wh[1]} "
+                             f"colour images, pass ({src_wh[1]}, {src_wh[0]})")
     K = scale_intrinsics(K_from_4x4(M), src_wh, depth_wh)
 
     skips, infos, paths = Skips(), [], {}

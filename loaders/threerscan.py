@@ -21,7 +21,7 @@ from loaders.scan_folder import (
     K_from_4x4,
     Skips,
     as_dir,
-    image_size,
+    probe_size,
     read_key_values,
     read_matrix,
     read_mesh,
@@ -95,7 +95,7 @@ def open_3rscan(
     probe = next((i for i in ids if i in files["depth"]), None)
     if probe is None:
         raise InputError(f"3rscan folder {seq} has no frame-XXXXXX.depth.pgm file")
-    depth_wh = image_size(files["depth"][probe])
+    depth_wh = probe_size(files["depth"][i] for i in ids if i in files["depth"])
     K = scale_intrinsics(K_depth, info_wh, depth_wh)
 
     skips, infos, paths = Skips(), [], {}

@@ -25,7 +25,8 @@ from loaders.scan_folder import (
     K_from_values,
     Skips,
     as_dir,
-    image_size,
+    parse_numbers,
+    probe_size,
     require_frames,
     require_paths,
     select,
@@ -140,14 +141,11 @@ def _intrinsics(d: Path, intrinsics) -> tuple[np.ndarray, str]:
     if intrinsics is None:
         m = re.search(r"freiburg(\d)", d.resolve().name)
         intrinsics = f"fr{m.group(1)}" if m and f"fr{m.group(1)}" in TUM_INTRINSICS else "fr1"
-    if isinstance(intrinsics, str):
-        if intrinsics not in TUM_INTRINSICS:
-            raise InputError(f"unknown TUM intrinsics {intrinsics!r}; use {', '.join(TUM_INTRINSICS)} or (fx, fy, cx, cy)")
+    if isinstance(intrinsics, str) and intrinsics in TUM_INTRINSICS:
         return K_from_values(*TUM_INTRINSICS[intrinsics]), intrinsics
-    values = tuple(float(x) for x in intrinsics)
-    if len(values) != 4:
-        raise InputError(f"intrinsics must be (fx, fy, cx, cy), got {intrinsics!r}")
-    return K_from_values(*values), "given"
+    if isinstance(intrinsics, str) and not re.search(r"\d", intrinsics):
+        raise InputError(f"unknown TUM intrinsics {intrinsics!r}; use {', '.join(TUM_INTRINSICS)} or (fx, fy, cx, cy)")
+    return K_from_values(*parse_numbers(intrinsics, 4, "TUM intrinsics (fx, fy, cx, cy)")), "given"
 
 
 @register("tum", detect_tum, "TUM RGB-D sequence folder (rgb.txt, depth.txt, groundtruth.txt)", 5)
@@ -190,7 +188,7 @@ def open_tum(
             keep.append((i, color_path, depth_path))
     require_frames(keep, "tum", d, skips)
     skips.report("tum", d, len(keep))
-    wh = image_size(keep[0][2])
+    wh = probe_size(p for _, _, p in keep)
     K = scale_intrinsics(K0, (640, 480), wh)
     poses = poses_at(np.array([rgb_ns[i] for i, _, _ in keep]) / 1e9, gt_t, gt_v, pose_max_dt)
     infos, paths = [], {}

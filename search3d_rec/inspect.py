@@ -5,8 +5,6 @@
 
 from __future__ import annotations
 
-from collections import Counter
-
 import numpy as np
 
 from search3d_rec.scan import Scan
@@ -43,8 +41,8 @@ def _mesh(scan: Scan) -> dict | None:
 
 def _label_counts(index: np.ndarray, labels: list[str]) -> dict[str, int]:
     """Vertices per label name (only labels that occur; -1 = none is left out)."""
-    counts = Counter(int(v) for v in np.asarray(index).ravel() if v >= 0)
-    return {labels[k] if k < len(labels) else str(k): n for k, n in sorted(counts.items())}
+    values, counts = np.unique(np.asarray(index).ravel(), return_counts=True)
+    return {labels[k] if k < len(labels) else str(k): int(n) for k, n in zip(values.tolist(), counts, strict=True) if k >= 0}
 
 
 def _ground_truth(scan: Scan) -> dict | None:

@@ -116,6 +116,10 @@ def test_openmask3d_layout_and_intrinsic_resolution(tmp_path):
     scan = open_scan(str(root), intrinsic_resolution=(192, 128))
     np.testing.assert_allclose(scan.infos[0].K, scale_intrinsics(K_COLOR, (192, 128), (64, 48)))
     assert scan.mesh.num_vertices == 4
+    scan = open_scan(str(root), intrinsic_resolution="192x128")  # CLI-style string
+    np.testing.assert_allclose(scan.infos[0].K, scale_intrinsics(K_COLOR, (192, 128), (64, 48)))
+    with pytest.raises(InputError, match=r"looks swapped.*pass \(192, 128\)"):
+        open_scan(str(root), intrinsic_resolution=(128, 192))  # (H, W) by mistake
 
 
 def _threerscan_layout(scan_dir):
@@ -191,6 +195,9 @@ def test_tum_association_and_poses(tmp_path, caplog):
     np.testing.assert_allclose(scan.infos[0].K, scale_intrinsics(
         np.array([[520.9, 0, 325.1], [0, 521.0, 249.7], [0, 0, 1]]), (640, 480), (64, 48)))
     assert TUM_INTRINSICS["fr1"] == (517.3, 516.5, 318.6, 255.3)
+    scan = open_scan(str(root), intrinsics="500,501,32,24", max_dt=0.05)
+    np.testing.assert_allclose(scan.infos[0].K, [[50.0, 0, 3.2], [0, 50.1, 2.4], [0, 0, 1]])
+    assert len(scan) == 4  # with a 0.05 s window 10.000 gets depth 10.045
 
 
 def test_associate_is_nearest_unique():
