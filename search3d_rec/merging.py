@@ -104,7 +104,7 @@ def neighbour_pairs(
 
 
 def cosine_summary(cosines: np.ndarray, threshold: float) -> dict:
-    """Distribution of neighbour cosines (to check the merge threshold against real data)."""
+    """Distribution of the cosines of the neighbouring pairs before merging (to check the threshold)."""
     c = np.asarray(cosines, dtype=np.float64)
     if c.size == 0:
         return {"count": 0}

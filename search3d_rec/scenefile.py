@@ -19,6 +19,7 @@ name in the target folder and renamed into place, so a reader never sees a parti
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 import os
@@ -241,7 +242,7 @@ def load_scene(path: str | os.PathLike) -> SceneFile:
         object_scores=arrays["object_scores"].astype(np.float32) if "object_scores" in arrays else None,
         object_features=_unit32(arrays["object_features"]) if "object_features" in arrays else None,
         segment_features=_unit32(arrays["segment_features"]) if "segment_features" in arrays else None,
-        params=header.get("hierarchy_params", params),
+        params=copy.deepcopy(header.get("hierarchy_params", params)),
         segment_ids_raw=arrays["segment_ids_raw"].astype(np.int32) if "segment_ids_raw" in arrays else None,
     )
     merges = _merge_records(arrays["merges_int"], arrays["merges_float"]) if "merges_int" in arrays else None
