@@ -1,0 +1,342 @@
+"""RerunRecorder: write every event for a small synthetic room, read the .rrd back and check it."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import types
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pyarrow as pa
+import pytest
+
+os.environ.setdefault("RERUN_LOG_TIME", "0")
+
+from rerun.chunk import RrdReader  # noqa: E402
+
+from loaders import open_scan  # noqa: E402
+from recorders import NullRecorder, Recorder  # noqa: E402
+from recorders.colors import colormap, palette, pca_rgb  # noqa: E402
+from recorders.rerun import RerunRecorder, id_boxes, merge_text, viewer_command  # noqa: E402
+from search3d_rec.hierarchy import Hierarchy  # noqa: E402
+
+NUM_FRAMES = 8
+FRAME_EVERY = 2
+SEG2D_FRAMES = (1, 4)  # frame 1 is not logged by on_frame (frame_every=2): on_segments2d must log it
+NUM_MERGES = 3
+QUERIES = ("seat of the chair", "wooden | table")
+
+
+def _hierarchy(scan) -> Hierarchy:
+    gt = scan.gt
+    num_segments = int(gt.part_instance.max()) + 1
+    first = np.unique(gt.part_instance, return_index=True)
+    segment_object = np.zeros(num_segments, np.int32)
+    keep = first[0] >= 0
+    segment_object[first[0][keep]] = gt.object_instance[first[1][keep]]
+    num_objects = int(gt.object_instance.max()) + 1
+    rng = np.random.default_rng(0)
+    return Hierarchy(
+        object_ids=gt.object_instance.astype(np.int32),
+        segment_ids=gt.part_instance.astype(np.int32),
+        segment_object=segment_object,
+        num_objects=num_objects,
+        object_features=rng.normal(size=(num_objects, 16)).astype(np.float32),
+        segment_features=rng.normal(size=(num_segments, 16)).astype(np.float32),
+    )
+
+
+def _merge(step: int, h: Hierarchy, a: int, b: int) -> types.SimpleNamespace:
+    return types.SimpleNamespace(
+        step=step,
+        object_id=int(h.segment_object[a]),
+        a=a,
+        b=b,
+        distance=0.031,
+        cosine=0.27,
+        size_a=180,
+        size_b=95,
+        centroid_a=np.zeros(3),
+        centroid_b=np.ones(3),
+    )
+
+
+def _query(text: str, h: Hierarchy, rng: np.random.Generator) -> types.SimpleNamespace:
+    seg_scores = rng.random(h.num_segments)
+    order = np.argsort(-seg_scores)[:3]
+    hits = [
+        types.SimpleNamespace(
+            rank=r,
+            kind="segment",
+            id=int(s),
+            object_id=int(h.segment_object[s]),
+            score=float(seg_scores[s]),
+            label=f"{text} · {seg_scores[s]:.2f}",
+        )
+        for r, s in enumerate(order)
+    ]
+    return types.SimpleNamespace(
+        query=text,
+        target="segment",
+        object_scores=rng.random(h.num_objects),
+        segment_scores=seg_scores,
+        hits=hits,
+    )
+
+
+def _record_all(out: Path) -> RerunRecorder:
+    scan = open_scan("synthetic:small?seed=1")
+    mesh, h = scan.mesh, _hierarchy(scan)
+    frames = list(scan.iter_frames(range(NUM_FRAMES)))
+    rng = np.random.default_rng(1)
+    rec = RerunRecorder(out, frame_every=FRAME_EVERY)
+    rec.on_scan(scan)
+    for f in frames:
+        rec.on_frame(f)
+    rec.on_geometry(mesh, "given")
+    rec.on_stage(1, "geometry", 0.1, {"vertices": mesh.num_vertices})
+    rec.on_objects(mesh, h.object_ids, [scan.gt.object_class_of(k) for k in range(h.num_objects)])
+    rec.on_segments(mesh, h)
+    counts = rng.integers(0, 500, size=(NUM_FRAMES, h.num_objects))
+    rec.on_views(np.arange(NUM_FRAMES), counts, [np.argsort(-counts[:, k])[:3] for k in range(h.num_objects)])
+    for k in range(h.num_objects):
+        crops = [frames[i].color[10:90, 20:70] for i in range(4)]
+        rec.on_object_crops(k, crops, np.array([[i, i % 3, 20, 10, 70, 90] for i in range(4)]))
+    rec.on_features(mesh, h, "objects")
+    for i in SEG2D_FRAMES:
+        f = frames[i]
+        rec.on_segments2d(
+            f, (np.arange(f.width * f.height).reshape(f.height, f.width) // 4000).astype(np.int32)
+        )
+    rec.on_features(mesh, h, "segments")
+    ids = h.segment_ids.copy()
+    for step in range(NUM_MERGES):
+        a, b = 2 * step, 2 * step + 1
+        ids[ids == b] = a
+        rec.on_merge(step, _merge(step, h, a, b), mesh, ids)
+    for n, text in enumerate(QUERIES):
+        rec.on_query(n, _query(text, h, rng), mesh, h)
+    rec.on_stage(6, "search", 0.2, {"queries": len(QUERIES)})
+    rec.close()
+    return rec
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """(path, recorder, chunks by entity) of one recording with every event."""
+    out = tmp_path_factory.mktemp("rec") / "run.rrd"
+    rec = _record_all(out)
+    chunks = defaultdict(list)
+    for ch in RrdReader(str(out)).store().stream():
+        chunks[ch.entity_path].append(ch)
+    return out, rec, chunks
+
+
+def _rows(chunks, path: str) -> list[dict]:
+    """All rows of an entity as dicts of column → value (timestamps as int ns)."""
+    rows = []
+    for ch in chunks[path]:
+        rb = ch.to_record_batch()
+        batch = {
+            name: (col.cast(pa.int64()) if pa.types.is_timestamp(col.type) else col).to_pylist()
+            for name, col in zip(rb.schema.names, rb.columns, strict=True)
+        }
+        n = ch.num_rows
+        rows += [{k: v[i] for k, v in batch.items()} for i in range(n)]
+    return rows
+
+
+def test_entities_present(recording):
+    _, _, chunks = recording
+    expected = [
+        "/world",
+        "/world/mesh",
+        "/world/gt/objects",
+        "/world/gt/parts",
+        "/world/trajectory",
+        "/world/camera",
+        "/world/camera/image",
+        "/world/camera/image/rgb",
+        "/world/camera/image/depth",
+        "/world/camera/image/segments_2d",
+        "/world/camera/image/crops",
+        "/world/objects",
+        "/world/objects/boxes",
+        "/world/segments",
+        "/world/merges",
+        "/world/features/objects",
+        "/world/features/segments",
+        "/pipeline/views/counts",
+        "/pipeline/views/table",
+        "/pipeline/crops",
+        "/pipeline/merges",
+        "/pipeline/summary",
+        "/pipeline/stats/stage_seconds",
+    ]
+    missing = [p for p in expected if p not in chunks]
+    assert not missing
+
+
+def test_timelines_present(recording):
+    out, _, _ = recording
+    names = {c.name for c in RrdReader(str(out)).store().schema().index_columns()}
+    assert {"frame", "sensor_time", "stage", "merge_step", "query"} <= names
+    assert "log_time" not in names  # RERUN_LOG_TIME=0 keeps the file deterministic
+
+
+def test_frames_subsampled_but_segments2d_frames_logged(recording):
+    _, _, chunks = recording
+    frames = sorted(r["frame"] for r in _rows(chunks, "/world/camera/image/rgb"))
+    expected = sorted(set(range(0, NUM_FRAMES, FRAME_EVERY)) | set(SEG2D_FRAMES))
+    assert frames == expected
+    seg_rows = [r for r in _rows(chunks, "/world/camera/image/segments_2d") if "frame" in r]
+    assert sorted(r["frame"] for r in seg_rows) == list(SEG2D_FRAMES)
+
+
+def test_query_entities_per_query(recording):
+    _, _, chunks = recording
+    for n in range(len(QUERIES)):
+        for leaf in ("heatmap", "results", "results_vertices", "ranking", "scores", "text"):
+            path = f"/queries/{n}/{leaf}"
+            assert path in chunks, path
+            for ch in chunks[path]:
+                # sticky time handled: no stale frame/sensor_time on query rows
+                assert set(ch.timeline_names) == {"query", "stage"}, (path, ch.timeline_names)
+        text = _rows(chunks, f"/queries/{n}/text")[0]["TextDocument:text"]
+        assert text == [QUERIES[n]]
+    ranking = _rows(chunks, "/queries/1/ranking")[0]["TextDocument:text"][0]
+    assert "wooden \\| table" in ranking  # user text escaped in the markdown table
+    # the previous query is cleared when the next one arrives
+    assert [r["query"] for r in _rows(chunks, "/queries/0") if "query" in r] == [1]
+
+
+def test_merges_logged_once_with_text(recording):
+    _, _, chunks = recording
+    rows = _rows(chunks, "/pipeline/merges")
+    assert [r["merge_step"] for r in rows] == list(range(NUM_MERGES))
+    texts = [r["TextLog:text"][0] for r in rows]
+    assert len(texts) == len(set(texts)) == NUM_MERGES
+    assert texts[1].startswith("merge 1: object ")
+    assert texts[1].endswith(" · seg 2 ← seg 3 · d=0.031 m · cos=0.27 · 180+95 verts")
+    lines = _rows(chunks, "/world/merges")
+    assert [len(r["LineStrips3D:strips"]) for r in lines] == [1, 2, 3]  # accumulated up to each step
+
+
+def test_segments_relogged_on_each_merge_step(recording):
+    _, _, chunks = recording
+    steps = sorted(
+        r["merge_step"] for r in _rows(chunks, "/world/segments") if r.get("merge_step") is not None
+    )
+    assert steps == [-1, *range(NUM_MERGES)]  # -1: the state before the first merge
+
+
+def test_merge_text_format():
+    r = types.SimpleNamespace(object_id=3, a=41, b=44, distance=0.0312, cosine=0.271, size_a=180, size_b=95)
+    assert merge_text(12, r) == "merge 12: object 3 · seg 41 ← seg 44 · d=0.031 m · cos=0.27 · 180+95 verts"
+
+
+def test_rrd_verify(recording):
+    out, _, _ = recording
+    exe = Path(sys.executable).with_name("rerun")
+    env = dict(os.environ, CI="1")  # CI set: the CLI sends no usage analytics
+    res = subprocess.run(
+        [str(exe), "rrd", "verify", str(out)], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert res.returncode == 0, res.stderr
+    assert "verified without error" in res.stdout + res.stderr
+
+
+def test_blueprint_stored(recording):
+    out, _, _ = recording
+    reader = RrdReader(str(out))
+    assert [r.application_id for r in reader.recordings()] == ["search3d-rec"]
+    assert len(reader.blueprints()) == 1
+
+
+def test_summary_lists_stages_and_recorder_cost(recording):
+    _, rec, chunks = recording
+    static = [r for r in _rows(chunks, "/pipeline/summary") if "stage" not in r]
+    assert len(static) == 1
+    text = static[0]["TextDocument:text"][0]
+    assert "| 1 | geometry |" in text and "| 6 | search |" in text
+    assert "on_frame" in text and rec.timings["on_frame"][0] == NUM_FRAMES
+
+
+def test_output_appears_only_complete(tmp_path):
+    out = tmp_path / "live.rrd"
+    rec = RerunRecorder(out)
+    rec.on_stage(1, "geometry", 0.0, {})
+    assert not out.exists() and rec.partial.parent == tmp_path
+    rec.close()
+    assert out.exists() and not rec.partial.exists()
+    assert len(list(tmp_path.iterdir())) == 1
+    RrdReader(str(out)).store()  # has its footer
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int) -> list[str]:
+    conns = psutil.Process().net_connections(kind="tcp")
+    return [c.laddr.ip for c in conns if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+
+
+def test_live_server_binds_loopback_only():
+    port = _free_port()
+    rec = RerunRecorder(None, serve=True, port=port)
+    try:
+        assert rec.url.startswith(f"rerun+http://127.0.0.1:{port}")
+        assert _listening(port) == ["127.0.0.1"]
+        with socket.create_connection(("127.0.0.1", port), timeout=2):
+            pass
+    finally:
+        rec.close()
+    assert _listening(port) == []
+
+
+def test_viewer_command_is_loopback():
+    listen = viewer_command(9999, connect=False)
+    assert listen[listen.index("--bind") + 1] == "127.0.0.1"
+    assert viewer_command(9999, connect=True)[-1] == "rerun+http://127.0.0.1:9999/proxy"
+
+
+def test_needs_a_destination():
+    with pytest.raises(ValueError):
+        RerunRecorder(None)
+
+
+def test_protocol():
+    assert isinstance(NullRecorder(), Recorder)
+    rec = RerunRecorder.__new__(RerunRecorder)
+    assert isinstance(rec, Recorder)
+    NullRecorder().on_frame(None)
+
+
+def test_colors_deterministic():
+    p = palette(200)
+    assert len({tuple(c) for c in p}) == 200
+    np.testing.assert_array_equal(palette(200), p)
+    c = colormap(np.array([0.0, 0.5, 1.0, np.nan]))
+    assert tuple(c[0]) == (68, 1, 84) and tuple(c[2]) == (253, 231, 37) and tuple(c[3]) == (128, 128, 128)
+    feats = np.random.default_rng(0).normal(size=(20, 8))
+    feats[3] = 0
+    rgb = pca_rgb(feats)
+    np.testing.assert_array_equal(rgb, pca_rgb(feats.copy()))
+    assert tuple(rgb[3]) == (128, 128, 128)
+    assert rgb[np.arange(20) != 3].min(axis=0).tolist() == [0, 0, 0]
+    assert rgb.max(axis=0).tolist() == [255, 255, 255]
+
+
+def test_id_boxes():
+    v = np.array([[0, 0, 0], [1, 2, 3], [5, 5, 5], [9, 9, 9]], np.float32)
+    ids, lo, hi = id_boxes(v, np.array([1, 1, -1, 0]))
+    assert ids.tolist() == [0, 1]
+    assert lo.tolist() == [[9, 9, 9], [0, 0, 0]] and hi.tolist() == [[9, 9, 9], [1, 2, 3]]
