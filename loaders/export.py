@@ -135,7 +135,7 @@ def _write_intrinsics(scan: Scan, root: Path) -> None:
 
 def _prepare_target(out: Path, overwrite: bool) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise InputError(f"{out} exists and is not empty; choose another folder or pass overwrite=True")
+        raise InputError(f"{out} exists and is not empty; choose another folder or allow overwriting (overwrite=True)")
     out.parent.mkdir(parents=True, exist_ok=True)
 
 
@@ -159,7 +159,11 @@ def export_scan_folder(
     color_format: str = "jpg",
     overwrite: bool = False,
 ) -> Path:
-    """Write `scan` in the ScanNet-like layout above; returns the folder. `color_format="png"` is lossless."""
+    """Write `scan` in the ScanNet-like layout above; returns the folder. `color_format="png"` is lossless.
+
+    Ground truth is written only with the mesh (it indexes the mesh vertices). Unreadable frames are
+    skipped (one warning); any other error removes the temporary folder and leaves `out_dir` untouched.
+    """
     if color_format not in ("jpg", "png"):
         raise InputError(f"color_format must be 'jpg' or 'png', got {color_format!r}")
     if not scan.infos:

@@ -135,16 +135,7 @@ def _open_family(
     if not both:
         raise InputError(f"{layout} folder {folder} has no frame with both color/<i> and depth/<i>.png files")
     depth_wh, color_wh = probe_size(depths[i] for i in both), probe_size(colors[i] for i in both)
-    if k_resolution is None:
-        src_wh = color_wh
-    elif k_resolution == "depth":
-        src_wh = depth_wh
-    else:
-        src_wh = k_resolution
-        if (src_wh[0] < src_wh[1]) != (color_wh[0] < color_wh[1]):
-            raise InputError(f"intrinsic_resolution is (W, H); {src_wh} looks swapped for {color_wh[0]}x{color_wh[1]} "
-                             f"colour images, pass ({src_wh[1]}, {src_wh[0]})")
-    K = scale_intrinsics(K_from_4x4(M), src_wh, depth_wh)
+    K = _delivered_K(K_from_4x4(M), k_resolution, color_wh, depth_wh)
 
     skips, infos, paths = Skips(), [], {}
     for i in ids:
@@ -172,10 +163,26 @@ def _open_family(
         "timestamps": "scan_info.json" if stamps else f"synthesised from frame ids at {fps:g} Hz",
         "skipped_at_open": skips.count,
     }
+    if info_json:
+        metadata["exported_from"] = {k: info_json.get(k) for k in ("loader", "source", "pose_source", "metadata")}
     scan = Scan(info_json.get("name", folder.name), str(folder), infos, FolderReader(paths, depth_scale),
                 mesh=mesh, gt=gt, metadata=metadata, loader=layout, pose_source=f"{layout} pose/*.txt")
     scan.skipped_frames.extend(skips.messages())
     return scan
+
+
+def _delivered_K(K: np.ndarray, k_resolution, color_wh: tuple[int, int], depth_wh: tuple[int, int]) -> np.ndarray:
+    """K scaled per axis from the resolution it refers to (colour, depth or given) to the depth size."""
+    if k_resolution is None:
+        src_wh = color_wh
+    elif k_resolution == "depth":
+        src_wh = depth_wh
+    else:
+        src_wh = k_resolution
+        if (src_wh[0] < src_wh[1]) != (color_wh[0] < color_wh[1]):
+            raise InputError(f"intrinsic_resolution is (W, H); {src_wh} looks swapped for {color_wh[0]}x{color_wh[1]} "
+                             f"colour images, pass ({src_wh[1]}, {src_wh[0]})")
+    return scale_intrinsics(K, src_wh, depth_wh)
 
 
 def _missing(i: int, colors: dict, depths: dict, poses: dict) -> str:
