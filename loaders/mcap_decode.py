@@ -1,0 +1,293 @@
+"""Pixel decoding for robot-log images: raw encodings, JPEG/PNG, compressedDepth (PNG and RVL),
+PointCloud2, lens undistortion and depth registration. Pure functions over bytes and numpy arrays.
+
+Colour comes out as (H, W, 3) uint8 RGB; depth as (H, W) float32 metres with 0 = invalid.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import cv2
+import numpy as np
+
+from search3d_rec.errors import InputError
+
+# encoding → (numpy dtype, channels); REP 118 names plus the Foxglove aliases
+RAW_LAYOUTS: dict[str, tuple[str, int]] = {
+    "rgb8": ("u1", 3),
+    "bgr8": ("u1", 3),
+    "8UC3": ("u1", 3),
+    "rgba8": ("u1", 4),
+    "bgra8": ("u1", 4),
+    "8UC4": ("u1", 4),
+    "mono8": ("u1", 1),
+    "8UC1": ("u1", 1),
+    "16UC1": ("u2", 1),
+    "mono16": ("u2", 1),
+    "32FC1": ("f4", 1),
+    "yuv422": ("u1", 2),
+    "uyvy": ("u1", 2),
+    "yuyv": ("u1", 2),
+    "yuv422_yuy2": ("u1", 2),
+    "bayer_rggb8": ("u1", 1),
+    "bayer_bggr8": ("u1", 1),
+    "bayer_gbrg8": ("u1", 1),
+    "bayer_grbg8": ("u1", 1),
+}
+DEPTH_ENCODINGS = frozenset({"16UC1", "mono16", "32FC1"})
+COLOR_ENCODINGS = frozenset(RAW_LAYOUTS) - DEPTH_ENCODINGS
+_TO_RGB = {
+    "bgr8": cv2.COLOR_BGR2RGB,
+    "8UC3": cv2.COLOR_BGR2RGB,
+    "rgba8": cv2.COLOR_RGBA2RGB,
+    "bgra8": cv2.COLOR_BGRA2RGB,
+    "8UC4": cv2.COLOR_BGRA2RGB,
+    "mono8": cv2.COLOR_GRAY2RGB,
+    "8UC1": cv2.COLOR_GRAY2RGB,
+    "yuv422": cv2.COLOR_YUV2RGB_UYVY,
+    "uyvy": cv2.COLOR_YUV2RGB_UYVY,
+    "yuyv": cv2.COLOR_YUV2RGB_YUYV,
+    "yuv422_yuy2": cv2.COLOR_YUV2RGB_YUYV,
+    # OpenCV names Bayer patterns by the second row, hence the apparent swap
+    "bayer_rggb8": cv2.COLOR_BayerBG2RGB,
+    "bayer_bggr8": cv2.COLOR_BayerRG2RGB,
+    "bayer_gbrg8": cv2.COLOR_BayerGR2RGB,
+    "bayer_grbg8": cv2.COLOR_BayerGB2RGB,
+}
+COMPRESSED_DEPTH_HEADER = struct.Struct("<iff")  # format (0 = inverse depth), depthParam[0], depthParam[1]
+
+
+def unsupported(encoding: str) -> InputError:
+    return InputError(
+        f"unsupported image encoding {encoding!r}; supported: {', '.join(sorted(RAW_LAYOUTS))}, "
+        "jpeg/png compressed images and compressedDepth png/rvl"
+    )
+
+
+def raw_pixels(encoding: str, width: int, height: int, step: int, data: bytes, bigendian: bool = False) -> np.ndarray:
+    """The pixel array of a raw image buffer, row padding removed, in native byte order."""
+    if encoding not in RAW_LAYOUTS:
+        raise unsupported(encoding)
+    dtype_code, channels = RAW_LAYOUTS[encoding]
+    dtype = np.dtype(dtype_code).newbyteorder(">" if bigendian else "<")
+    row_bytes = width * channels * dtype.itemsize
+    step = step or row_bytes
+    if step < row_bytes or len(data) < step * (height - 1) + row_bytes:
+        raise ValueError(f"{encoding} image {width}×{height} (step {step}) needs more than {len(data)} bytes")
+    buf = np.frombuffer(data, dtype=np.uint8, count=min(len(data), step * height))
+    if len(buf) < step * height:  # a last row without padding
+        buf = np.concatenate([buf, np.zeros(step * height - len(buf), np.uint8)])
+    rows = buf.reshape(height, step)[:, :row_bytes]
+    arr = np.ascontiguousarray(rows).view(dtype).reshape(height, width, channels)
+    arr = arr.astype(dtype.newbyteorder("="), copy=False)
+    return arr[..., 0] if channels == 1 else arr
+
+
+def to_rgb(pixels: np.ndarray, encoding: str) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from a colour-encoded pixel array."""
+    if encoding == "rgb8":
+        return pixels
+    if encoding not in _TO_RGB:
+        raise unsupported(encoding)
+    return cv2.cvtColor(np.ascontiguousarray(pixels), _TO_RGB[encoding])
+
+
+def to_depth_m(pixels: np.ndarray, encoding: str) -> np.ndarray:
+    """float32 metres, 0 = invalid: 16UC1/mono16 are millimetres, 32FC1 metres with NaN/±inf invalid."""
+    if encoding in ("16UC1", "mono16"):
+        return pixels.astype(np.float32) / np.float32(1000.0)
+    if encoding == "32FC1":
+        depth = pixels.astype(np.float32, copy=True)
+        depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+        return depth
+    raise unsupported(encoding)
+
+
+def decode_raw(encoding: str, width: int, height: int, step: int, data: bytes, bigendian: bool = False):
+    """("color", RGB) or ("depth", metres) from a raw image message's fields."""
+    pixels = raw_pixels(encoding, width, height, step, data, bigendian)
+    if encoding in DEPTH_ENCODINGS:
+        return "depth", to_depth_m(pixels, encoding)
+    return "color", to_rgb(pixels, encoding)
+
+
+def parse_compressed_format(fmt: str) -> tuple[str, str, str]:
+    """(kind, original encoding, codec) of a CompressedImage `format` string.
+
+    kind is "compressedDepth" or "image"; e.g. "16UC1; compressedDepth png" → ("compressedDepth",
+    "16UC1", "png"), "rgb8; jpeg compressed bgr8" → ("image", "rgb8", "jpeg"), "jpeg" → ("image", "", "jpeg").
+    """
+    text = fmt.strip()
+    enc, _, rest = text.partition(";") if ";" in text else ("", "", text)
+    enc, words = enc.strip(), rest.split()
+    if "compressedDepth" in words:
+        after = words[words.index("compressedDepth") + 1 :]
+        return "compressedDepth", enc or "16UC1", (after[0].lower() if after else "png")
+    codec = next((w.lower() for w in words if w.lower() in ("jpeg", "jpg", "png", "webp", "avif", "tiff")), "")
+    return "image", enc, "jpeg" if codec == "jpg" else codec
+
+
+def decode_compressed(fmt: str, data: bytes):
+    """("color", RGB) or ("depth", metres) from a CompressedImage's format and data."""
+    kind, enc, codec = parse_compressed_format(fmt)
+    if kind == "compressedDepth":
+        return "depth", decode_compressed_depth(enc, codec, data)
+    if codec not in ("jpeg", "png", "webp", "tiff", ""):
+        raise unsupported(fmt)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"could not decode {fmt!r} image data ({len(data)} bytes)")
+    if img.dtype == np.uint16 and img.ndim == 2:
+        return "depth", to_depth_m(img, "16UC1")
+    if img.dtype == np.float32 and img.ndim == 2:
+        return "depth", to_depth_m(img, "32FC1")
+    if img.dtype != np.uint8:
+        raise unsupported(f"{fmt} ({img.dtype})")
+    if img.ndim == 2:
+        return "color", cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    return "color", cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+
+
+def decode_compressed_depth(encoding: str, codec: str, data: bytes) -> np.ndarray:
+    """compressedDepth payload → float32 metres (0 = invalid).
+
+    data = 12-byte header (int32 format, float32 A, float32 B) + PNG or (uint32 cols, rows, RVL stream).
+    16UC1 values are millimetres; 32FC1 values are quantised inverse depth q with depth = A / (q − B).
+    """
+    if len(data) < COMPRESSED_DEPTH_HEADER.size:
+        raise ValueError(f"compressedDepth data too short ({len(data)} bytes)")
+    _, a, b = COMPRESSED_DEPTH_HEADER.unpack_from(data)
+    payload = data[COMPRESSED_DEPTH_HEADER.size :]
+    if codec == "png":
+        q = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
+        if q is None or q.dtype != np.uint16 or q.ndim != 2:
+            raise ValueError("compressedDepth PNG payload is not a 16-bit single-channel image")
+    elif codec == "rvl":
+        cols, rows = struct.unpack_from("<II", payload)
+        q = rvl_decode(payload[8:], cols * rows).reshape(rows, cols)
+    else:
+        raise unsupported(f"{encoding}; compressedDepth {codec}")
+    if encoding in ("16UC1", "mono16"):
+        return q.astype(np.float32) / np.float32(1000.0)
+    if encoding == "32FC1":
+        depth = np.zeros(q.shape, np.float32)
+        valid = q != 0
+        depth[valid] = a / (q[valid].astype(np.float32) - np.float32(b))
+        depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+        return depth
+    raise unsupported(f"{encoding}; compressedDepth {codec}")
+
+
+def rvl_decode(stream: bytes, num_pixels: int) -> np.ndarray:
+    """Decode an RVL bit stream (Wilson 2017) into `num_pixels` uint16 values.
+
+    The stream is little-endian 32-bit words read as nibbles from the most significant one down. Each
+    variable-length integer uses 3 bits per nibble, low group first, top bit = "more follows". The
+    integers form runs: zero count, non-zero count, then that many zig-zag deltas from the previous
+    non-zero value.
+    """
+    words = np.frombuffer(stream[: len(stream) // 4 * 4], dtype="<u4")
+    shifts = np.arange(28, -1, -4, dtype=np.uint32)
+    nibbles = ((words[:, None] >> shifts[None, :]) & 0xF).astype(np.int64).ravel()
+    ends = np.flatnonzero((nibbles & 8) == 0)  # last nibble of each integer
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    used = int(ends[-1]) + 1 if len(ends) else 0  # nibbles after the last complete integer are padding
+    position = np.arange(used) - np.repeat(starts, ends - starts + 1)
+    values = np.add.reduceat((nibbles[:used] & 7) << (3 * position), starts) if used else np.zeros(0, np.int64)
+
+    out = np.zeros(num_pixels, dtype=np.uint16)
+    is_delta = np.zeros(len(values), dtype=bool)
+    nonzero_at = []  # (pixel start, count) per non-zero run
+    i = pixel = 0
+    while pixel < num_pixels:
+        if i + 1 >= len(values):
+            raise ValueError("RVL stream ends before the image is complete")
+        zeros, count = int(values[i]), int(values[i + 1])
+        pixel += zeros
+        if pixel + count > num_pixels or i + 2 + count > len(values):
+            raise ValueError("RVL stream describes more pixels than the image has")
+        is_delta[i + 2 : i + 2 + count] = True
+        nonzero_at.append((pixel, count))
+        pixel += count
+        i += 2 + count
+    zigzag = values[is_delta]
+    deltas = (zigzag >> 1) ^ -(zigzag & 1)
+    decoded = (np.cumsum(deltas) & 0xFFFF).astype(np.uint16)
+    if nonzero_at:
+        index = np.concatenate([np.arange(p, p + c) for p, c in nonzero_at if c])
+        out[index] = decoded
+    return out
+
+
+# --- geometry ----------------------------------------------------------------------------------
+
+
+def undistort_maps(K: np.ndarray, D: np.ndarray, model: str, size: tuple[int, int], new_K: np.ndarray):
+    """(map1, map2) for cv2.remap that undistort an image of `size` (W, H) into the pinhole `new_K`."""
+    D = np.asarray(D, dtype=np.float64)
+    if model in ("equidistant", "kannala_brandt", "fisheye"):
+        return cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), new_K, size, cv2.CV_32FC1)
+    if model in ("plumb_bob", "rational_polynomial", ""):
+        return cv2.initUndistortRectifyMap(K, D, None, new_K, size, cv2.CV_32FC1)
+    raise InputError(
+        f"unsupported distortion model {model!r}; supported: plumb_bob, rational_polynomial, equidistant"
+    )
+
+
+def remap(image: np.ndarray, maps, nearest: bool) -> np.ndarray:
+    """Apply undistortion maps; depth uses nearest neighbour so edges never blend."""
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.remap(image, maps[0], maps[1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def resize_to(image: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarray:
+    """Resize to (W, H) (no-op when already that size)."""
+    if (image.shape[1], image.shape[0]) == tuple(size):
+        return image
+    return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+
+
+def register_depth(
+    depth: np.ndarray, K_depth: np.ndarray, K_target: np.ndarray, T_target_depth: np.ndarray, size: tuple[int, int]
+) -> np.ndarray:
+    """Reproject a depth image into another pinhole camera (W, H = size), keeping the nearest surface."""
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    x = (u - K_depth[0, 2]) / K_depth[0, 0] * z
+    y = (v - K_depth[1, 2]) / K_depth[1, 1] * z
+    pts = T_target_depth[:3, :3] @ np.stack([x, y, z]) + T_target_depth[:3, 3:4]
+    front = pts[2] > 1e-6
+    pts = pts[:, front]
+    u2 = np.round(K_target[0, 0] * pts[0] / pts[2] + K_target[0, 2]).astype(np.int64)
+    v2 = np.round(K_target[1, 1] * pts[1] / pts[2] + K_target[1, 2]).astype(np.int64)
+    inside = (u2 >= 0) & (u2 < size[0]) & (v2 >= 0) & (v2 < size[1])
+    out = np.full(size[1] * size[0], np.inf, dtype=np.float32)
+    np.minimum.at(out, v2[inside] * size[0] + u2[inside], pts[2, inside].astype(np.float32))
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(size[1], size[0])
+
+
+# --- point clouds ------------------------------------------------------------------------------
+
+_POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+def pointcloud2_xyz(msg) -> np.ndarray:
+    """(N, 3) float32 x, y, z of a sensor_msgs/PointCloud2, non-finite points dropped."""
+    order = ">" if msg.is_bigendian else "<"
+    fields = {f.name: f for f in msg.fields}
+    if not {"x", "y", "z"} <= set(fields):
+        raise ValueError("PointCloud2 has no x, y, z fields")
+    dtype = np.dtype(
+        {
+            "names": ["x", "y", "z"],
+            "formats": [order + _POINTFIELD_DTYPES[fields[n].datatype] for n in "xyz"],
+            "offsets": [fields[n].offset for n in "xyz"],
+            "itemsize": msg.point_step,
+        }
+    )
+    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.row_step)[:, : msg.width * msg.point_step]
+    points = np.ascontiguousarray(rows).view(dtype).ravel()
+    xyz = np.stack([points[n].astype(np.float32) for n in "xyz"], axis=1)
+    return xyz[np.isfinite(xyz).all(axis=1)]

@@ -1,0 +1,469 @@
+"""Write a `Scan` as a robot log: ROS 2 (CDR) or Foxglove (protobuf) MCAP.
+
+The ROS 2 profile mimics a RealSense driver: colour on /camera/color/image_raw (or …/compressed), depth
+aligned to colour on /camera/aligned_depth_to_color/image_raw (or …/compressedDepth, PNG or RVL), a
+CameraInfo per image, and a TF tree map → odom → base_link → camera_link → camera_color_optical_frame
+whose dynamic part (map→odom drift, odom→base_link) composes with static mounting edges to the camera
+pose. Every message gets an explicit log_time (header stamp + a fixed latency), so files are
+deterministic; the file is written under a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import BinaryIO
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from loaders.mcap_decode import COMPRESSED_DEPTH_HEADER
+from loaders.tf_tree import split_transform
+from search3d_rec.errors import InputError
+from search3d_rec.scan import Scan
+
+# --- ROS 2 message definitions (rosbag2 "ros2msg" concatenation) -------------------------------
+
+_SEP = "=" * 80
+_BLOCKS = {
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id",
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec",
+    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z",
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z",
+    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1",
+    "geometry_msgs/Transform": "Vector3 translation\nQuaternion rotation",
+    "geometry_msgs/TransformStamped": "std_msgs/Header header\nstring child_frame_id\nTransform transform",
+    "geometry_msgs/Pose": "Point position\nQuaternion orientation",
+    "geometry_msgs/PoseWithCovariance": "Pose pose\nfloat64[36] covariance",
+    "geometry_msgs/Twist": "Vector3  linear\nVector3  angular",
+    "geometry_msgs/TwistWithCovariance": "Twist twist\nfloat64[36] covariance",
+    "sensor_msgs/RegionOfInterest": "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify",
+}
+_TOP = {
+    "sensor_msgs/msg/Image": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\n"
+        "uint32 step\nuint8[] data",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    ),
+    "sensor_msgs/msg/CompressedImage": (
+        "std_msgs/Header header\nstring format\nuint8[] data",
+        ["std_msgs/Header", "builtin_interfaces/Time"],
+    ),
+    "sensor_msgs/msg/CameraInfo": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n"
+        "float64[9]  k\nfloat64[9]  r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nRegionOfInterest roi",
+        ["std_msgs/Header", "sensor_msgs/RegionOfInterest", "builtin_interfaces/Time"],
+    ),
+    "tf2_msgs/msg/TFMessage": (
+        "geometry_msgs/TransformStamped[] transforms",
+        [
+            "geometry_msgs/TransformStamped",
+            "std_msgs/Header",
+            "geometry_msgs/Transform",
+            "geometry_msgs/Vector3",
+            "geometry_msgs/Quaternion",
+            "builtin_interfaces/Time",
+        ],
+    ),
+    "geometry_msgs/msg/PoseStamped": (
+        "std_msgs/Header header\nPose pose",
+        ["std_msgs/Header", "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
+         "builtin_interfaces/Time"],
+    ),
+    "nav_msgs/msg/Odometry": (
+        "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
+        "geometry_msgs/TwistWithCovariance twist",
+        ["std_msgs/Header", "geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose", "geometry_msgs/Point",
+         "geometry_msgs/Quaternion", "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist",
+         "geometry_msgs/Vector3", "builtin_interfaces/Time"],
+    ),
+}
+
+
+def msgdef(datatype: str) -> str:
+    """Full definition text of a message type, dependencies appended as rosbag2 does."""
+    fields, deps = _TOP[datatype]
+    parts = [fields] + [f"{_SEP}\nMSG: {dep}\n{_BLOCKS[dep]}" for dep in deps]
+    return "\n".join(parts) + "\n"
+
+
+# --- message builders (plain dicts, as mcap_ros2's writer accepts) ------------------------------
+
+
+def ros_header(stamp_ns: int, frame_id: str) -> dict:
+    return {"stamp": {"sec": int(stamp_ns // 1_000_000_000), "nanosec": int(stamp_ns % 1_000_000_000)},
+            "frame_id": frame_id}
+
+
+def ros_image(stamp_ns: int, frame_id: str, pixels: np.ndarray, encoding: str) -> dict:
+    """sensor_msgs/Image from an (H, W[, C]) array already in `encoding`'s layout (little-endian)."""
+    pixels = np.ascontiguousarray(pixels)
+    h, w = pixels.shape[:2]
+    data = pixels.astype(pixels.dtype.newbyteorder("<"), copy=False).tobytes()
+    return {"header": ros_header(stamp_ns, frame_id), "height": h, "width": w, "encoding": encoding,
+            "is_bigendian": 0, "step": len(data) // h, "data": data}
+
+
+def ros_compressed(stamp_ns: int, frame_id: str, data: bytes, fmt: str) -> dict:
+    return {"header": ros_header(stamp_ns, frame_id), "format": fmt, "data": data}
+
+
+def ros_camera_info(stamp_ns: int, frame_id: str, K: np.ndarray, width: int, height: int,
+                    D=(), model: str = "plumb_bob", P: np.ndarray | None = None) -> dict:
+    K = np.asarray(K, dtype=np.float64)
+    P = np.hstack([K, np.zeros((3, 1))]) if P is None else np.asarray(P, dtype=np.float64)
+    D = list(map(float, D)) or [0.0] * (8 if model == "rational_polynomial" else 4 if model == "equidistant" else 5)
+    return {"header": ros_header(stamp_ns, frame_id), "height": height, "width": width,
+            "distortion_model": model, "d": D, "k": K.ravel().tolist(), "r": np.eye(3).ravel().tolist(),
+            "p": P.ravel().tolist(), "binning_x": 0, "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
+
+
+def ros_transform(stamp_ns: int, parent: str, child: str, T: np.ndarray) -> dict:
+    t, q = split_transform(T)
+    return {"header": ros_header(stamp_ns, parent), "child_frame_id": child,
+            "transform": {"translation": dict(zip("xyz", map(float, t), strict=True)),
+                          "rotation": dict(zip("xyzw", map(float, q), strict=True))}}
+
+
+def ros_tf(transforms: list[dict]) -> dict:
+    return {"transforms": transforms}
+
+
+def ros_pose_stamped(stamp_ns: int, frame_id: str, T: np.ndarray) -> dict:
+    t, q = split_transform(T)
+    return {"header": ros_header(stamp_ns, frame_id),
+            "pose": {"position": dict(zip("xyz", map(float, t), strict=True)),
+                     "orientation": dict(zip("xyzw", map(float, q), strict=True))}}
+
+
+# --- codecs ------------------------------------------------------------------------------------
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def encode_png(image: np.ndarray, level: int = 3) -> bytes:
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """uint16 millimetres, 0 where invalid or out of range."""
+    depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    mm = np.round(depth * 1000.0)
+    mm[(mm < 0) | (mm > 65535)] = 0
+    return mm.astype(np.uint16)
+
+
+def inverse_depth_quantise(depth_m: np.ndarray, depth_max: float = 10.0, z0: float = 100.0):
+    """(q uint16, A, B) with q = A/depth + B below depth_max, 0 elsewhere (compressedDepth 32FC1)."""
+    a = np.float32(z0 * (z0 + 1.0))
+    b = np.float32(1.0 - a / depth_max)
+    depth = np.asarray(depth_m, dtype=np.float32)
+    valid = np.isfinite(depth) & (depth > 0) & (depth < depth_max)
+    q = np.zeros(depth.shape, np.uint16)
+    q[valid] = np.clip(a / depth[valid] + b, 0, 65535).astype(np.uint16)
+    return q, float(a), float(b)
+
+
+def rvl_encode(values: np.ndarray) -> bytes:
+    """RVL-encode uint16 values (row-major), the inverse of `mcap_decode.rvl_decode`."""
+    v = np.asarray(values, dtype=np.uint16).ravel()
+    if v.size == 0:
+        return b""
+    nonzero = v != 0
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(nonzero.astype(np.int8))) + 1, [v.size]])
+    lengths = list(np.diff(bounds))
+    if nonzero[0]:
+        lengths.insert(0, 0)  # runs alternate zeros, non-zeros, starting with zeros
+    if len(lengths) % 2:
+        lengths.append(0)
+    zeros, counts = np.array(lengths[0::2], np.int64), np.array(lengths[1::2], np.int64)
+    signed = v[nonzero].astype(np.int16).astype(np.int64)  # the reference codec works on int16
+    delta = signed - np.concatenate([[0], signed[:-1]])
+    zigzag = (delta << 1) ^ (delta >> 63)
+    header_at = 2 * np.arange(len(zeros)) + np.concatenate([[0], np.cumsum(counts)[:-1]])
+    seq = np.empty(2 * len(zeros) + len(zigzag), np.int64)
+    is_delta = np.ones(len(seq), bool)
+    is_delta[header_at] = is_delta[header_at + 1] = False
+    seq[header_at], seq[header_at + 1], seq[is_delta] = zeros, counts, zigzag
+    n_nibbles = np.ones(len(seq), np.int64)
+    for shift in range(3, 33, 3):
+        n_nibbles += (seq >> shift) > 0
+    rep = np.repeat(seq, n_nibbles)
+    k = np.arange(len(rep)) - np.repeat(np.cumsum(n_nibbles) - n_nibbles, n_nibbles)
+    nibbles = ((rep >> (3 * k)) & 7) | np.where(k < np.repeat(n_nibbles, n_nibbles) - 1, 8, 0)
+    nibbles = np.concatenate([nibbles, np.zeros(-len(nibbles) % 8, np.int64)]).reshape(-1, 8)
+    words = (nibbles << np.arange(28, -1, -4)).sum(axis=1).astype("<u4")
+    return words.tobytes()
+
+
+def encode_compressed_depth(depth_m: np.ndarray, encoding: str = "16UC1", codec: str = "png",
+                            depth_max: float = 10.0, z0: float = 100.0) -> tuple[bytes, str]:
+    """(data, format) of a compressedDepth message, as compressed_depth_image_transport writes it."""
+    if encoding == "16UC1":
+        q = depth_to_mm(depth_m)
+        q[q > depth_max * 1000] = 0
+        a = b = 0.0
+    elif encoding == "32FC1":
+        q, a, b = inverse_depth_quantise(depth_m, depth_max, z0)
+    else:
+        raise InputError(f"compressedDepth supports 16UC1 and 32FC1, not {encoding!r}")
+    if codec == "png":
+        payload = encode_png(q)
+    elif codec == "rvl":
+        payload = struct.pack("<II", q.shape[1], q.shape[0]) + rvl_encode(q)
+    else:
+        raise InputError(f"compressed_depth must be None, 'png' or 'rvl', not {codec!r}")
+    return COMPRESSED_DEPTH_HEADER.pack(0, a, b) + payload, f"{encoding}; compressedDepth {codec}"
+
+
+# --- the TF tree a robot would publish ---------------------------------------------------------
+
+WORLD, ODOM, BASE, CAMERA_LINK, OPTICAL = "map", "odom", "base_link", "camera_link", "camera_color_optical_frame"
+
+
+def _rigid(rotvec, translation) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = translation
+    return T
+
+
+# camera mounted 1.1 m up, 5 cm forward, pitched down 10°; optical axes from the link's x-forward axes
+BASE_TO_CAMERA_LINK = _rigid([0.0, np.deg2rad(10.0), 0.0], [0.05, 0.02, 1.1])
+CAMERA_LINK_TO_OPTICAL = np.eye(4)
+CAMERA_LINK_TO_OPTICAL[:3, :3] = Rotation.from_euler("xyz", [-np.pi / 2, 0.0, -np.pi / 2]).as_matrix()
+
+
+def map_to_odom(t_s: float, drift: bool) -> np.ndarray:
+    """A slow localisation drift: 1 cm/s and 0.1°/s."""
+    if not drift:
+        return np.eye(4)
+    return _rigid([0.0, 0.0, np.deg2rad(0.1) * t_s], [0.01 * t_s, -0.005 * t_s, 0.0])
+
+
+def camera_tf_edges(cam_to_world: np.ndarray, t_s: float, drift: bool = True) -> list[tuple[str, str, np.ndarray]]:
+    """Dynamic (parent, child, T) edges whose composition with the static mount is `cam_to_world`."""
+    T_map_odom = map_to_odom(t_s, drift)
+    T_base_opt = BASE_TO_CAMERA_LINK @ CAMERA_LINK_TO_OPTICAL
+    T_odom_base = np.linalg.inv(T_map_odom) @ cam_to_world @ np.linalg.inv(T_base_opt)
+    return [(WORLD, ODOM, T_map_odom), (ODOM, BASE, T_odom_base)]
+
+
+STATIC_EDGES = [(BASE, CAMERA_LINK, BASE_TO_CAMERA_LINK), (CAMERA_LINK, OPTICAL, CAMERA_LINK_TO_OPTICAL)]
+
+
+# --- writers -----------------------------------------------------------------------------------
+
+
+@contextmanager
+def atomic_output(path: str | os.PathLike) -> Iterator[BinaryIO]:
+    """A binary file that appears at `path` only when the block completes."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            yield f
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+class Ros2LogWriter:
+    """mcap_ros2's writer with schemas registered on first use: `write(topic, type, msg, log_time)`."""
+
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1 << 20) -> None:
+        from mcap_ros2.writer import Writer
+
+        self._writer = Writer(stream, chunk_size=chunk_size)
+        self._schemas: dict[str, object] = {}
+
+    def write(self, topic: str, datatype: str, message: dict, log_time: int) -> None:
+        if datatype not in self._schemas:
+            self._schemas[datatype] = self._writer.register_msgdef(datatype, msgdef(datatype))
+        self._writer.write_message(topic, self._schemas[datatype], message, log_time=int(log_time),
+                                   publish_time=int(log_time))
+
+    def finish(self) -> None:
+        self._writer.finish()
+
+
+def frame_stamps(scan: Scan, start_ns: int, fps: float) -> dict[int, int]:
+    """Header stamp per frame index: the scan's own timestamps (shifted to start_ns) when they
+    increase strictly, else a steady fps."""
+    ts = np.array([info.timestamp for info in scan.infos], dtype=np.int64)
+    if len(ts) > 1 and np.all(np.diff(ts) > 0):
+        stamps = [int(start_ns + t - ts[0]) for t in ts]
+    else:
+        stamps = [int(start_ns + round(i * 1e9 / fps)) for i in range(len(ts))]
+    return {info.index: s for info, s in zip(scan.infos, stamps, strict=True)}
+
+
+def export_mcap(
+    scan: Scan,
+    path: str | os.PathLike,
+    profile: str = "ros2",
+    compressed: bool = False,
+    compressed_depth: str | None = None,
+    *,
+    depth_encoding: str = "16UC1",
+    jpeg_quality: int = 90,
+    depth_max: float = 10.0,
+    depth_quantization: float = 100.0,
+    drift: bool = True,
+    depth_delay_ns: int = 0,
+    start_ns: int = 1_700_000_000 * 1_000_000_000,
+    fps: float = 30.0,
+    latency_ns: int = 3_000_000,
+) -> Path:
+    """Write `scan` as an MCAP log and return the path.
+
+    profile "ros2" (CDR, RealSense-style topics) or "foxglove" (protobuf foxglove.* schemas);
+    compressed: JPEG colour; compressed_depth: None (raw `depth_encoding`, 16UC1 mm or 32FC1 m), "png"
+    or "rvl" (ROS 2 only); depth_delay_ns stamps depth later than colour; frames without a pose get no
+    /tf sample.
+    """
+    if profile not in ("ros2", "foxglove"):
+        raise InputError(f"profile must be 'ros2' or 'foxglove', not {profile!r}")
+    if depth_encoding not in ("16UC1", "32FC1"):
+        raise InputError(f"depth_encoding must be '16UC1' or '32FC1', not {depth_encoding!r}")
+    if compressed_depth not in (None, "png", "rvl"):
+        raise InputError(f"compressed_depth must be None, 'png' or 'rvl', not {compressed_depth!r}")
+    if profile == "foxglove" and compressed_depth == "rvl":
+        raise InputError("RVL depth exists only in the ROS 2 profile; use compressed_depth='png' for Foxglove")
+    stamps = frame_stamps(scan, start_ns, fps)
+    options = dict(compressed=compressed, compressed_depth=compressed_depth, depth_encoding=depth_encoding,
+                   jpeg_quality=jpeg_quality, depth_max=depth_max, z0=depth_quantization, drift=drift,
+                   depth_delay_ns=depth_delay_ns, latency_ns=latency_ns)
+    write = _write_ros2 if profile == "ros2" else _write_foxglove
+    with atomic_output(path) as f:
+        write(scan, stamps, f, **options)
+    return Path(path)
+
+
+def _depth_payload(depth, *, compressed_depth, depth_encoding, depth_max, z0):
+    """('compressed', data, format) or ('raw', pixels, encoding) for one depth image."""
+    if compressed_depth:
+        data, fmt = encode_compressed_depth(depth, depth_encoding, compressed_depth, depth_max, z0)
+        return "compressed", data, fmt
+    if depth_encoding == "16UC1":
+        return "raw", depth_to_mm(depth), "16UC1"
+    return "raw", np.where(depth > 0, depth, np.nan).astype(np.float32), "32FC1"
+
+
+def _write_ros2(scan, stamps, f, *, compressed, compressed_depth, depth_encoding, jpeg_quality, depth_max, z0,
+                drift, depth_delay_ns, latency_ns) -> None:
+    log = Ros2LogWriter(f)
+    color_topic = "/camera/color/image_raw" + ("/compressed" if compressed else "")
+    depth_base = "/camera/aligned_depth_to_color"
+    depth_topic = depth_base + "/image_raw" + ("/compressedDepth" if compressed_depth else "")
+    t0 = min(stamps.values(), default=0)
+    log.write("/tf_static", "tf2_msgs/msg/TFMessage",
+              ros_tf([ros_transform(t0, p, c, T) for p, c, T in STATIC_EDGES]), t0)
+    for frame in scan.iter_frames():
+        stamp = stamps[frame.index]
+        log_time = stamp + latency_ns
+        if frame.cam_to_world is not None:
+            edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, drift)
+            log.write("/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(stamp, p, c, T) for p, c, T in edges]),
+                      log_time)
+        h, w = frame.depth.shape
+        info = ros_camera_info(stamp, OPTICAL, frame.K, w, h)
+        log.write("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", info, log_time)
+        if compressed:
+            msg = ros_compressed(stamp, OPTICAL, encode_jpeg(frame.color, jpeg_quality), "rgb8; jpeg compressed bgr8")
+            log.write(color_topic, "sensor_msgs/msg/CompressedImage", msg, log_time)
+        else:
+            log.write(color_topic, "sensor_msgs/msg/Image", ros_image(stamp, OPTICAL, frame.color, "rgb8"), log_time)
+        d_stamp = stamp + depth_delay_ns
+        kind, payload, enc = _depth_payload(frame.depth, compressed_depth=compressed_depth,
+                                            depth_encoding=depth_encoding, depth_max=depth_max, z0=z0)
+        if kind == "compressed":
+            log.write(depth_topic, "sensor_msgs/msg/CompressedImage", ros_compressed(d_stamp, OPTICAL, payload, enc),
+                      d_stamp + latency_ns)
+        else:
+            log.write(depth_topic, "sensor_msgs/msg/Image", ros_image(d_stamp, OPTICAL, payload, enc),
+                      d_stamp + latency_ns)
+        log.write(depth_base + "/camera_info", "sensor_msgs/msg/CameraInfo", ros_camera_info(d_stamp, OPTICAL,
+                  frame.K, w, h), d_stamp + latency_ns)
+    log.finish()
+
+
+def _write_foxglove(scan, stamps, f, *, compressed, compressed_depth, depth_encoding, jpeg_quality, depth_max, z0,
+                    drift, depth_delay_ns, latency_ns) -> None:
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+    from google.protobuf.timestamp_pb2 import Timestamp
+    from mcap_protobuf.writer import Writer
+
+    def stamp_of(ns: int) -> Timestamp:
+        ts = Timestamp()
+        ts.FromNanoseconds(int(ns))
+        return ts
+
+    def transforms(stamp: int, edges) -> FrameTransforms:
+        out = FrameTransforms()
+        for parent, child, T in edges:
+            t, q = split_transform(T)
+            tr = FrameTransform(timestamp=stamp_of(stamp), parent_frame_id=parent, child_frame_id=child)
+            tr.translation.x, tr.translation.y, tr.translation.z = map(float, t)
+            tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = map(float, q)
+            out.transforms.append(tr)
+        return out
+
+    def raw(stamp: int, pixels: np.ndarray, encoding: str) -> RawImage:
+        data = np.ascontiguousarray(pixels).tobytes()
+        h, w = pixels.shape[:2]
+        return RawImage(timestamp=stamp_of(stamp), frame_id=OPTICAL, width=w, height=h, encoding=encoding,
+                        step=len(data) // h, data=data)
+
+    writer = Writer(f)
+    t0 = min(stamps.values(), default=0)
+    writer.write_message("/tf_static", transforms(t0, STATIC_EDGES), log_time=t0, publish_time=t0)
+    for frame in scan.iter_frames():
+        stamp = stamps[frame.index]
+        log_time = stamp + latency_ns
+        if frame.cam_to_world is not None:
+            edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, drift)
+            writer.write_message("/tf", transforms(stamp, edges), log_time=log_time, publish_time=log_time)
+        h, w = frame.depth.shape
+        K = np.asarray(frame.K, dtype=np.float64)
+        calib = CameraCalibration(timestamp=stamp_of(stamp), frame_id=OPTICAL, width=w, height=h,
+                                  distortion_model="plumb_bob", D=[0.0] * 5, K=K.ravel().tolist(),
+                                  R=np.eye(3).ravel().tolist(), P=np.hstack([K, np.zeros((3, 1))]).ravel().tolist())
+        writer.write_message("/camera/color/calibration", calib, log_time=log_time, publish_time=log_time)
+        if compressed:
+            msg = CompressedImage(timestamp=stamp_of(stamp), frame_id=OPTICAL, format="jpeg",
+                                  data=encode_jpeg(frame.color, jpeg_quality))
+            writer.write_message("/camera/color/compressed", msg, log_time=log_time, publish_time=log_time)
+        else:
+            writer.write_message("/camera/color/image", raw(stamp, frame.color, "rgb8"), log_time=log_time,
+                                 publish_time=log_time)
+        d_stamp = stamp + depth_delay_ns
+        if compressed_depth == "png":
+            mm = depth_to_mm(frame.depth)
+            mm[mm > depth_max * 1000] = 0
+            msg = CompressedImage(timestamp=stamp_of(d_stamp), frame_id=OPTICAL, format="png", data=encode_png(mm))
+            writer.write_message("/camera/depth/compressed", msg, log_time=d_stamp + latency_ns,
+                                 publish_time=d_stamp + latency_ns)
+        else:
+            _, pixels, enc = _depth_payload(frame.depth, compressed_depth=None, depth_encoding=depth_encoding,
+                                            depth_max=depth_max, z0=z0)
+            writer.write_message("/camera/depth/image", raw(d_stamp, pixels, enc), log_time=d_stamp + latency_ns,
+                                 publish_time=d_stamp + latency_ns)
+    writer.finish()
