@@ -1,8 +1,9 @@
 """Camera model and trajectory: a hand-held walk around the room at human height, looking across it.
 
-The camera walks one loop of an ellipse about 1 m inside the walls at 1.4–1.6 m height, looking at a
-point on the far side of the room that pans left and right, so every wall and every free-standing
-object is seen from several sides. Poses are cam_to_world in OpenCV axes (x right, y down, z forward).
+The camera walks one loop of an ellipse about 1 m inside the walls at 1.4–1.6 m height (coverage first:
+120 frames give steps under ~10 cm and ~6°, fewer frames proportionally larger ones), looking across the room at a smooth blend of the object
+centres on the far side, panning left and right, so every object is seen, free-standing ones from several
+sides. Poses are cam_to_world in OpenCV axes (x right, y down, z forward).
 """
 
 from __future__ import annotations
@@ -38,23 +39,36 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = _WORLD_UP) -> 
     return pose
 
 
-def _loop(size, frames: int, centre: np.ndarray, radii: np.ndarray, phase: np.ndarray, direction: float):
-    """Eye positions and look-at targets of one loop (arrays (frames, 3))."""
+def _object_targets(s_look: np.ndarray, centre: np.ndarray, objects: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Look-at points: a smooth, angle-weighted blend of object centres around the viewing direction."""
+    if len(objects) == 0:
+        return fallback
+    theta = np.arctan2(objects[:, 1] - centre[1], objects[:, 0] - centre[0])
+    weight = np.exp(4.0 * np.cos(theta[None, :] - s_look[:, None]))  # (frames, objects)
+    weight = np.concatenate([weight, np.full((len(s_look), 1), 0.5)], axis=1)
+    points = np.concatenate([np.broadcast_to(objects, (len(s_look), *objects.shape)), fallback[:, None]], axis=1)
+    return np.einsum("fo,foc->fc", weight, points) / weight.sum(1, keepdims=True)
+
+
+def _loop(size, frames: int, centre: np.ndarray, radii: np.ndarray, phase: np.ndarray, direction: float,
+          objects: np.ndarray):
+    """Eye positions and look-at targets of one walk along an ellipse (arrays (frames, 3))."""
     sx, sy, _ = size
     s = phase[0] + direction * 2 * np.pi * np.arange(frames) / max(frames, 1)
     eye = np.stack([centre[0] + radii[0] * np.cos(s), centre[1] + radii[1] * np.sin(s),
                     1.5 + 0.08 * np.sin(2 * s + phase[1])], axis=1)
     look = s + np.pi + 0.4 * np.sin(2 * s + phase[2])
     reach = np.array([sx / 2 - 0.5, sy / 2 - 0.5])
-    target = np.stack([sx / 2 + reach[0] * np.cos(look), sy / 2 + reach[1] * np.sin(look),
-                       0.6 + 0.15 * np.sin(2 * s + phase[3])], axis=1)
-    return eye, target
+    far_point = np.stack([sx / 2 + reach[0] * np.cos(look), sy / 2 + reach[1] * np.sin(look),
+                          0.6 + 0.15 * np.sin(2 * s + phase[3])], axis=1)
+    return eye, _object_targets(look, np.array([sx / 2, sy / 2]), objects, far_point)
 
 
 def look_at_trajectory(size: tuple[float, float, float], frames: int, rng: np.random.Generator,
-                       object_positions: np.ndarray,
+                       object_centres: np.ndarray,
                        distance: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray]:
-    """Camera poses for `frames` frames; the loop shrinks until it keeps MIN_CLEARANCE from all surfaces."""
+    """Camera poses for `frames` frames looking at the objects (centres (K, 3)); the loop shrinks until it
+    keeps MIN_CLEARANCE from all surfaces."""
     sx, sy, _ = size
     centre = np.array([sx / 2, sy / 2]) + rng.uniform(-0.1, 0.1, 2)
     radii = np.maximum(np.array([sx / 2, sy / 2]) - CAMERA_MARGIN, 0.35)
@@ -62,7 +76,7 @@ def look_at_trajectory(size: tuple[float, float, float], frames: int, rng: np.ra
     direction = float(rng.choice([-1.0, 1.0]))
     best, best_clearance = None, -1.0
     for shrink in (1.0, 0.85, 0.7, 0.55, 0.4):
-        eye, target = _loop(size, frames, centre, radii * shrink, phase, direction)
+        eye, target = _loop(size, frames, centre, radii * shrink, phase, direction, object_centres)
         clearance = float(distance(eye).min())
         if clearance > best_clearance:
             best, best_clearance = (eye, target), clearance

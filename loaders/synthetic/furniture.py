@@ -161,7 +161,7 @@ def table(rng: Rng, spacing: float) -> Furniture:
     coffee = rng.random() < 0.3
     h = rng.uniform(0.4, 0.5) if coffee else rng.uniform(0.72, 0.77)
     t = rng.uniform(0.03, 0.05)
-    top_style = pick_style(rng, ["wood", "wood", "marble", "plastic", "glass"])
+    top_style = pick_style(rng, ["wood", "wood", "marble", "plastic"])
     leg_style = top_style if top_style.material == "wood" and rng.random() < 0.6 else pick_style(rng, ["wood", "metal"])
     if rng.random() < 0.25:  # round table on a pedestal
         r = rng.uniform(0.35, 0.55)

@@ -185,6 +185,8 @@ def _structure(size: tuple[float, float, float], rng: np.random.Generator, floor
                     "fabric": ["gray", "beige", "blue", "green", "red", "brown"]}[floor_material]
     floor_style = pick_style(rng, [floor_material], floor_colors)
     wall_style = pick_style(rng, ["plaster"])
+    if wall_style.color not in ("white", "beige", "gray"):  # paint is pastel: mix towards white
+        wall_style.rgb = 0.45 * wall_style.rgb + 0.55 * np.array([0.93, 0.93, 0.9])
     ceiling_style = Style("plaster", "white", vary_rgb(rng, "white"))
     pattern = {"wood": PATTERN_PLANKS, "marble": PATTERN_TILES}.get(floor_material, PATTERN_PLAIN)
     floor_yaw = float(rng.choice([0.0, np.pi / 2]))
@@ -300,6 +302,16 @@ def _assemble(surfaces: list[_Surface], rng: np.random.Generator) -> tuple[Mesh,
     return mesh, gt, face_surface, textures
 
 
+def _object_centres(mesh: Mesh, gt: GroundTruth) -> np.ndarray:
+    """(K, 3) bounding-box centre of each object instance."""
+    ids = np.unique(gt.object_instance[gt.object_instance >= 0])
+    centres = []
+    for i in ids:
+        p = mesh.vertices[gt.object_instance == i]
+        centres.append((p.min(0) + p.max(0)) / 2)
+    return np.array(centres, dtype=np.float64).reshape(-1, 3)
+
+
 def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = None, width: int | None = None,
                height: int | None = None, num_objects: int | None = None, depth_noise: float = 0.0,
                pose_noise: float = 0.0) -> SyntheticScene:
@@ -310,8 +322,8 @@ def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = No
     width = width if width is not None else (spec.width if spec else 640)
     height = height if height is not None else (spec.height_px if spec else 480)
     _check_args(kind, seed, frames, width, height, num_objects, depth_noise, pose_noise)
-    streams = np.random.SeedSequence([int(seed), ROOM_KINDS.index(kind)]).spawn(4)
-    layout_rng, style_rng, texture_rng, camera_rng = (np.random.default_rng(s) for s in streams)
+    streams = np.random.SeedSequence([int(seed), ROOM_KINDS.index(kind)]).spawn(5)
+    layout_rng, style_rng, texture_rng, camera_rng, light_rng = (np.random.default_rng(s) for s in streams)
     size = (layout_rng.uniform(*spec.size_x), layout_rng.uniform(*spec.size_y), layout_rng.uniform(*spec.height))
     size = tuple(float(round(v, 2)) for v in size)
     floor_material = str(style_rng.choice(spec.floors))
@@ -322,8 +334,8 @@ def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = No
     K = intrinsics(width, height)
     scene = SyntheticScene(kind, int(seed), mesh, gt, K, width, height, [], [], objects, size, float(depth_noise),
                            float(pose_noise), face_surface, textures)
-    targets = np.array([o.position for o in objects]) if objects else np.zeros((0, 3))
-    scene.poses = look_at_trajectory(size, frames, camera_rng, targets, scene.renderer.distance)
+    scene.renderer.bake_occlusion(mesh.vertices, light_rng)
+    scene.poses = look_at_trajectory(size, frames, camera_rng, _object_centres(mesh, gt), scene.renderer.distance)
     scene.reported_poses = perturb_poses(scene.poses, pose_noise, np.random.default_rng([int(seed), 7]))
     return scene
 
