@@ -196,9 +196,8 @@ def rvl_decode(stream: bytes, num_pixels: int) -> np.ndarray:
     position = np.arange(used) - np.repeat(starts, ends - starts + 1)
     values = np.add.reduceat((nibbles[:used] & 7) << (3 * position), starts) if used else np.zeros(0, np.int64)
 
-    out = np.zeros(num_pixels, dtype=np.uint16)
     is_delta = np.zeros(len(values), dtype=bool)
-    nonzero_at = []  # (pixel start, count) per non-zero run
+    is_nonzero = np.zeros(num_pixels, dtype=bool)
     i = pixel = 0
     while pixel < num_pixels:
         if i + 1 >= len(values):
@@ -208,15 +207,13 @@ def rvl_decode(stream: bytes, num_pixels: int) -> np.ndarray:
         if pixel + count > num_pixels or i + 2 + count > len(values):
             raise ValueError("RVL stream describes more pixels than the image has")
         is_delta[i + 2 : i + 2 + count] = True
-        nonzero_at.append((pixel, count))
+        is_nonzero[pixel : pixel + count] = True
         pixel += count
         i += 2 + count
     zigzag = values[is_delta]
     deltas = (zigzag >> 1) ^ -(zigzag & 1)
-    decoded = (np.cumsum(deltas) & 0xFFFF).astype(np.uint16)
-    if nonzero_at:
-        index = np.concatenate([np.arange(p, p + c) for p, c in nonzero_at if c])
-        out[index] = decoded
+    out = np.zeros(num_pixels, dtype=np.uint16)
+    out[is_nonzero] = (np.cumsum(deltas) & 0xFFFF).astype(np.uint16)
     return out
 
 
@@ -251,19 +248,38 @@ def resize_to(image: np.ndarray, size: tuple[int, int], nearest: bool) -> np.nda
 def register_depth(
     depth: np.ndarray, K_depth: np.ndarray, K_target: np.ndarray, T_target_depth: np.ndarray, size: tuple[int, int]
 ) -> np.ndarray:
-    """Reproject a depth image into another pinhole camera (W, H = size), keeping the nearest surface."""
+    """Reproject a depth image into another pinhole camera (W, H = size), keeping the nearest surface.
+
+    Each depth pixel covers the box between its projected corners (as librealsense's align does), so
+    sub-pixel shifts and upsampling leave no holes.
+    """
     v, u = np.nonzero(depth > 0)
     z = depth[v, u].astype(np.float64)
-    x = (u - K_depth[0, 2]) / K_depth[0, 0] * z
-    y = (v - K_depth[1, 2]) / K_depth[1, 1] * z
-    pts = T_target_depth[:3, :3] @ np.stack([x, y, z]) + T_target_depth[:3, 3:4]
-    front = pts[2] > 1e-6
-    pts = pts[:, front]
-    u2 = np.round(K_target[0, 0] * pts[0] / pts[2] + K_target[0, 2]).astype(np.int64)
-    v2 = np.round(K_target[1, 1] * pts[1] / pts[2] + K_target[1, 2]).astype(np.int64)
-    inside = (u2 >= 0) & (u2 < size[0]) & (v2 >= 0) & (v2 < size[1])
+    R, t = T_target_depth[:3, :3], T_target_depth[:3, 3:4]
+
+    def corner(offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = (u + offset - K_depth[0, 2]) / K_depth[0, 0] * z
+        y = (v + offset - K_depth[1, 2]) / K_depth[1, 1] * z
+        p = R @ np.stack([x, y, z]) + t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (np.floor(K_target[0, 0] * p[0] / p[2] + K_target[0, 2] + 0.5),
+                    np.floor(K_target[1, 1] * p[1] / p[2] + K_target[1, 2] + 0.5), p[2])
+
+    u0, v0, z0 = corner(-0.5)
+    u1, v1, z1 = corner(0.5)
+    ok = (z0 > 1e-6) & (z1 > 1e-6) & np.isfinite(u0 + u1 + v0 + v1)
+    u0, v0, u1, v1 = (np.clip(a[ok], -1, max(size)).astype(np.int64) for a in (u0, v0, u1, v1))
+    zt = (0.5 * (z0 + z1))[ok].astype(np.float32)
+    u0, u1 = np.minimum(u0, u1), np.maximum(u0, u1)
+    v0, v1 = np.minimum(v0, v1), np.maximum(v0, v1)
     out = np.full(size[1] * size[0], np.inf, dtype=np.float32)
-    np.minimum.at(out, v2[inside] * size[0] + u2[inside], pts[2, inside].astype(np.float32))
+    span_u = int(min((u1 - u0).max(initial=0), 8))
+    span_v = int(min((v1 - v0).max(initial=0), 8))
+    for dv in range(span_v + 1):
+        for du in range(span_u + 1):
+            uu, vv = u0 + du, v0 + dv
+            hit = (uu <= u1) & (vv <= v1) & (uu >= 0) & (uu < size[0]) & (vv >= 0) & (vv < size[1])
+            np.minimum.at(out, vv[hit] * size[0] + uu[hit], zt[hit])
     out[~np.isfinite(out)] = 0.0
     return out.reshape(size[1], size[0])
 

@@ -284,10 +284,11 @@ def atomic_output(path: str | os.PathLike) -> Iterator[BinaryIO]:
 class Ros2LogWriter:
     """mcap_ros2's writer with schemas registered on first use: `write(topic, type, msg, log_time)`."""
 
-    def __init__(self, stream: BinaryIO, chunk_size: int = 1 << 20) -> None:
+    def __init__(self, stream: BinaryIO, chunk_size: int = 1 << 20, compression: str = "zstd") -> None:
+        from mcap.writer import CompressionType
         from mcap_ros2.writer import Writer
 
-        self._writer = Writer(stream, chunk_size=chunk_size)
+        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
         self._schemas: dict[str, object] = {}
 
     def write(self, topic: str, datatype: str, message: dict, log_time: int) -> None:
