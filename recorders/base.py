@@ -23,7 +23,10 @@ class Recorder(Protocol):
         """Input: given mesh (static), ground truth (static, AnnotationContext), camera trajectory."""
 
     def on_frame(self, frame: Frame) -> None:
-        """One input frame: RGB (JPEG), depth, Pinhole and camera pose on `frame` and `sensor_time`."""
+        """One input frame: RGB (JPEG), depth, Pinhole and camera pose on `frame` and `sensor_time`.
+
+        Called once per frame index, in any order; a recorder may subsample (RerunRecorder's `frame_every`).
+        """
 
     def on_geometry(self, mesh: Mesh, source: str) -> None:
         """Stage 1: the scene mesh the method runs on ("given" or "tsdf")."""
@@ -32,9 +35,15 @@ class Recorder(Protocol):
         """Stage 2: per-vertex object ids (-1 none) → one entity with class ids + labelled boxes."""
 
     def on_segments(self, mesh: Mesh, hierarchy: Hierarchy, name: str = "segments") -> None:
-        """Stage 3: per-vertex segment ids (one entity)."""
+        """Stage 3: per-vertex segment ids (one entity, `/world/<name>` in Rerun).
 
-    def on_views(self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]) -> None:
+        `name` tells segmentations apart: "segments" before semantic merging (the state that merge steps
+        start from), e.g. "segments_merged" for the renumbered result after it.
+        """
+
+    def on_views(
+        self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]
+    ) -> None:
         """Stage 4: visible-pixel counts (F_used, M) and each object's chosen frame indices."""
 
     def on_object_crops(self, object_id: int, crops: list[np.ndarray], boxes: np.ndarray) -> None:
@@ -47,10 +56,16 @@ class Recorder(Protocol):
         """Stages 4/5: PCA-RGB of object ("objects") or segment ("segments") features on the mesh."""
 
     def on_merge(self, step: int, record: Any, mesh: Mesh, segment_ids: np.ndarray) -> None:
-        """Stage 5: one semantic merge (a MergeRecord) and the per-vertex segment ids after it."""
+        """Stage 5: one semantic merge (a MergeRecord) and the per-vertex segment ids after it.
+
+        `step` counts merges from 0; `segment_ids` (N,) keep the numbering of `on_segments("segments")`.
+        """
 
     def on_query(self, index: int, result: Any, mesh: Mesh, hierarchy: Hierarchy) -> None:
-        """Stage 6: one query's result (a QueryResult) as annotated entities on the `query` timeline."""
+        """Stage 6: one query's result (a QueryResult) as annotated entities on the `query` timeline.
+
+        `index` counts the queries of one recording from 0.
+        """
 
     def on_stage(self, stage: int, name: str, seconds: float, counts: dict[str, Any]) -> None:
         """A pipeline stage finished (timings and counts for the summary document)."""

@@ -15,6 +15,7 @@ HIDDEN_IN_SCENE = (
     "/world/gt/objects",
     "/world/gt/parts",
     "/world/segments",
+    "/world/segments_merged",
     "/world/features/objects",
     "/world/features/segments",
     "/world/objects",

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+EXACT_PCA_MAX = 256  # above this many rows and columns, PCA uses randomised subspace iteration
 GREY = np.array([128, 128, 128], dtype=np.uint8)
 
 # Viridis sampled at 9 evenly spaced points (a perceptually uniform low → high ramp).
@@ -77,8 +78,7 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
     if present.sum() < 2:
         return out
     x = features[present] - features[present].mean(axis=0)
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    comps = vt[:3]
+    comps = top_components(x, 3) if min(x.shape) > EXACT_PCA_MAX else exact_components(x, 3)
     signs = np.sign(comps[np.arange(len(comps)), np.abs(comps).argmax(axis=1)])
     comps = comps * np.where(signs == 0, 1.0, signs)[:, None]
     proj = x @ comps.T
@@ -90,6 +90,34 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
     return out
 
 
+def exact_components(x: np.ndarray, k: int) -> np.ndarray:
+    """The top-`k` principal directions (k, D) of centred rows `x`, from the smaller Gram matrix."""
+    if x.shape[0] <= x.shape[1]:
+        w, u = np.linalg.eigh(x @ x.T)
+        order = np.argsort(w)[::-1][:k]
+        vecs = x.T @ u[:, order]
+    else:
+        w, vecs = np.linalg.eigh(x.T @ x)
+        vecs = vecs[:, np.argsort(w)[::-1][:k]]
+    norms = np.linalg.norm(vecs, axis=0)
+    return (vecs / np.where(norms > 0, norms, 1.0)).T
+
+
+def top_components(x: np.ndarray, k: int, oversample: int = 6, iterations: int = 6) -> np.ndarray:
+    """The top-`k` principal directions (k, D) of centred rows `x` by seeded randomised subspace iteration.
+
+    A few thin matrix products instead of a full SVD: fast for any (n, D), e.g. 5000 × 1152 features.
+    """
+    omega = np.random.default_rng(0).standard_normal((x.shape[1], min(k + oversample, *x.shape)))
+    y = x @ omega
+    for _ in range(iterations):
+        y, _ = np.linalg.qr(y)
+        y = x @ (x.T @ y)
+    q, _ = np.linalg.qr(y)
+    _, _, vt = np.linalg.svd(q.T @ x, full_matrices=False)
+    return vt[:k]
+
+
 def per_vertex(ids: np.ndarray, table: np.ndarray) -> np.ndarray:
     """Colours (N, 3) of per-vertex `ids` looked up in `table` (k, 3); ids outside the table are grey."""
     ids = np.asarray(ids)
@@ -97,3 +125,9 @@ def per_vertex(ids: np.ndarray, table: np.ndarray) -> np.ndarray:
     out = np.tile(GREY, (ids.shape[0], 1))
     out[ok] = table[ids[ok]]
     return out
+
+
+def rgba32(rgb: np.ndarray) -> np.ndarray:
+    """RGB uint8 (N, 3) packed as 0xRRGGBBAA uint32 (N,): what Rerun stores, packed here much faster."""
+    c = np.asarray(rgb, dtype=np.uint32)
+    return (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | np.uint32(255)

@@ -78,7 +78,7 @@ import numpy as np
 import rerun as rr
 
 from recorders.blueprint import default_blueprint
-from recorders.colors import GREY, colormap, palette, pca_rgb, per_vertex
+from recorders.colors import GREY, colormap, palette, pca_rgb, per_vertex, rgba32
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Frame, Mesh, Scan
 
@@ -234,7 +234,7 @@ class RerunRecorder:
         self.rec.send_recording_name(scan.name or "search3d-rec")
         if scan.mesh is not None:
             self._scan_mesh = scan.mesh
-            colors = {} if scan.mesh.colors is None else {"vertex_colors": scan.mesh.colors}
+            colors = {} if scan.mesh.colors is None else {"vertex_colors": rgba32(scan.mesh.colors)}
             self.rec.log("/world/mesh", self._mesh3d(scan.mesh, **colors), static=True)
             self._geometry["/world/mesh"] = scan.mesh
             self._info["mesh vertices"] = scan.mesh.num_vertices
@@ -298,7 +298,7 @@ class RerunRecorder:
         if self._scan_mesh is not None and _same_mesh(mesh, self._scan_mesh):
             return
         path = "/world/mesh" if self._scan_mesh is None else "/world/geometry"
-        colors = {} if mesh.colors is None else {"vertex_colors": mesh.colors}
+        colors = {} if mesh.colors is None else {"vertex_colors": rgba32(mesh.colors)}
         self.rec.log(path, self._mesh3d(mesh, **colors), static=True)
         self._geometry[path] = mesh
 
@@ -402,7 +402,7 @@ class RerunRecorder:
         self._at(stage=stage)
         self._static_geometry(path, mesh)
         colors = per_vertex(ids, pca_rgb(feats))
-        self.rec.log(path, rr.Mesh3D.from_fields(vertex_colors=colors))
+        self.rec.log(path, rr.Mesh3D.from_fields(vertex_colors=rgba32(colors)))
 
     # ------------------------------------------------------------------ stage 5
 
@@ -463,7 +463,7 @@ class RerunRecorder:
         self._last_query = index
         base = f"/queries/{index}"
         scores = vertex_scores(result, hierarchy)
-        self.rec.log(f"{base}/heatmap", self._mesh3d(mesh, vertex_colors=colormap(scores)))
+        self.rec.log(f"{base}/heatmap", self._mesh3d(mesh, vertex_colors=rgba32(colormap(scores))))
         self._log_hits(base, result.hits[:MAX_HITS], mesh, hierarchy)
         self.rec.log(f"{base}/ranking", rr.TextDocument(ranking_table(result)))
         level = result.segment_scores if result.target == "segment" else result.object_scores
@@ -495,7 +495,7 @@ class RerunRecorder:
         )
         self.rec.log(
             f"{base}/results_vertices",
-            rr.Points3D(np.concatenate(points), colors=np.concatenate(point_colors), radii=0.008),
+            rr.Points3D(np.concatenate(points), colors=rgba32(np.concatenate(point_colors)), radii=0.008),
         )
 
     # ------------------------------------------------------------------ summary and close

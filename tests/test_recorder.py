@@ -6,6 +6,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 import types
 from collections import defaultdict
 from pathlib import Path
@@ -17,11 +18,12 @@ import pytest
 
 os.environ.setdefault("RERUN_LOG_TIME", "0")
 
+import rerun as rr  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from loaders import open_scan  # noqa: E402
 from recorders import NullRecorder, Recorder  # noqa: E402
-from recorders.colors import colormap, palette, pca_rgb  # noqa: E402
+from recorders.colors import colormap, palette, pca_rgb, rgba32  # noqa: E402
 from recorders.rerun import RerunRecorder, id_boxes, merge_text, viewer_command  # noqa: E402
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
 
@@ -299,6 +301,10 @@ def test_live_server_binds_loopback_only():
             pass
     finally:
         rec.close()
+    for _ in range(100):  # the server shuts down asynchronously after disconnect
+        if not _listening(port):
+            break
+        time.sleep(0.05)
     assert _listening(port) == []
 
 
@@ -333,6 +339,12 @@ def test_colors_deterministic():
     assert tuple(rgb[3]) == (128, 128, 128)
     assert rgb[np.arange(20) != 3].min(axis=0).tolist() == [0, 0, 0]
     assert rgb.max(axis=0).tolist() == [255, 255, 255]
+
+
+def test_rgba32_matches_rerun_packing():
+    rgb = palette(50)
+    expected = rr.components.ColorBatch(rgb).as_arrow_array().to_numpy()
+    np.testing.assert_array_equal(rgba32(rgb), expected)
 
 
 def test_id_boxes():
