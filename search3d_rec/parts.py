@@ -226,13 +226,19 @@ def segment_object(
     return segment_object_stages(mesh, vertex_indices, k, min_vertices, cleanup_min)[0]
 
 
-def scene_superpoints(mesh: Mesh, k: float = SCANNET_K, min_vertices: int = SCANNET_MIN_VERTICES) -> np.ndarray:
+def scene_superpoints(
+    mesh: Mesh, k: float = SCANNET_K, min_vertices: int = SCANNET_MIN_VERTICES
+) -> np.ndarray:
     """Whole-scene superpoints with ScanNet's defaults (k = 0.01, ≥ 20 vertices)."""
     return segment_mesh(mesh.vertices, mesh.faces, k, min_vertices)
 
 
 def write_segs_json(
-    path: str | Path, labels: np.ndarray, scene_id: str, k: float = SCANNET_K, min_vertices: int = SCANNET_MIN_VERTICES
+    path: str | Path,
+    labels: np.ndarray,
+    scene_id: str,
+    k: float = SCANNET_K,
+    min_vertices: int = SCANNET_MIN_VERTICES,
 ) -> Path:
     """Write ScanNet's `.segs.json` (params{kThresh, segMinVerts}, sceneId, segIndices), atomically.
 

@@ -52,7 +52,9 @@ def _grid_to_mesh(vbg, weight_threshold: float) -> Mesh:
     if "positions" not in tmesh.vertex or tmesh.vertex.positions.shape[0] == 0:
         return Mesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
     verts = tmesh.vertex.positions.numpy().astype(np.float32)
-    faces = tmesh.triangle.indices.numpy().astype(np.int32) if "indices" in tmesh.triangle else np.zeros((0, 3))
+    faces = (
+        tmesh.triangle.indices.numpy().astype(np.int32) if "indices" in tmesh.triangle else np.zeros((0, 3))
+    )
     colors = None
     if "colors" in tmesh.vertex:
         c = tmesh.vertex.colors.numpy().astype(np.float32)
@@ -111,7 +113,9 @@ def fuse_tsdf_with_stats(
     if stats.skipped_no_pose:
         log.warning("fusion skipped %d frame(s) without a valid pose", stats.skipped_no_pose)
     if stats.integrated == 0:
-        raise InputError(f"no frame of {scan.name or scan.source} has a pose and readable pixels; give posed frames")
+        raise InputError(
+            f"no frame of {scan.name or scan.source} has a pose and readable pixels; give posed frames"
+        )
     if weight_threshold is None:
         weight_threshold = 1.5 if stats.integrated >= 2 else 0.5
     return _grid_to_mesh(vbg, weight_threshold), stats

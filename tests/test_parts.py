@@ -47,7 +47,9 @@ def box(lo, hi, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def weld(v: np.ndarray, f: np.ndarray, centre=None) -> tuple[np.ndarray, np.ndarray]:
     """Merge coincident vertices; optionally orient faces away from `centre`."""
-    _, first, inv = np.unique(np.round(v * 1e5).astype(np.int64), axis=0, return_index=True, return_inverse=True)
+    _, first, inv = np.unique(
+        np.round(v * 1e5).astype(np.int64), axis=0, return_index=True, return_inverse=True
+    )
     v, f = v[first], inv.reshape(-1)[f]
     if centre is not None:
         a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]

@@ -47,9 +47,14 @@ def look_at(eye, target, up=(0, 0, 1)) -> np.ndarray:
 def room_mesh() -> o3d.geometry.TriangleMesh:
     """A 4 × 3 × 2.5 m room (floor and four walls, open top) with a box and a sphere in it."""
     parts = []
-    for size, origin in [((4, 3, 0.02), (0, 0, -0.02)), ((0.02, 3, 2.5), (-0.02, 0, 0)),
-                         ((0.02, 3, 2.5), (4, 0, 0)), ((4, 0.02, 2.5), (0, -0.02, 0)),
-                         ((4, 0.02, 2.5), (0, 3, 0)), ((0.8, 0.6, 0.7), (1.5, 1.2, 0))]:
+    for size, origin in [
+        ((4, 3, 0.02), (0, 0, -0.02)),
+        ((0.02, 3, 2.5), (-0.02, 0, 0)),
+        ((0.02, 3, 2.5), (4, 0, 0)),
+        ((4, 0.02, 2.5), (0, -0.02, 0)),
+        ((4, 0.02, 2.5), (0, 3, 0)),
+        ((0.8, 0.6, 0.7), (1.5, 1.2, 0)),
+    ]:
         parts.append(o3d.geometry.TriangleMesh.create_box(*size).translate(origin))
     parts.append(o3d.geometry.TriangleMesh.create_sphere(0.3).translate((2.8, 1.0, 0.3)))
     mesh = parts[0]
@@ -82,15 +87,24 @@ def rendered_scan(mesh: o3d.geometry.TriangleMesh, poses: list[np.ndarray], w=32
 
 def test_fused_rendered_room_lies_on_the_true_surfaces():
     mesh = room_mesh()
-    poses = [look_at((x, y, 1.6), (2.0, 1.5, 0.4)) for x, y in [(0.4, 0.4), (3.6, 0.4), (3.6, 2.6), (0.4, 2.6)]]
-    poses += [look_at((2.0, 1.5, 1.4), target) for target in [(0, 1.5, 1.0), (4, 1.5, 1.0), (2, 0, 1.0), (2, 3, 1.0)]]
+    poses = [
+        look_at((x, y, 1.6), (2.0, 1.5, 0.4)) for x, y in [(0.4, 0.4), (3.6, 0.4), (3.6, 2.6), (0.4, 2.6)]
+    ]
+    poses += [
+        look_at((2.0, 1.5, 1.4), target)
+        for target in [(0, 1.5, 1.0), (4, 1.5, 1.0), (2, 0, 1.0), (2, 3, 1.0)]
+    ]
     scan = rendered_scan(mesh, poses)
     calls = []
     fused, stats = fuse_tsdf_with_stats(scan, voxel_size=0.03, progress=lambda i, n: calls.append((i, n)))
     assert stats.integrated == 8 and stats.skipped_no_pose == 1
     assert calls[-1] == (8, 8)
     assert fused.num_vertices > 5000 and fused.faces.shape[1] == 3
-    assert fused.colors is not None and fused.colors.dtype == np.uint8 and fused.colors.shape == (fused.num_vertices, 3)
+    assert (
+        fused.colors is not None
+        and fused.colors.dtype == np.uint8
+        and fused.colors.shape == (fused.num_vertices, 3)
+    )
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
     dist = scene.compute_distance(o3d.core.Tensor(fused.vertices)).numpy()
@@ -123,7 +137,9 @@ def test_redwood_frames_fuse_into_a_room(redwood_dir):
 
 def test_fusion_without_any_pose_is_an_input_error(redwood_dir):
     scan = redwood_scan(redwood_dir)
-    unposed = scan.with_infos([FrameInfo(i.index, i.timestamp, i.K, None, 640, 480, i.name) for i in scan.infos])
+    unposed = scan.with_infos(
+        [FrameInfo(i.index, i.timestamp, i.K, None, 640, 480, i.name) for i in scan.infos]
+    )
     with pytest.raises(InputError, match="pose"):
         fuse_tsdf(unposed)
 
@@ -136,8 +152,11 @@ def test_legacy_scalable_tsdf_still_integrates_nothing(redwood_dir):
         voxel_length=0.02, sdf_trunc=0.08, color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8
     )
     rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-        o3d.geometry.Image(np.ascontiguousarray(frame.color)), o3d.geometry.Image(frame.depth),
-        depth_scale=1.0, depth_trunc=5.0, convert_rgb_to_intensity=False,
+        o3d.geometry.Image(np.ascontiguousarray(frame.color)),
+        o3d.geometry.Image(frame.depth),
+        depth_scale=1.0,
+        depth_trunc=5.0,
+        convert_rgb_to_intensity=False,
     )
     intrinsic = o3d.camera.PinholeCameraIntrinsic(640, 480, 525.0, 525.0, 319.5, 239.5)
     vol.integrate(rgbd, intrinsic, np.linalg.inv(frame.cam_to_world))
