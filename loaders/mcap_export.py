@@ -151,7 +151,7 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     return buf.tobytes()
 
 
-def encode_png(image: np.ndarray, level: int = 3) -> bytes:
+def encode_png(image: np.ndarray, level: int = 1) -> bytes:
     ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level])
     if not ok:
         raise ValueError("PNG encoding failed")
@@ -160,10 +160,10 @@ def encode_png(image: np.ndarray, level: int = 3) -> bytes:
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     """uint16 millimetres, 0 where invalid or out of range."""
-    depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    mm = np.round(depth * 1000.0)
-    mm[(mm < 0) | (mm > 65535)] = 0
-    return mm.astype(np.uint16)
+    mm = np.rint(np.asarray(depth_m, dtype=np.float32) * np.float32(1000.0))
+    with np.errstate(invalid="ignore"):
+        valid = (mm >= 0) & (mm <= 65535)  # False for NaN
+    return np.where(valid, mm, 0).astype(np.uint16)
 
 
 def inverse_depth_quantise(depth_m: np.ndarray, depth_max: float = 10.0, z0: float = 100.0):

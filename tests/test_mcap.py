@@ -446,3 +446,31 @@ def test_unknown_option_and_tight_sync(tmp_path):
         open_mcap(str(path), rgb="x")
     with pytest.raises(InputError, match="no colour/depth pairs within 2 ms"):
         open_mcap(str(path), sync_tolerance=0.002)
+
+
+def test_rectified_topic_uses_P_and_calibration_size_is_scaled(tmp_path):
+    P = np.hstack([K * [[1.1], [1.1], [1]], np.zeros((3, 1))])
+
+    def extra(w, k, t):  # calibrated at twice the image size, with distortion a rectified topic ignores
+        big = K * [[2], [2], [1]]
+        Pbig = P * [[2], [2], [1]]
+        info = ros_camera_info(t, OPTICAL, big, 2 * W, 2 * H, D=[0.1, 0, 0, 0, 0], P=Pbig)
+        w.write("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo", info, t)
+
+    path = write_log(tmp_path / "rect.mcap", color_topic="/cam/color/image_rect_color", info_topic=None, extra=extra)
+    scan = open_mcap(str(path))
+    np.testing.assert_allclose(scan.infos[0].K, P[:, :3])
+    assert np.array_equal(scan[0].color, color(0))  # no undistortion on a rectified topic
+
+
+def test_pointcloud2_xyz():
+    from types import SimpleNamespace
+
+    from loaders.mcap_decode import pointcloud2_xyz
+
+    pts = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("i", "<u1"), ("pad", "V3")])
+    pts["x"], pts["y"], pts["z"] = [1, 2, np.nan], [4, 5, 6], [7, 8, 9]
+    fields = [SimpleNamespace(name=n, offset=4 * k, datatype=7, count=1) for k, n in enumerate("xyz")]
+    msg = SimpleNamespace(height=1, width=3, fields=fields, is_bigendian=False, point_step=16, row_step=48,
+                          data=pts.tobytes())
+    np.testing.assert_array_equal(pointcloud2_xyz(msg), [[1, 4, 7], [2, 5, 8]])
