@@ -70,6 +70,7 @@ def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def edge_weights(vertices: np.ndarray, normals: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """w = 1 − n_a·n_b, squared when the edge is convex (n_b·d > 0, d the unit direction a→b); float32.
+    (The readable reference; `segment_mesh` uses the compiled `_edge_weights_kernel`, tested equal.)
 
     NaN weights (degenerate faces, duplicate vertex positions) are set to +inf: in the C++ every comparison
     with NaN is false, so such edges never join in the main pass; as +inf they sort last, never pass the
@@ -85,6 +86,44 @@ def edge_weights(vertices: np.ndarray, normals: np.ndarray, a: np.ndarray, b: np
     w[convex] = w[convex] * w[convex]
     w[np.isnan(w)] = np.inf
     return w
+
+
+# Edge j of a face (i1, i2, i3): (i1→i2), (i1→i3), (i3→i2), as columns of the face row.
+_EDGE_FROM = np.array([0, 0, 2])
+_EDGE_TO = np.array([1, 2, 1])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _edge_weights_kernel(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Compiled `edge_weights` over all 3·F face edges (edge 3·f + j is edge j of face f)."""
+    w = np.empty(3 * faces.shape[0], dtype=np.float32)
+    for f in range(faces.shape[0]):
+        for j in range(3):
+            a = faces[f, _EDGE_FROM[j]]
+            b = faces[f, _EDGE_TO[j]]
+            dx = vertices[b, 0] - vertices[a, 0]
+            dy = vertices[b, 1] - vertices[a, 1]
+            dz = vertices[b, 2] - vertices[a, 2]
+            length = np.float32(np.sqrt(dx * dx + dy * dy + dz * dz))
+            dot = (
+                normals[a, 0] * normals[b, 0] + normals[a, 1] * normals[b, 1] + normals[a, 2] * normals[b, 2]
+            )
+            weight = np.float32(1.0) - dot
+            convex = normals[b, 0] * dx + normals[b, 1] * dy + normals[b, 2] * dz
+            if convex / length > 0:
+                weight = weight * weight
+            w[3 * f + j] = np.float32(np.inf) if np.isnan(weight) else weight
+    return w
+
+
+def sort_edges(w: np.ndarray) -> np.ndarray:
+    """Edge order by ascending weight, ties by edge index (a stable sort, computed as one sort of unique
+    64-bit keys: the float32 bits made order-preserving, then the index)."""
+    bits = np.ascontiguousarray(w, dtype=np.float32).view(np.uint32).astype(np.uint64)
+    negative = (bits >> np.uint64(31)) == 1
+    bits = np.where(negative, ~bits & np.uint64(0xFFFFFFFF), bits | np.uint64(0x80000000))
+    keys = (bits << np.uint64(32)) | np.arange(w.shape[0], dtype=np.uint64)
+    return (np.sort(keys) & np.uint64(0xFFFFFFFF)).astype(np.int64)
 
 
 @numba.njit(cache=True)
@@ -112,24 +151,26 @@ def _join(parent: np.ndarray, rank: np.ndarray, size: np.ndarray, x: int, y: int
 
 @numba.njit(cache=True)
 def _felzenszwalb(
-    num_vertices: int, a: np.ndarray, b: np.ndarray, w: np.ndarray, k: float, min_vertices: int
+    num_vertices: int, faces: np.ndarray, order: np.ndarray, w: np.ndarray, k: float, min_vertices: int
 ) -> np.ndarray:
-    """Main pass with τ = w + k/size and the small-segment pass over edges already sorted by weight."""
+    """Main pass with τ = w + k/size, then the small-segment pass, over the face edges in `order`."""
     parent = np.arange(num_vertices)
     rank = np.zeros(num_vertices, dtype=np.int64)
     size = np.ones(num_vertices, dtype=np.int64)
     kf = np.float32(k)
     tau = np.full(num_vertices, kf, dtype=np.float32)
-    for e in range(a.shape[0]):
-        ra = _find(parent, a[e])
-        rb = _find(parent, b[e])
+    for e in order:
+        f, j = e // 3, e % 3
+        ra = _find(parent, faces[f, _EDGE_FROM[j]])
+        rb = _find(parent, faces[f, _EDGE_TO[j]])
         if ra != rb and w[e] <= tau[ra] and w[e] <= tau[rb]:
             _join(parent, rank, size, ra, rb)
             r = _find(parent, ra)
             tau[r] = w[e] + kf / np.float32(size[r])
-    for e in range(a.shape[0]):
-        ra = _find(parent, a[e])
-        rb = _find(parent, b[e])
+    for e in order:
+        f, j = e // 3, e % 3
+        ra = _find(parent, faces[f, _EDGE_FROM[j]])
+        rb = _find(parent, faces[f, _EDGE_TO[j]])
         if ra != rb and (size[ra] < min_vertices or size[rb] < min_vertices):
             _join(parent, rank, size, ra, rb)
     roots = np.empty(num_vertices, dtype=np.int64)
@@ -165,19 +206,35 @@ def segment_mesh(
     if k <= 0:
         raise InputError(f"segmentation threshold k must be > 0 (got {k}); pass e.g. k=0.05")
     normals = _vertex_normals(vertices, faces)
-    a, b = face_edges(faces)
-    w = edge_weights(vertices, normals, a, b)
-    order = np.argsort(w, kind="stable")
-    roots = _felzenszwalb(n, a[order], b[order], w[order], float(k), int(min_vertices))
+    w = _edge_weights_kernel(vertices, normals, faces)
+    roots = _felzenszwalb(n, faces, sort_edges(w), w, float(k), int(min_vertices))
     return relabel_by_first_vertex(roots)
+
+
+@numba.njit(cache=True)
+def _submesh_faces_kernel(faces: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Faces with all three vertices mapped (local ≥ 0), re-indexed; one pass over the scene's faces."""
+    keep = np.zeros(faces.shape[0], dtype=np.bool_)
+    count = 0
+    for f in range(faces.shape[0]):
+        if local[faces[f, 0]] >= 0 and local[faces[f, 1]] >= 0 and local[faces[f, 2]] >= 0:
+            keep[f] = True
+            count += 1
+    out = np.empty((count, 3), dtype=np.int64)
+    i = 0
+    for f in range(faces.shape[0]):
+        if keep[f]:
+            for j in range(3):
+                out[i, j] = local[faces[f, j]]
+            i += 1
+    return out
 
 
 def submesh_faces(faces: np.ndarray, vertex_indices: np.ndarray, num_vertices: int) -> np.ndarray:
     """Faces whose three vertices are all in `vertex_indices` (sorted), re-indexed into that subset."""
     local = np.full(num_vertices, -1, dtype=np.int64)
     local[vertex_indices] = np.arange(vertex_indices.shape[0])
-    f = local[np.asarray(faces, dtype=np.int64)]
-    return f[(f >= 0).all(axis=1)]
+    return _submesh_faces_kernel(np.ascontiguousarray(faces), local)
 
 
 def absorb_small_segments(points: np.ndarray, labels: np.ndarray, min_size: int) -> np.ndarray:

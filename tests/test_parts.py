@@ -183,3 +183,20 @@ def test_scene_superpoints_and_segs_json(tmp_path):
     assert doc["sceneId"] == "scene0000_00"
     assert doc["segIndices"] == labels.tolist()
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_compiled_weights_and_sort_match_the_reference():
+    from search3d_rec.parts import _edge_weights_kernel, _vertex_normals, sort_edges
+
+    v, f, _ = bent_plane(60)
+    rng = np.random.default_rng(1)
+    v = v + rng.normal(0, 0.004, v.shape).astype(np.float32)
+    f = np.concatenate([f, [[0, 0, 1]]]).astype(np.int64)  # one degenerate face
+    n = _vertex_normals(v, f)
+    a, b = face_edges(f)
+    ref = edge_weights(v, n, a, b)
+    fast = _edge_weights_kernel(v, n, f)
+    assert np.isinf(ref).sum() > 0 and np.array_equal(np.isinf(ref), np.isinf(fast))
+    assert np.allclose(ref[np.isfinite(ref)], fast[np.isfinite(fast)], atol=1e-6)
+    w = np.array([0.5, 0.0, -1e-7, 0.0, np.inf, 0.25], np.float32)
+    assert sort_edges(w).tolist() == np.argsort(w, kind="stable").tolist()
