@@ -624,6 +624,7 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
     skipped = Counter({"colour without depth": len(color.refs) - len(pairs)})
     infos: list[FrameInfo] = []
     frames: dict[int, FramePlan] = {}
+    K_of: dict[CameraModel, np.ndarray] = {}
     for i, j in pairs:
         c, d = color.refs[i], depth.refs[j]
         cam_to_world = T_cd = None
@@ -642,7 +643,9 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
                 continue
         model = model_at(index.camera_infos[color_info], c.stamp)
         d_model = model_at(index.camera_infos[depth_info], d.stamp) if depth_info else None
-        K = scale_intrinsics(_output_K(model, color), color.size, target)
+        if model not in K_of:  # one K array per calibration, shared by its frames
+            K_of[model] = scale_intrinsics(_output_K(model, color), color.size, target)
+        K = K_of[model]
         n = len(infos)
         infos.append(FrameInfo(n, c.stamp, K, cam_to_world, target[0], target[1], name=str(c.stamp)))
         frames[n] = FramePlan(c, d, model, d_model, T_cd)

@@ -9,6 +9,7 @@ extrapolated. Frame ids are compared without a leading '/'.
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,32 +64,28 @@ def slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
 class _Edge:
     parent: str
     static: bool = False
-    stamps: list[int] = field(default_factory=list)
-    translations: list[np.ndarray] = field(default_factory=list)
-    quaternions: list[np.ndarray] = field(default_factory=list)
+    # samples packed flat (stamp; tx ty tz qx qy qz qw) so a long log costs 64 bytes per sample
+    stamps: array = field(default_factory=lambda: array("q"))
+    values: array = field(default_factory=lambda: array("d"))
     _sorted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     period_ns: float = 0.0  # median sample spacing, set by arrays()
 
     def add(self, stamp: int, t: np.ndarray, q: np.ndarray) -> None:
         self.stamps.append(int(stamp))
-        self.translations.append(t)
-        self.quaternions.append(q)
+        self.values.extend(np.concatenate([t, q]).tolist())
         self._sorted = None
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Samples sorted by stamp; for a repeated stamp the last sample added wins."""
+        """(stamps, translations, quaternions) sorted by stamp; for a repeated stamp the last sample wins."""
         if self._sorted is None:
-            stamps = np.asarray(self.stamps, dtype=np.int64)
+            stamps = np.frombuffer(self.stamps, dtype=np.int64)
+            values = np.frombuffer(self.values, dtype=np.float64).reshape(-1, 7)
             order = np.argsort(stamps, kind="stable")
             stamps = stamps[order]
             keep = np.append(stamps[1:] != stamps[:-1], True)  # last of each run of equal stamps
-            order = order[keep]
-            self._sorted = (
-                stamps[keep],
-                np.asarray(self.translations)[order],
-                np.asarray(self.quaternions)[order],
-            )
-            self.period_ns = float(np.median(np.diff(self._sorted[0]))) if len(order) > 1 else 0.0
+            values = values[order[keep]]
+            self._sorted = (stamps[keep], values[:, :3], values[:, 3:])
+            self.period_ns = float(np.median(np.diff(self._sorted[0]))) if len(self._sorted[0]) > 1 else 0.0
         return self._sorted
 
 
@@ -128,12 +125,6 @@ class TfBuffer:
 
     def remove_edge(self, child: str) -> None:
         self._edges.pop(clean_frame(child), None)
-
-    def mark_static(self, child: str) -> None:
-        """Treat an edge as valid at all times (its latest sample)."""
-        edge = self._edges[clean_frame(child)]
-        stamps, ts, qs = edge.arrays()
-        self._edges[clean_frame(child)] = _Edge(edge.parent, True, [int(stamps[-1])], [ts[-1]], [qs[-1]])
 
     # --- structure -----------------------------------------------------------------------------
     def frames(self) -> list[str]:
