@@ -183,3 +183,63 @@ def test_check_encoder(tmp_path):
         check_encoder(sc, _Enc("demo", 32))
     with pytest.raises(InputError, match="dim 32"):
         check_encoder(sc, _Enc("siglip", 64))
+
+
+def _majority(labels: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
+    """Most frequent label (≥ 0) per group id 0..count-1."""
+    out = np.full(count, -1)
+    for g in range(count):
+        vals = labels[groups == g]
+        vals = vals[vals >= 0]
+        if vals.size:
+            out[g] = np.bincount(vals).argmax()
+    return out
+
+
+def test_synthetic_scene_end_to_end(tmp_path):
+    """Synthetic room → GT objects → segments → part-like features → merging → scene file → search."""
+    from loaders.registry import open_scan
+    from search3d_rec.hierarchy import build_hierarchy
+    from search3d_rec.merging import merge_segments
+    from search3d_rec.objects import gt_objects
+
+    scan = open_scan("synthetic:small?seed=1&frames=2")
+    mesh, gt = scan.mesh, scan.gt
+    h = build_hierarchy(mesh, gt_objects(gt, mesh.num_vertices))
+    S = h.num_segments
+    # stand-in features: one random direction per part class (segments) and per object class (objects)
+    rng = np.random.default_rng(0)
+    d = 256
+    part_vec = _unit_rows(rng, len(gt.part_labels), d)
+    obj_vec = _unit_rows(rng, len(gt.object_labels), d)
+    seg_part = _majority(gt.part_instance, h.segment_ids, S)
+    seg_class = np.array([gt.part_class[gt.part_instance == p][0] for p in seg_part])
+    h.segment_features = part_vec[seg_class] + 0.05 * rng.normal(size=(S, d)).astype(np.float32)
+    obj_class = _majority(gt.object_class, h.object_ids, h.num_objects)
+    h.object_features = obj_vec[obj_class]
+
+    merged, recs = merge_segments(mesh, h, threshold=0.5)
+    assert recs and merged.num_segments == S - len(recs)
+    old_to_new = np.array(merged.params["merging"]["old_to_new"])
+    for new in range(merged.num_segments):  # a merged segment covers one GT part
+        assert np.unique(seg_part[old_to_new == new]).size == 1
+    np.testing.assert_array_equal(merged.segment_ids, np.where(h.segment_ids >= 0, old_to_new[h.segment_ids], -1))
+    assert all(r.cosine > 0.5 and r.distance < 0.07 for r in recs)
+
+    path = tmp_path / "room.s3d"
+    prov = {"input": scan.source, "loader": scan.loader, "frames": len(scan)}
+    save_scene(path, mesh, merged, "stand-in", d, merged.params, prov, recs)
+    scene = load_scene(path)
+    check_encoder(scene, _Enc("stand-in", d))
+    assert len(scene.merges) == len(recs) and scene.params["merging"]["threshold"] == 0.5
+
+    chair, seat = gt.object_labels.index("chair"), gt.part_labels.index("seat")
+    text = (obj_vec[chair] + part_vec[seat])[None]
+    (res,) = search(scene.hierarchy, text, ["seat of the chair"])
+    assert res.target == "segment"
+    best = res.hits[0]
+    members = np.flatnonzero(old_to_new == best.id)
+    assert gt.part_name_of(int(seg_part[members[0]])) == ("chair", "seat")
+    assert obj_class[best.object_id] == chair
+    (again,) = search(merged, text, ["seat of the chair"])
+    assert [x.id for x in again.hits] == [x.id for x in res.hits]
