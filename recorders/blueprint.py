@@ -25,6 +25,7 @@ HIDDEN_IN_SCENE = (
 def default_blueprint() -> rrb.Blueprint:
     """The layout sent with every sink (the viewer's default; users can still rearrange it)."""
     hidden = {path: rrb.EntityBehavior(visible=False) for path in HIDDEN_IN_SCENE}
+    hidden["/world/objects/boxes"] = rrb.EntityBehavior(visible=True)  # visibility is inherited
     scene = rrb.Spatial3DView(name="scene", origin="/world", overrides=hidden)
     query3d = rrb.Spatial3DView(name="query", origin="/queries")
     camera = rrb.Spatial2DView(

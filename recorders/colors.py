@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 
-EXACT_PCA_MAX = 256  # above this many rows and columns, PCA uses randomised subspace iteration
 GREY = np.array([128, 128, 128], dtype=np.uint8)
 
 # Viridis sampled at 9 evenly spaced points (a perceptually uniform low → high ramp).
@@ -78,7 +77,7 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
     if present.sum() < 2:
         return out
     x = features[present] - features[present].mean(axis=0)
-    comps = top_components(x, 3) if min(x.shape) > EXACT_PCA_MAX else exact_components(x, 3)
+    comps = top_components(x, 3)
     signs = np.sign(comps[np.arange(len(comps)), np.abs(comps).argmax(axis=1)])
     comps = comps * np.where(signs == 0, 1.0, signs)[:, None]
     proj = x @ comps.T
@@ -90,32 +89,24 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
     return out
 
 
-def exact_components(x: np.ndarray, k: int) -> np.ndarray:
-    """The top-`k` principal directions (k, D) of centred rows `x`, from the smaller Gram matrix."""
-    if x.shape[0] <= x.shape[1]:
-        w, u = np.linalg.eigh(x @ x.T)
-        order = np.argsort(w)[::-1][:k]
-        vecs = x.T @ u[:, order]
-    else:
-        w, vecs = np.linalg.eigh(x.T @ x)
-        vecs = vecs[:, np.argsort(w)[::-1][:k]]
-    norms = np.linalg.norm(vecs, axis=0)
-    return (vecs / np.where(norms > 0, norms, 1.0)).T
+def top_components(x: np.ndarray, k: int, block: int = 8, iterations: int = 5) -> np.ndarray:
+    """The top-`k` principal directions (k, D) of centred rows `x` by seeded subspace iteration.
 
-
-def top_components(x: np.ndarray, k: int, oversample: int = 6, iterations: int = 6) -> np.ndarray:
-    """The top-`k` principal directions (k, D) of centred rows `x` by seeded randomised subspace iteration.
-
-    A few thin matrix products instead of a full SVD: fast for any (n, D), e.g. 5000 × 1152 features.
+    Only thin matrix products and LAPACK calls on tiny matrices: a full SVD or eigh of a 100 × 100 or
+    larger matrix is fast alone but crawls when BLAS threads compete for busy cores. Exact when the rank
+    of `x` is at most `block`; otherwise accurate for the decaying spectra of real features.
     """
-    omega = np.random.default_rng(0).standard_normal((x.shape[1], min(k + oversample, *x.shape)))
-    y = x @ omega
+    block = min(block, *x.shape)
+    y = x @ np.random.default_rng(0).standard_normal((x.shape[1], block))
     for _ in range(iterations):
         y, _ = np.linalg.qr(y)
         y = x @ (x.T @ y)
     q, _ = np.linalg.qr(y)
-    _, _, vt = np.linalg.svd(q.T @ x, full_matrices=False)
-    return vt[:k]
+    b = q.T @ x  # (block, D): x's rows projected on the subspace
+    w, u = np.linalg.eigh(b @ b.T)
+    dirs = u[:, np.argsort(w)[::-1][:k]].T @ b
+    norms = np.linalg.norm(dirs, axis=1, keepdims=True)
+    return dirs / np.where(norms > 0, norms, 1.0)
 
 
 def per_vertex(ids: np.ndarray, table: np.ndarray) -> np.ndarray:
