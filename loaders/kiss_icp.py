@@ -3,8 +3,9 @@
 `estimate_poses(scan)` back-projects each frame's depth (pixel stride 2), registers it with KISS-ICP
 using indoor depth-camera settings, and returns the same scan with `cam_to_world` filled in, expressed
 in the first frame's world (or a given initial pose). Settings measured to work indoors (see the
-project's research notes): deskew off (depth cameras have no per-point times), max_range 4 m, voxel
-0.04 m — set explicitly, because KISS-ICP derives it from max_range only inside `load_config` — and a
+project's research notes): deskew off (depth cameras have no per-point times), max_range 6 m (4 m, the
+usual advice, clips the far walls of a living room and left too few structural points on our synthetic
+rooms: 30–60 cm drift against 1 cm at 6 m), voxel 0.04 m — set explicitly, because KISS-ICP derives it from max_range only inside `load_config` — and a
 lower adaptive threshold (initial 0.3 m, min motion 0.02 m) instead of the LiDAR defaults.
 """
 
@@ -24,7 +25,7 @@ log = logging.getLogger("search3d_rec")
 
 @dataclass(frozen=True)
 class KissIcpSettings:
-    max_range: float = 4.0
+    max_range: float = 6.0
     min_range: float = 0.2
     voxel_size: float = 0.04
     initial_threshold: float = 0.3

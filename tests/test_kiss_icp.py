@@ -62,3 +62,19 @@ def test_no_depth_is_an_error():
     scan = Scan("empty", "test", infos, lambda info: (np.zeros((6, 8, 3), np.uint8), np.zeros((6, 8), np.float32)))
     with pytest.raises(InputError, match="enough valid depth"):
         estimate_poses(scan)
+
+
+def test_kiss_icp_on_a_synthetic_trajectory_is_within_3_cm():
+    import dataclasses
+
+    from loaders import open_scan
+
+    scan = open_scan("synthetic:living_room?seed=5&frames=240&width=320&height=240")
+    scan = scan.with_infos(scan.infos[:40])
+    reference = [info.cam_to_world for info in scan.infos]
+    unposed = scan.with_infos([dataclasses.replace(info, cam_to_world=None) for info in scan.infos])
+    assert not unposed.has_poses
+    posed = estimate_poses(unposed, initial_pose=reference[0])
+    estimated = [info.cam_to_world for info in posed.infos]
+    assert len(estimated) == 40
+    assert absolute_trajectory_error(estimated, reference) < 0.03
