@@ -115,6 +115,26 @@ def test_fused_rendered_room_lies_on_the_true_surfaces():
     assert fused.colors[high, 0].mean() > fused.colors[fused.vertices[:, 2] < 0.3, 0].mean() + 50
 
 
+def test_fused_synthetic_room_lies_on_the_true_surfaces():
+    synthetic = pytest.importorskip("loaders.synthetic")
+    scene = synthetic.make_scene("small", seed=0, frames=12)
+    voxel = 0.03
+    fused, stats = fuse_tsdf_with_stats(scene.scan(), voxel_size=voxel)
+    assert stats.integrated == 12
+    assert fused.num_vertices > 5000
+    gt = o3d.t.geometry.RaycastingScene()
+    gt.add_triangles(
+        o3d.core.Tensor(scene.mesh.vertices), o3d.core.Tensor(scene.mesh.faces.astype(np.uint32))
+    )
+    dist = gt.compute_distance(o3d.core.Tensor(fused.vertices)).numpy()
+    assert dist.mean() < 2 * voxel, dist.mean()
+    assert np.median(dist) < voxel / 2
+    lo, hi = scene.mesh.vertices.min(axis=0), scene.mesh.vertices.max(axis=0)
+    assert np.all(fused.vertices.min(axis=0) > lo - 2 * voxel) and np.all(
+        fused.vertices.max(axis=0) < hi + 2 * voxel
+    )
+
+
 def test_redwood_frames_fuse_into_a_room(redwood_dir):
     scan = redwood_scan(redwood_dir)
     mesh = fuse_tsdf(scan, voxel_size=0.02)
