@@ -149,13 +149,14 @@ def test_object_views_unseen_object_and_bad_input():
 
 def dense_top_k(scan, object_ids, num_objects, positions, top_k):
     """The release's dense formulation (views × masks × H × W bool), for a parity check."""
-    masks = np.zeros((len(positions), num_objects, H, W), bool)
+    Wd, Hd = scan.resolution
+    masks = np.zeros((len(positions), num_objects, Hd, Wd), bool)
     for f, p in enumerate(positions):
         fr = scan[int(p)]
         u, v, z = project(scan.mesh.vertices, fr.K, fr.world_to_cam)
         idx, lin = object_visible(u, v, z, fr.depth)
         ok = object_ids[idx] >= 0
-        masks[f, object_ids[idx][ok], lin[ok] // W, lin[ok] % W] = True
+        masks[f, object_ids[idx][ok], lin[ok] // Wd, lin[ok] % Wd] = True
     counts = masks.sum(axis=(2, 3))
     ranked = []
     for o in range(num_objects):
@@ -176,3 +177,41 @@ def test_dense_and_sparse_agree():
     assert np.array_equal(views.pixel_counts, counts)
     for o in range(3):
         assert views.top_views[o].tolist() == pos[ranked[o]].tolist()
+
+
+@pytest.fixture(scope="module")
+def room():
+    synthetic = pytest.importorskip("loaders.synthetic")
+    return synthetic.make_scene("small", seed=1, frames=12)
+
+
+def test_projection_consistency_synthetic(room):
+    scan = room.scan()
+    for i in (2, 9):
+        f, lab = scan[i], room.render_labels(i)
+        u, v, z = project(scan.mesh.vertices, f.K, f.world_to_cam)
+        ur, vr = np.rint(u), np.rint(v)
+        ok = np.flatnonzero((z > 0) & (ur >= 0) & (ur < f.width) & (vr >= 0) & (vr < f.height))
+        px, py = ur[ok].astype(int), vr[ok].astype(int)
+        rendered = lab["vertex"][py, px] == ok  # the vertex is what this pixel shows
+        assert rendered.sum() > 1000
+        assert np.abs(f.depth[py, px] - z[ok])[rendered].max() < 0.02
+
+
+def test_object_views_synthetic_boxes_cover_objects(room):
+    scan = room.scan()
+    ids = scan.gt.object_instance
+    M = int(ids.max()) + 1
+    pos = sample_positions(len(scan), 2)
+    views = object_views(scan, ids, M, pos)
+    assert views.positions.tolist() == pos.tolist() and views.pixel_counts.shape == (len(pos), M)
+    for o in range(M):
+        assert 0 < len(views.top_views[o]) <= 5
+        assert (np.diff(views.top_counts[o]) <= 0).all()
+        p, (x1, y1, x2, y2) = int(views.top_views[o][0]), views.top_boxes[o][0]
+        rendered = room.render_labels(p)["object_instance"] == o
+        inside = rendered[y1:y2, x1:x2].sum() / rendered.sum()
+        assert inside > 0.9  # the box of the visible vertices covers the object's rendered pixels
+    ranked, counts = dense_top_k(scan, ids, M, pos, 5)
+    assert np.array_equal(counts, views.pixel_counts)
+    assert all(np.array_equal(pos[r], t) for r, t in zip(ranked, views.top_views, strict=True))
