@@ -7,12 +7,17 @@ light and ambient, both scaled by ambient occlusion baked per vertex, plus a mat
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from loaders.synthetic.catalog import MATERIALS
-from loaders.synthetic.materials import SPECULAR, albedo
+from loaders.synthetic.materials import LATTICE, SPECULAR, albedo, albedo_sample
+
+# numba notes an old TBB and falls back to another threading layer by itself; that note is noise here
+warnings.filterwarnings("ignore", message="The TBB threading layer requires", category=numba.NumbaWarning)
 
 _KEY_LIGHT = (np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])).astype(np.float32)
 _SPECULAR = np.array([SPECULAR[m] for m in MATERIALS], np.float32)
@@ -59,7 +64,7 @@ def pixel_rays(K: np.ndarray, cam_to_world: np.ndarray, width: int, height: int,
     d_cam = camera_directions(K, width, height) if directions is None else directions
     rays = np.empty((len(d_cam), 6), np.float32)
     rays[:, :3] = cam_to_world[:3, 3]
-    rays[:, 3:] = d_cam @ cam_to_world[:3, :3].T.astype(np.float32)
+    rays[:, 3:] = np.einsum("ij,kj->ik", d_cam, cam_to_world[:3, :3].astype(np.float32))  # einsum: no BLAS threads
     return rays
 
 
@@ -90,6 +95,43 @@ def smooth_on_mesh(values: np.ndarray, faces: np.ndarray, iterations: int) -> np
     return out
 
 
+@numba.njit(cache=True, fastmath=True, parallel=True)
+def _shade_pixels(lat, origin, directions, t, face, uv, normal, faces, face_surface, occlusion, material,
+                  base_rgb, linear, shift, pattern, gloss, fx, light, out):
+    """Texture and light every hit pixel (fused loop: no per-pixel temporaries)."""
+    for p in numba.prange(len(t)):
+        f = face[p]
+        if f < 0:
+            continue
+        dx, dy, dz = directions[p, 0], directions[p, 1], directions[p, 2]
+        inv_len = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+        vx, vy, vz = -dx * inv_len, -dy * inv_len, -dz * inv_len
+        px, py, pz = origin[0] + dx * t[p], origin[1] + dy * t[p], origin[2] + dz * t[p]
+        nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
+        facing = nx * vx + ny * vy + nz * vz
+        if facing < 0:  # light the side the camera sees
+            nx, ny, nz, facing = -nx, -ny, -nz, -facing
+        footprint = t[p] / inv_len / fx / max(facing, 0.25)
+        s = face_surface[f]
+        qx = shift[s, 0] + px * linear[s, 0, 0] + py * linear[s, 1, 0] + pz * linear[s, 2, 0]
+        qy = shift[s, 1] + px * linear[s, 0, 1] + py * linear[s, 1, 1] + pz * linear[s, 2, 1]
+        qz = shift[s, 2] + px * linear[s, 0, 2] + py * linear[s, 1, 2] + pz * linear[s, 2, 2]
+        r, g, b = albedo_sample(lat, material[s], pattern[s], base_rgb[s, 0], base_rgb[s, 1], base_rgb[s, 2],
+                                qx, qy, qz, footprint)
+        u, v = uv[p, 0], uv[p, 1]
+        ao = occlusion[faces[f, 0]] * (1 - u - v) + occlusion[faces[f, 1]] * u + occlusion[faces[f, 2]] * v
+        key = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
+        shade = ao * (0.36 + 0.24 * facing) + key * (0.2 + 0.3 * ao)
+        highlight = 0.0
+        if gloss[s] > 0:
+            hx, hy, hz = vx + light[0], vy + light[1], vz + light[2]
+            cos_half = (nx * hx + ny * hy + nz * hz) / np.sqrt(hx * hx + hy * hy + hz * hz)
+            highlight = gloss[s] * max(cos_half, 0.0) ** 40
+        out[p, 0] = np.uint8(min(max((r * shade + highlight) * 255.0 + 0.5, 0.0), 255.0))
+        out[p, 1] = np.uint8(min(max((g * shade + highlight) * 255.0 + 0.5, 0.0), 255.0))
+        out[p, 2] = np.uint8(min(max((b * shade + highlight) * 255.0 + 0.5, 0.0), 255.0))
+
+
 class Renderer:
     """Holds the ray-casting acceleration structure for one mesh."""
 
@@ -101,8 +143,8 @@ class Renderer:
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
                                  o3d.core.Tensor(np.asarray(faces, np.uint32)))
-        self.faces = faces
-        self.face_surface = face_surface
+        self.faces = np.ascontiguousarray(faces, np.int64)
+        self.face_surface = np.ascontiguousarray(face_surface, np.int64)
         self.textures = textures
         self._directions: dict[tuple, np.ndarray] = {}
         self.occlusion = np.ones(len(vertices), np.float32)  # set by bake_occlusion
@@ -130,46 +172,23 @@ class Renderer:
     def shade(self, cast: dict[str, np.ndarray], fx: float) -> np.ndarray:
         """(H, W, 3) uint8 colour of the hits in `cast`."""
         height, width = cast["shape"]
-        out = np.zeros((height * width, 3), dtype=np.uint8)
-        hit = cast["hit"]
-        if not hit.any():
-            return out.reshape(height, width, 3)
-        rays, t = cast["rays"][hit], cast["t"][hit]
-        direction = rays[:, 3:]
-        inv_length = 1.0 / np.sqrt(np.einsum("ij,ij->i", direction, direction))
-        view = -direction * inv_length[:, None]
-        points = rays[:, :3] + direction * t[:, None]
-        normal = cast["normal"][hit]
-        facing = np.einsum("ij,ij->i", normal, view)
-        normal *= np.where(facing < 0, -1.0, 1.0).astype(np.float32)[:, None]  # light the side the camera sees
-        cos_view = np.abs(facing)
-        footprint = t / inv_length / fx / np.maximum(cos_view, 0.25)
-        surface = self.face_surface[cast["face"][hit]]
-        base = self.textures.albedo_at(surface, points, footprint)
-        key = np.clip(normal @ _KEY_LIGHT, 0.0, 1.0)
-        ao = self._interpolate(self.occlusion, cast["face"][hit], cast["uv"][hit])
-        light = ao * (0.36 + 0.24 * cos_view) + key * (0.2 + 0.3 * ao)
-        rgb = base * light[:, None]
-        gloss = _SPECULAR[self.textures.material[surface]]
-        shiny = np.flatnonzero(gloss > 0)
-        half = view[shiny] + _KEY_LIGHT
-        cos_half = np.einsum("ij,ij->i", normal[shiny], half) / np.sqrt(np.einsum("ij,ij->i", half, half))
-        rgb[shiny] += (gloss[shiny] * np.clip(cos_half, 0, 1) ** 40)[:, None]
-        out[hit] = np.clip(rgb * 255.0 + 0.5, 0.0, 255.0).astype(np.uint8)
+        tex = self.textures
+        linear = tex.axes.astype(np.float32)
+        shift = (tex.offset - np.einsum("si,sij->sj", tex.origin, tex.axes)).astype(np.float32)
+        out = np.zeros((height * width, 3), np.uint8)
+        rays = cast["rays"]
+        _shade_pixels(LATTICE, rays[0, :3].copy(), np.ascontiguousarray(rays[:, 3:]), cast["t"], cast["face"],
+                      cast["uv"], cast["normal"], self.faces, self.face_surface, self.occlusion,
+                      tex.material.astype(np.int64), tex.base_rgb.astype(np.float32), linear, shift,
+                      tex.pattern.astype(np.int64), _SPECULAR[tex.material], np.float32(fx), _KEY_LIGHT, out)
         return out.reshape(height, width, 3)
-
-    def _interpolate(self, values: np.ndarray, face: np.ndarray, uv: np.ndarray) -> np.ndarray:
-        """Barycentric interpolation of per-vertex `values` at hits (face ids, (u, v) weights of corners 1, 2)."""
-        corners = self.faces[face]
-        u, v = uv[:, 0], uv[:, 1]
-        return values[corners[:, 0]] * (1 - u - v) + values[corners[:, 1]] * u + values[corners[:, 2]] * v
 
     def bake_occlusion(self, vertices: np.ndarray, rng: np.random.Generator, rays_per_vertex: int = 5,
                        radius: float = 0.5, smoothing: int = 4) -> np.ndarray:
         """Ambient occlusion per vertex in [0, 1] (1 = open): darkens contact areas, corners and undersides.
 
-        Cosine-weighted rays (normal + random unit vector) from each vertex; a hit at distance t < radius
-        occludes by 1 - t/radius; the estimate is then averaged over mesh neighbours `smoothing` times.
+        Cosine-weighted rays (normal + random unit vector) from each vertex; a ray blocked within radius/2
+        occludes fully, one blocked only within radius half; the estimate is then averaged over mesh neighbours `smoothing` times.
         Computed once per scene, interpolated at render time."""
         normals = vertex_normals(vertices, self.faces)
         n, k = len(vertices), rays_per_vertex
@@ -178,10 +197,14 @@ class Renderer:
         directions = normals[:, None, :] + u
         directions /= np.maximum(np.linalg.norm(directions, axis=2, keepdims=True), 1e-6)
         origins = np.broadcast_to((vertices + 2e-3 * normals)[:, None, :], (n, k, 3))
-        rays = np.concatenate([origins, directions], axis=2).reshape(-1, 6).astype(np.float32)
-        t = self.scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy().reshape(n, k)
-        occlusion = np.clip(1.0 - t / radius, 0.0, 1.0)  # inf -> 0
-        self.occlusion = smooth_on_mesh(1.0 - occlusion.mean(axis=1), self.faces, smoothing).astype(np.float32)
+        rays = self._o3d.core.Tensor(np.concatenate([origins, directions], axis=2).reshape(-1, 6).astype(np.float32))
+        # any-hit tests within two ranges approximate a falloff with distance and are much cheaper than
+        # closest-hit queries
+        occlusion = np.zeros(n, np.float32)
+        for reach in (radius / 2, radius):
+            blocked = self.scene.test_occlusions(rays, tnear=0.0, tfar=reach).numpy().reshape(n, k)
+            occlusion += blocked.mean(axis=1) / 2
+        self.occlusion = smooth_on_mesh(1.0 - occlusion, self.faces, smoothing).astype(np.float32)
         return self.occlusion
 
     def distance(self, points: np.ndarray) -> np.ndarray:

@@ -86,6 +86,8 @@ class SyntheticScene:
     face_surface: np.ndarray = field(repr=False, default=None)
     textures: TextureTable = field(repr=False, default=None)
     _renderer: Renderer | None = field(repr=False, default=None)
+    _last_cast: tuple[int, dict] | None = field(repr=False, default=None)
+    _labels_by_surface: dict[str, np.ndarray] | None = field(repr=False, default=None)
 
     @property
     def renderer(self) -> Renderer:
@@ -101,11 +103,17 @@ class SyntheticScene:
             raise InputError(f"frame {i} out of range: this synthetic scene has {len(self.poses)} frames")
         return self.poses[i]
 
+    def _cast(self, i: int) -> dict[str, np.ndarray]:
+        """Ray hits of frame i; the last frame's are kept, since colour and labels are often asked together."""
+        if self._last_cast is None or self._last_cast[0] != i:
+            self._last_cast = (i, self.renderer.cast(self.K, self._pose(i), self.width, self.height))
+        return self._last_cast[1]
+
     def render(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(colour uint8 RGB HxWx3, depth float32 HxW metres, 0 = no hit) of frame i."""
-        cast = self.renderer.cast(self.K, self._pose(i), self.width, self.height)
+        cast = self._cast(i)
         color = self.renderer.shade(cast, float(self.K[0, 0]))
-        depth = cast["t"].reshape(self.height, self.width)
+        depth = cast["t"].reshape(self.height, self.width).copy()
         if self.depth_noise > 0:
             rng = np.random.default_rng([self.seed, i, 1])
             noisy = depth + rng.normal(0.0, 1.0, depth.shape).astype(np.float32) * self.depth_noise * depth**2
@@ -114,21 +122,33 @@ class SyntheticScene:
 
     def render_labels(self, i: int) -> dict[str, np.ndarray]:
         """Per-pixel ground truth of frame i (H×W int32, -1 = structure or no hit): object_instance,
-        part_instance, object_class, part_class, material, color_name, face, vertex (nearest corner)."""
-        cast = self.renderer.cast(self.K, self._pose(i), self.width, self.height)
+        part_instance, object_class, part_class, material, color_name (as in `gt`), face, and vertex
+        (the hit triangle's nearest corner)."""
+        cast = self._cast(i)
         face = cast["face"]
         hit = face >= 0
-        uv = cast["uv"]
-        corner = np.argmax(np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1), axis=1)
-        vertex = np.full(face.shape, -1, dtype=np.int64)
-        vertex[hit] = self.mesh.faces[face[hit], corner[hit]]
-        out = {"face": face, "vertex": vertex}
-        gt = self.gt
-        for name in ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name"):
+        uv = cast["uv"][hit]
+        corner = np.where(uv[:, 0] > uv[:, 1], 1, 2)
+        corner[1.0 - uv[:, 0] - uv[:, 1] >= np.maximum(uv[:, 0], uv[:, 1])] = 0
+        vertex = np.full(face.shape, -1, dtype=np.int32)
+        vertex[hit] = self.mesh.faces[face[hit], corner]
+        surface = self.face_surface[face[hit]]
+        out = {"face": face.astype(np.int32), "vertex": vertex}
+        for name, per_surface in self._surface_labels().items():
             values = np.full(face.shape, -1, dtype=np.int32)
-            values[hit] = getattr(gt, name)[vertex[hit]]
+            values[hit] = per_surface[surface]
             out[name] = values
-        return {k: v.reshape(self.height, self.width).astype(np.int32) for k, v in out.items()}
+        return {k: v.reshape(self.height, self.width) for k, v in out.items()}
+
+    def _surface_labels(self) -> dict[str, np.ndarray]:
+        """Ground-truth label of each surface (labels are constant over a surface)."""
+        if self._labels_by_surface is None:
+            first_vertex = self.mesh.faces[np.searchsorted(self.face_surface, np.arange(self.face_surface.max() + 1)), 0]
+            self._labels_by_surface = {
+                name: getattr(self.gt, name)[first_vertex].astype(np.int32)
+                for name in ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name")
+            }
+        return self._labels_by_surface
 
     def scan(self, source: str = "") -> Scan:
         """The scene as a lazily rendered `Scan` (30 Hz timestamps, mesh and ground truth attached)."""

@@ -127,7 +127,7 @@ def frustum(r_bottom: float, r_top: float, height: float, spacing: float, centre
 
 def transform(vertices: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """Apply x -> R x + t to (N, 3) points."""
-    return vertices @ np.asarray(rotation).T + np.asarray(translation)
+    return np.einsum("ij,kj->ik", vertices, np.asarray(rotation, dtype=np.float64)) + np.asarray(translation)
 
 
 def rotation_z(yaw: float) -> np.ndarray:
