@@ -88,17 +88,29 @@ def main() -> None:
         return
 
     t = time.perf_counter()
-    path = export_mcap(long_scan(args.frames), args.out, compressed=True,
-                       compressed_depth=None if args.depth == "raw" else args.depth)
+    path = export_mcap(
+        long_scan(args.frames),
+        args.out,
+        compressed=True,
+        compressed_depth=None if args.depth == "raw" else args.depth,
+    )
     write_s = time.perf_counter() - t
     print(f"wrote {args.frames} frames to {path} ({path.stat().st_size / 1e6:.0f} MB) in {write_s:.1f} s")
-    child = subprocess.run([sys.executable, __file__, "--read-only", "--out", str(path)], check=True,
-                           capture_output=True, text=True)
+    child = subprocess.run(
+        [sys.executable, __file__, "--read-only", "--out", str(path)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     r = json.loads(child.stdout.strip().splitlines()[-1])
-    print(f"index: {r['index_s']:.1f} s; read {r['frames']} frames in {r['read_s']:.1f} s = {r['frames_per_s']:.0f} "
-          f"frames/s (index + read: {r['frames'] / (r['index_s'] + r['read_s']):.0f} frames/s)")
-    print(f"peak RSS: {r['rss_start_mb']:.0f} MB after imports, {r['rss_after_index_mb']:.0f} MB after indexing, "
-          f"{r['rss_after_10pct_mb']:.0f} MB after 10 % of the frames, {r['rss_after_all_mb']:.0f} MB after all")
+    print(
+        f"index: {r['index_s']:.1f} s; read {r['frames']} frames in {r['read_s']:.1f} s = {r['frames_per_s']:.0f} "
+        f"frames/s (index + read: {r['frames'] / (r['index_s'] + r['read_s']):.0f} frames/s)"
+    )
+    print(
+        f"peak RSS: {r['rss_start_mb']:.0f} MB after imports, {r['rss_after_index_mb']:.0f} MB after indexing, "
+        f"{r['rss_after_10pct_mb']:.0f} MB after 10 % of the frames, {r['rss_after_all_mb']:.0f} MB after all"
+    )
 
 
 if __name__ == "__main__":

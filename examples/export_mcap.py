@@ -28,14 +28,24 @@ def main() -> None:
     args = ap.parse_args()
 
     scan = open_scan(args.input)
-    path = export_mcap(scan, args.output, profile=args.profile, compressed=args.compressed,
-                       compressed_depth=args.compressed_depth, depth_encoding=args.depth_encoding,
-                       drift=not args.no_drift)
+    path = export_mcap(
+        scan,
+        args.output,
+        profile=args.profile,
+        compressed=args.compressed,
+        compressed_depth=args.compressed_depth,
+        depth_encoding=args.depth_encoding,
+        drift=not args.no_drift,
+    )
     info = describe_mcap(path)
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, {info['messages']} messages, "
-          f"{info['duration_s']:.1f} s)")
+    print(
+        f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, {info['messages']} messages, "
+        f"{info['duration_s']:.1f} s)"
+    )
     for t in info["topics"]:
-        print(f"  {t['topic']:<58} {t['type']:<32} {t['count']:>6}  {t['rate_hz'] or 0:6.1f} Hz  {t['encoding'] or ''}")
+        print(
+            f"  {t['topic']:<58} {t['type']:<32} {t['count']:>6}  {t['rate_hz'] or 0:6.1f} Hz  {t['encoding'] or ''}"
+        )
     print("auto-detected:", info["chosen"] or info["problem"])
 
 

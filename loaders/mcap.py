@@ -55,8 +55,15 @@ from search3d_rec.scan import FrameInfo, Scan, scale_intrinsics
 log = logging.getLogger("search3d_rec")
 
 MAGIC = b"\x89MCAP0\r\n"
-OPTIONS = ("rgb_topic", "depth_topic", "camera_info_topic", "depth_info_topic", "world_frame", "pose_topic",
-           "sync_tolerance")
+OPTIONS = (
+    "rgb_topic",
+    "depth_topic",
+    "camera_info_topic",
+    "depth_info_topic",
+    "world_frame",
+    "pose_topic",
+    "sync_tolerance",
+)
 KINDS = {  # schema name with "/msg/" removed → what the loader does with it
     "sensor_msgs/Image": "image",
     "foxglove.RawImage": "image",
@@ -179,10 +186,14 @@ class Damage:
     def summary(self) -> str:
         parts = list(self.truncated)
         if self.bad_chunks:
-            parts.append(f"{self.bad_chunks} chunk(s) ({self.bad_chunk_bytes} bytes) failed their CRC or did "
-                         "not decompress and were skipped")
+            parts.append(
+                f"{self.bad_chunks} chunk(s) ({self.bad_chunk_bytes} bytes) failed their CRC or did "
+                "not decompress and were skipped"
+            )
         if self.undecodable:
-            parts.append("undecodable messages: " + ", ".join(f"{t} ×{n}" for t, n in self.undecodable.items()))
+            parts.append(
+                "undecodable messages: " + ", ".join(f"{t} ×{n}" for t, n in self.undecodable.items())
+            )
         return "; ".join(parts)
 
 
@@ -194,7 +205,9 @@ class LogIndex:
     tf: TfBuffer = field(default_factory=TfBuffer)
     tf_samples: int = 0
     poses: dict[str, list[tuple[int, str, str, np.ndarray]]] = field(default_factory=dict)
-    channels: list[dict[int, tuple[str, object, str]]] = field(default_factory=list)  # per file: id → (topic, schema, enc)
+    channels: list[dict[int, tuple[str, object, str]]] = field(
+        default_factory=list
+    )  # per file: id → (topic, schema, enc)
     damage: Damage = field(default_factory=Damage)
 
     @property
@@ -209,8 +222,10 @@ def _records(f, size: int, name: str, damage: Damage) -> Iterator[tuple[int, int
 
     f.seek(0)
     if f.read(8) != MAGIC:
-        raise InputError(f"{name} is not an MCAP file (no MCAP magic at its start); expected a .mcap log "
-                         "or a rosbag2 folder with metadata.yaml")
+        raise InputError(
+            f"{name} is not an MCAP file (no MCAP magic at its start); expected a .mcap log "
+            "or a rosbag2 folder with metadata.yaml"
+        )
     offset = 8
     while True:
         head = f.read(9)
@@ -226,8 +241,10 @@ def _records(f, size: int, name: str, damage: Damage) -> Iterator[tuple[int, int
         offset += 9 + length
         if opcode == Opcode.DATA_END:
             return
-    damage.truncated.append(f"{name} is truncated at byte {offset} of {size} (no footer: the recording was cut "
-                            f"off); {size - offset} trailing bytes could not be read")
+    damage.truncated.append(
+        f"{name} is truncated at byte {offset} of {size} (no footer: the recording was cut "
+        f"off); {size - offset} trailing bytes could not be read"
+    )
 
 
 def _cdr_header(data: bytes) -> tuple[int, str]:
@@ -278,8 +295,14 @@ def decode_image(msg):
     """("color"|"depth", pixels) of an Image/RawImage/CompressedImage message."""
     if hasattr(msg, "format"):
         return decode_compressed(msg.format, msg.data)
-    return decode_raw(msg.encoding, int(msg.width), int(msg.height), int(msg.step), msg.data,
-                      bool(getattr(msg, "is_bigendian", 0)))
+    return decode_raw(
+        msg.encoding,
+        int(msg.width),
+        int(msg.height),
+        int(msg.step),
+        msg.data,
+        bool(getattr(msg, "is_bigendian", 0)),
+    )
 
 
 def _transforms(msg) -> list[tuple[int, str, str, np.ndarray, np.ndarray]]:
@@ -291,7 +314,9 @@ def _transforms(msg) -> list[tuple[int, str, str, np.ndarray, np.ndarray]]:
             parent, t, q = tr.header.frame_id, tr.transform.translation, tr.transform.rotation
         else:
             parent, t, q = tr.parent_frame_id, tr.translation, tr.rotation
-        out.append((_stamp(tr), parent, tr.child_frame_id, np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w])))
+        out.append(
+            (_stamp(tr), parent, tr.child_frame_id, np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))
+        )
     return out
 
 
@@ -316,7 +341,9 @@ class _Decoders:
     def decode(self, schema, message_encoding: str, data: bytes):
         fn = self._cache.get(schema.id)
         if fn is None:
-            fn = next((d for fac in self._factories if (d := fac.decoder_for(message_encoding, schema))), None)
+            fn = next(
+                (d for fac in self._factories if (d := fac.decoder_for(message_encoding, schema))), None
+            )
             if fn is None:
                 raise ValueError(f"no decoder for {schema.name} ({message_encoding})")
             self._cache[schema.id] = fn
@@ -360,7 +387,11 @@ def build_index(files: list[Path]) -> LogIndex:
                     if isinstance(record, Schema):
                         schemas[record.id] = record
                     elif isinstance(record, Channel):
-                        channels[record.id] = (record.topic, schemas.get(record.schema_id), record.message_encoding)
+                        channels[record.id] = (
+                            record.topic,
+                            schemas.get(record.schema_id),
+                            record.message_encoding,
+                        )
                     elif isinstance(record, Message) and record.channel_id in channels:
                         ref = MsgRef(file_i, rec_offset, slot, record.log_time, 0)
                         _index_message(index, channels[record.channel_id], record.data, ref, decoders)
@@ -371,8 +402,9 @@ def build_index(files: list[Path]) -> LogIndex:
     return index
 
 
-def _index_message(index: LogIndex, channel: tuple[str, object, str], data: bytes, ref: MsgRef,
-                   decoders: _Decoders) -> None:
+def _index_message(
+    index: LogIndex, channel: tuple[str, object, str], data: bytes, ref: MsgRef, decoders: _Decoders
+) -> None:
     topic, schema, encoding = channel
     name = schema.name.replace("/msg/", "/") if schema is not None else ""
     info = index.topics.get(topic)
@@ -456,7 +488,9 @@ def _color_score(t: TopicInfo) -> float:
 
 def _depth_score(t: TopicInfo, color: TopicInfo) -> float:
     score = 1000.0 * (not t.problem) + 10 * _common(namespace(t.topic), namespace(color.topic))
-    score += 100 * ("aligned_depth_to_color" in t.topic or (t.frame_id != "" and t.frame_id == color.frame_id))
+    score += 100 * (
+        "aligned_depth_to_color" in t.topic or (t.frame_id != "" and t.frame_id == color.frame_id)
+    )
     return score + (t.kind == "image")
 
 
@@ -468,20 +502,27 @@ def _topic_list(index: LogIndex, kinds: tuple[str, ...] | None = None) -> str:
 def _pick_image(index: LogIndex, topic: str | None, role: str, color: TopicInfo | None = None) -> TopicInfo:
     images = [t for t in index.topics.values() if t.kind in IMAGE_KINDS and t.refs]
     if not images:
-        raise InputError(f"{index.name} has no image topics (sensor_msgs/Image, sensor_msgs/CompressedImage, "
-                         f"foxglove.RawImage/CompressedImage); topics present: {_topic_list(index)}")
+        raise InputError(
+            f"{index.name} has no image topics (sensor_msgs/Image, sensor_msgs/CompressedImage, "
+            f"foxglove.RawImage/CompressedImage); topics present: {_topic_list(index)}"
+        )
     if topic:
         chosen = index.topics.get(topic)
         if chosen is None or chosen not in images:
-            raise InputError(f"{role} topic {topic!r} is not an image topic of {index.name}; image topics: "
-                             f"{_topic_list(index, IMAGE_KINDS)}")
+            raise InputError(
+                f"{role} topic {topic!r} is not an image topic of {index.name}; image topics: "
+                f"{_topic_list(index, IMAGE_KINDS)}"
+            )
     else:
         candidates = [t for t in images if t.role == role]
         if not candidates:
-            raise InputError(f"{index.name} has no {role} image topic; image topics: "
-                             f"{_topic_list(index, IMAGE_KINDS)}; name one with {role}_topic=… "
-                             f"(roles: {', '.join(f'{t.topic}={t.role}' for t in images)})".replace("color_topic",
-                                                                                                     "rgb_topic"))
+            raise InputError(
+                f"{index.name} has no {role} image topic; image topics: "
+                f"{_topic_list(index, IMAGE_KINDS)}; name one with {role}_topic=… "
+                f"(roles: {', '.join(f'{t.topic}={t.role}' for t in images)})".replace(
+                    "color_topic", "rgb_topic"
+                )
+            )
         score = _color_score if role == "color" else (lambda t: _depth_score(t, color))
         chosen = max(candidates, key=score)
     if chosen.problem:
@@ -494,11 +535,16 @@ def _pick_info(index: LogIndex, image: TopicInfo, topic: str | None) -> str | No
     infos = [t for t in index.topics if t in index.camera_infos]
     if topic:
         if topic not in infos:
-            raise InputError(f"camera-info topic {topic!r} has no CameraInfo/CameraCalibration messages; "
-                             f"camera-info topics: {', '.join(infos) or 'none'}")
+            raise InputError(
+                f"camera-info topic {topic!r} has no CameraInfo/CameraCalibration messages; "
+                f"camera-info topics: {', '.join(infos) or 'none'}"
+            )
         return topic
     ns = namespace(image.topic)
-    for rule in (lambda t: namespace(t) == ns, lambda t: index.camera_infos[t][0][1].frame_id == image.frame_id):
+    for rule in (
+        lambda t: namespace(t) == ns,
+        lambda t: index.camera_infos[t][0][1].frame_id == image.frame_id,
+    ):
         match = [t for t in infos if rule(t)]
         if match:
             return match[0]
@@ -565,8 +611,10 @@ def _pose_tree(index: LogIndex, camera: str, options: dict) -> tuple[TfBuffer, s
             pose_topic = next(iter(index.poses))
     if pose_topic:
         if pose_topic not in index.poses:
-            raise InputError(f"pose_topic {pose_topic!r} has no PoseStamped/Odometry messages; pose topics: "
-                             f"{', '.join(index.poses) or 'none'}")
+            raise InputError(
+                f"pose_topic {pose_topic!r} has no PoseStamped/Odometry messages; pose topics: "
+                f"{', '.join(index.poses) or 'none'}"
+            )
         tf = copy.deepcopy(tf)
         body_default = tf.root_of(camera)  # the rig's root: a PoseStamped gives its pose
         for child in {c or body_default for _, _, c, _ in index.poses[pose_topic]}:
@@ -580,15 +628,21 @@ def _pose_tree(index: LogIndex, camera: str, options: dict) -> tuple[TfBuffer, s
     if world is None:
         if camera not in tf or not tf.is_dynamic_path(camera):
             roots = sorted({tf.root_of(f) for f in tf.frames()})
-            where = (f"it reaches only {root!r} through static edges" if camera in tf
-                     else "the camera frame is not in TF")
+            where = (
+                f"it reaches only {root!r} through static edges"
+                if camera in tf
+                else "the camera frame is not in TF"
+            )
             raise InputError(
                 f"TF never connects the camera frame {camera!r} to a world frame ({where}); TF frames: "
-                f"{', '.join(tf.frames())}; roots: {', '.join(roots)}; pass world_frame=… or pose_topic=…")
+                f"{', '.join(tf.frames())}; roots: {', '.join(roots)}; pass world_frame=… or pose_topic=…"
+            )
         world = root
     elif world not in tf or tf.root_of(world) != root:
-        raise InputError(f"world_frame {world!r} is not connected to the camera frame {camera!r}; TF frames: "
-                         f"{', '.join(tf.frames())}")
+        raise InputError(
+            f"world_frame {world!r} is not connected to the camera frame {camera!r}; TF frames: "
+            f"{', '.join(tf.frames())}"
+        )
     source = f"pose_topic:{pose_topic}" if pose_topic else "tf"
     return tf, world, f"{source} ({world} ← {camera})"
 
@@ -599,27 +653,40 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
     depth = _pick_image(index, options.get("depth_topic"), "depth", color)
     color_info = _pick_info(index, color, options.get("camera_info_topic"))
     if color_info is None:
-        raise InputError(f"no CameraInfo/CameraCalibration for {color.topic} (camera-info topics: "
-                         f"{_topic_list(index, ('camera_info',))}); intrinsics are required: record "
-                         f"/{'/'.join(namespace(color.topic))}/camera_info or pass camera_info_topic=…")
+        raise InputError(
+            f"no CameraInfo/CameraCalibration for {color.topic} (camera-info topics: "
+            f"{_topic_list(index, ('camera_info',))}); intrinsics are required: record "
+            f"/{'/'.join(namespace(color.topic))}/camera_info or pass camera_info_topic=…"
+        )
     aligned = depth.frame_id == color.frame_id or "aligned_depth_to_color" in depth.topic
     depth_info = _pick_info(index, depth, options.get("depth_info_topic"))
-    if depth_info is not None and index.camera_infos[depth_info][0][1].frame_id != depth.frame_id and not aligned:
+    if (
+        depth_info is not None
+        and index.camera_infos[depth_info][0][1].frame_id != depth.frame_id
+        and not aligned
+    ):
         depth_info = None
     if not aligned and depth_info is None:
-        raise InputError(f"depth {depth.topic} (frame {depth.frame_id!r}) is not aligned to colour "
-                         f"(frame {color.frame_id!r}) and has no CameraInfo to register it with; record its "
-                         "camera_info, pass depth_info_topic=…, or use an aligned_depth_to_color topic")
+        raise InputError(
+            f"depth {depth.topic} (frame {depth.frame_id!r}) is not aligned to colour "
+            f"(frame {color.frame_id!r}) and has no CameraInfo to register it with; record its "
+            "camera_info, pass depth_info_topic=…, or use an aligned_depth_to_color topic"
+        )
     for topic in {color_info, depth_info} - {None}:
         if index.camera_infos[topic][0][1].K[0] <= 0:
-            raise InputError(f"{topic} is uncalibrated (K[0] = 0); calibrate the camera or pass camera_info_topic=…")
+            raise InputError(
+                f"{topic} is uncalibrated (K[0] = 0); calibrate the camera or pass camera_info_topic=…"
+            )
     tf, world, pose_source = _pose_tree(index, color.frame_id, options)
     tolerance = int(round(float(options.get("sync_tolerance", 0.02)) * 1e9))
-    pairs = associate(np.array([r.stamp for r in color.refs]), np.array([r.stamp for r in depth.refs]), tolerance)
+    pairs = associate(
+        np.array([r.stamp for r in color.refs]), np.array([r.stamp for r in depth.refs]), tolerance
+    )
     if not pairs:
         raise InputError(
             f"no colour/depth pairs within {tolerance / 1e6:g} ms: {color.topic} stamps "
-            f"{_span(color.refs)}, {depth.topic} stamps {_span(depth.refs)}; raise sync_tolerance=…")
+            f"{_span(color.refs)}, {depth.topic} stamps {_span(depth.refs)}; raise sync_tolerance=…"
+        )
     target = depth.size or color.size
     skipped = Counter({"colour without depth": len(color.refs) - len(pairs)})
     infos: list[FrameInfo] = []
@@ -636,8 +703,11 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
                 continue
         if not aligned:
             try:
-                T_cd = (np.linalg.inv(cam_to_world) @ tf.lookup(world, depth.frame_id, d.stamp) if world
-                        else tf.lookup(color.frame_id, depth.frame_id, c.stamp))
+                T_cd = (
+                    np.linalg.inv(cam_to_world) @ tf.lookup(world, depth.frame_id, d.stamp)
+                    if world
+                    else tf.lookup(color.frame_id, depth.frame_id, c.stamp)
+                )
             except TfLookupError:
                 skipped["no TF from depth to colour"] += 1
                 continue
@@ -650,11 +720,14 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
         infos.append(FrameInfo(n, c.stamp, K, cam_to_world, target[0], target[1], name=str(c.stamp)))
         frames[n] = FramePlan(c, d, model, d_model, T_cd)
     if not infos:
-        raise InputError(f"TF covers none of the {len(pairs)} colour/depth pairs ({color.frame_id} in {world}: "
-                         f"TF spans {_tf_span(tf, color.frame_id)}, images {_span(color.refs)}); "
-                         "check /tf or pass pose_topic=…")
-    return Plan(color, depth, color_info, depth_info, aligned, world, pose_source, target, infos, frames,
-                +skipped)
+        raise InputError(
+            f"TF covers none of the {len(pairs)} colour/depth pairs ({color.frame_id} in {world}: "
+            f"TF spans {_tf_span(tf, color.frame_id)}, images {_span(color.refs)}); "
+            "check /tf or pass pose_topic=…"
+        )
+    return Plan(
+        color, depth, color_info, depth_info, aligned, world, pose_source, target, infos, frames, +skipped
+    )
 
 
 def _span(refs: list[MsgRef]) -> str:
@@ -732,14 +805,17 @@ class PixelReader:
         self._plan = plan
         self._maps: dict[tuple, tuple] = {}
 
-    def _undistort(self, image: np.ndarray, model: CameraModel, topic: TopicInfo, nearest: bool) -> np.ndarray:
+    def _undistort(
+        self, image: np.ndarray, model: CameraModel, topic: TopicInfo, nearest: bool
+    ) -> np.ndarray:
         if "rect" in topic.topic.lower() or not model.distorted:
             return image
         size = (image.shape[1], image.shape[0])
         key = (model, size)
         if key not in self._maps:
-            self._maps[key] = undistort_maps(model.matrix("K", size), np.array(model.D), model.model, size,
-                                             model.matrix("P", size))
+            self._maps[key] = undistort_maps(
+                model.matrix("K", size), np.array(model.D), model.model, size, model.matrix("P", size)
+            )
         return remap(image, self._maps[key], nearest)
 
     def _image(self, ref: MsgRef, want: str, topic: TopicInfo) -> np.ndarray:
@@ -760,7 +836,9 @@ class PixelReader:
             raise FrameReadError(f"frame {info.index} is not in this log's index")
         size = plan.target_size
         color = self._image(fp.color, "color", plan.color)
-        color = resize_to(self._undistort(color, fp.color_model, plan.color, nearest=False), size, nearest=False)
+        color = resize_to(
+            self._undistort(color, fp.color_model, plan.color, nearest=False), size, nearest=False
+        )
         depth = self._image(fp.depth, "depth", plan.depth)
         depth_model = fp.depth_model or fp.color_model
         depth = self._undistort(depth, depth_model, plan.depth, nearest=True)
@@ -791,18 +869,26 @@ def _index_for(path: str | os.PathLike) -> LogIndex:
     return index
 
 
-@register("mcap", detect, "a ROS 2 / Foxglove .mcap log or a rosbag2 folder (metadata.yaml + *.mcap)", priority=10)
+@register(
+    "mcap", detect, "a ROS 2 / Foxglove .mcap log or a rosbag2 folder (metadata.yaml + *.mcap)", priority=10
+)
 def open_mcap(path: str, **options) -> Scan:
     """Open an MCAP log as a Scan; options: rgb_topic, depth_topic, camera_info_topic, depth_info_topic,
     world_frame, pose_topic, sync_tolerance (s)."""
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
-        raise InputError(f"unknown option(s) for the mcap loader: {', '.join(unknown)}; known: {', '.join(OPTIONS)}")
+        raise InputError(
+            f"unknown option(s) for the mcap loader: {', '.join(unknown)}; known: {', '.join(OPTIONS)}"
+        )
     index = _index_for(path)
     plan = make_plan(index, options)
     if plan.skipped:
-        log.warning("%s: skipped %d colour frame(s): %s", index.name, sum(plan.skipped.values()),
-                    ", ".join(f"{n} {why}" for why, n in plan.skipped.items()))
+        log.warning(
+            "%s: skipped %d colour frame(s): %s",
+            index.name,
+            sum(plan.skipped.values()),
+            ", ".join(f"{n} {why}" for why, n in plan.skipped.items()),
+        )
     if plan.world is None:
         log.warning("%s: no TF and no pose topic, frames have no poses", index.name)
     metadata = {
@@ -818,8 +904,15 @@ def open_mcap(path: str, **options) -> Scan:
         "files": [str(f) for f in index.files],
     }
     name = Path(path).stem if Path(path).is_file() else Path(path).name
-    return Scan(name, str(path), plan.infos, PixelReader(index, plan), metadata=metadata, loader="mcap",
-                pose_source=plan.pose_source)
+    return Scan(
+        name,
+        str(path),
+        plan.infos,
+        PixelReader(index, plan),
+        metadata=metadata,
+        loader="mcap",
+        pose_source=plan.pose_source,
+    )
 
 
 def describe_mcap(path: str | os.PathLike, **options) -> dict:
@@ -828,25 +921,48 @@ def describe_mcap(path: str | os.PathLike, **options) -> dict:
     topics = []
     for t in sorted(index.topics.values(), key=lambda t: t.topic):
         span = (t.last_log - t.first_log) / 1e9
-        topics.append({"topic": t.topic, "type": t.schema, "count": t.count,
-                       "rate_hz": round((t.count - 1) / span, 2) if span > 0 else None,
-                       "encoding": t.encoding or None, "frame_id": t.frame_id or None,
-                       "size": list(t.size) if t.size else None, "role": t.role or None})
+        topics.append(
+            {
+                "topic": t.topic,
+                "type": t.schema,
+                "count": t.count,
+                "rate_hz": round((t.count - 1) / span, 2) if span > 0 else None,
+                "encoding": t.encoding or None,
+                "frame_id": t.frame_id or None,
+                "size": list(t.size) if t.size else None,
+                "role": t.role or None,
+            }
+        )
     first = min((t.first_log for t in index.topics.values()), default=0)
     last = max((t.last_log for t in index.topics.values()), default=0)
-    out = {"path": str(path), "files": [str(f) for f in index.files],
-           "messages": sum(t.count for t in index.topics.values()), "duration_s": (last - first) / 1e9,
-           "topics": topics, "tf_frames": index.tf.frames(),
-           "tf_edges": [{"parent": p, "child": c, "static": s, "samples": n} for p, c, s, n in index.tf.edges()],
-           "damage": index.damage.summary() or None, "chosen": None, "problem": None}
+    out = {
+        "path": str(path),
+        "files": [str(f) for f in index.files],
+        "messages": sum(t.count for t in index.topics.values()),
+        "duration_s": (last - first) / 1e9,
+        "topics": topics,
+        "tf_frames": index.tf.frames(),
+        "tf_edges": [{"parent": p, "child": c, "static": s, "samples": n} for p, c, s, n in index.tf.edges()],
+        "damage": index.damage.summary() or None,
+        "chosen": None,
+        "problem": None,
+    }
     try:
         plan = make_plan(index, options)
     except InputError as err:
         out["problem"] = str(err)
         return out
-    out["chosen"] = {"rgb_topic": plan.color.topic, "depth_topic": plan.depth.topic,
-                     "camera_info_topic": plan.color_info, "depth_info_topic": plan.depth_info,
-                     "depth_aligned": plan.aligned, "camera_frame": plan.color.frame_id, "world_frame": plan.world,
-                     "pose_source": plan.pose_source, "frames": len(plan.infos),
-                     "resolution": list(plan.target_size), "skipped": dict(plan.skipped)}
+    out["chosen"] = {
+        "rgb_topic": plan.color.topic,
+        "depth_topic": plan.depth.topic,
+        "camera_info_topic": plan.color_info,
+        "depth_info_topic": plan.depth_info,
+        "depth_aligned": plan.aligned,
+        "camera_frame": plan.color.frame_id,
+        "world_frame": plan.world,
+        "pose_source": plan.pose_source,
+        "frames": len(plan.infos),
+        "resolution": list(plan.target_size),
+        "skipped": dict(plan.skipped),
+    }
     return out

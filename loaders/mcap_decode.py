@@ -65,7 +65,9 @@ def unsupported(encoding: str) -> InputError:
     )
 
 
-def raw_pixels(encoding: str, width: int, height: int, step: int, data: bytes, bigendian: bool = False) -> np.ndarray:
+def raw_pixels(
+    encoding: str, width: int, height: int, step: int, data: bytes, bigendian: bool = False
+) -> np.ndarray:
     """The pixel array of a raw image buffer, row padding removed, in native byte order."""
     if encoding not in RAW_LAYOUTS:
         raise unsupported(encoding)
@@ -124,7 +126,9 @@ def parse_compressed_format(fmt: str) -> tuple[str, str, str]:
     if "compressedDepth" in words:
         after = words[words.index("compressedDepth") + 1 :]
         return "compressedDepth", enc or "16UC1", (after[0].lower() if after else "png")
-    codec = next((w.lower() for w in words if w.lower() in ("jpeg", "jpg", "png", "webp", "avif", "tiff")), "")
+    codec = next(
+        (w.lower() for w in words if w.lower() in ("jpeg", "jpg", "png", "webp", "avif", "tiff")), ""
+    )
     return "image", enc, "jpeg" if codec == "jpg" else codec
 
 
@@ -194,7 +198,9 @@ def rvl_decode(stream: bytes, num_pixels: int) -> np.ndarray:
     starts = np.concatenate([[0], ends[:-1] + 1])
     used = int(ends[-1]) + 1 if len(ends) else 0  # nibbles after the last complete integer are padding
     position = np.arange(used) - np.repeat(starts, ends - starts + 1)
-    values = np.add.reduceat((nibbles[:used] & 7) << (3 * position), starts) if used else np.zeros(0, np.int64)
+    values = (
+        np.add.reduceat((nibbles[:used] & 7) << (3 * position), starts) if used else np.zeros(0, np.int64)
+    )
 
     is_delta = np.zeros(len(values), dtype=bool)
     is_nonzero = np.zeros(num_pixels, dtype=bool)
@@ -246,7 +252,11 @@ def resize_to(image: np.ndarray, size: tuple[int, int], nearest: bool) -> np.nda
 
 
 def register_depth(
-    depth: np.ndarray, K_depth: np.ndarray, K_target: np.ndarray, T_target_depth: np.ndarray, size: tuple[int, int]
+    depth: np.ndarray,
+    K_depth: np.ndarray,
+    K_target: np.ndarray,
+    T_target_depth: np.ndarray,
+    size: tuple[int, int],
 ) -> np.ndarray:
     """Reproject a depth image into another pinhole camera (W, H = size), keeping the nearest surface.
 
@@ -262,8 +272,11 @@ def register_depth(
         y = (v + offset - K_depth[1, 2]) / K_depth[1, 1] * z
         p = R @ np.stack([x, y, z]) + t
         with np.errstate(divide="ignore", invalid="ignore"):
-            return (np.floor(K_target[0, 0] * p[0] / p[2] + K_target[0, 2] + 0.5),
-                    np.floor(K_target[1, 1] * p[1] / p[2] + K_target[1, 2] + 0.5), p[2])
+            return (
+                np.floor(K_target[0, 0] * p[0] / p[2] + K_target[0, 2] + 0.5),
+                np.floor(K_target[1, 1] * p[1] / p[2] + K_target[1, 2] + 0.5),
+                p[2],
+            )
 
     u0, v0, z0 = corner(-0.5)
     u1, v1, z1 = corner(0.5)
@@ -303,7 +316,9 @@ def pointcloud2_xyz(msg) -> np.ndarray:
             "itemsize": msg.point_step,
         }
     )
-    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.row_step)[:, : msg.width * msg.point_step]
+    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.row_step)[
+        :, : msg.width * msg.point_step
+    ]
     points = np.ascontiguousarray(rows).view(dtype).ravel()
     xyz = np.stack([points[n].astype(np.float32) for n in "xyz"], axis=1)
     return xyz[np.isfinite(xyz).all(axis=1)]

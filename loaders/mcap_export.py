@@ -71,15 +71,28 @@ _TOP = {
     ),
     "geometry_msgs/msg/PoseStamped": (
         "std_msgs/Header header\nPose pose",
-        ["std_msgs/Header", "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion",
-         "builtin_interfaces/Time"],
+        [
+            "std_msgs/Header",
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point",
+            "geometry_msgs/Quaternion",
+            "builtin_interfaces/Time",
+        ],
     ),
     "nav_msgs/msg/Odometry": (
         "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
         "geometry_msgs/TwistWithCovariance twist",
-        ["std_msgs/Header", "geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose", "geometry_msgs/Point",
-         "geometry_msgs/Quaternion", "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist",
-         "geometry_msgs/Vector3", "builtin_interfaces/Time"],
+        [
+            "std_msgs/Header",
+            "geometry_msgs/PoseWithCovariance",
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point",
+            "geometry_msgs/Quaternion",
+            "geometry_msgs/TwistWithCovariance",
+            "geometry_msgs/Twist",
+            "geometry_msgs/Vector3",
+            "builtin_interfaces/Time",
+        ],
     ),
 }
 
@@ -95,8 +108,10 @@ def msgdef(datatype: str) -> str:
 
 
 def ros_header(stamp_ns: int, frame_id: str) -> dict:
-    return {"stamp": {"sec": int(stamp_ns // 1_000_000_000), "nanosec": int(stamp_ns % 1_000_000_000)},
-            "frame_id": frame_id}
+    return {
+        "stamp": {"sec": int(stamp_ns // 1_000_000_000), "nanosec": int(stamp_ns % 1_000_000_000)},
+        "frame_id": frame_id,
+    }
 
 
 def ros_image(stamp_ns: int, frame_id: str, pixels: np.ndarray, encoding: str) -> dict:
@@ -104,30 +119,61 @@ def ros_image(stamp_ns: int, frame_id: str, pixels: np.ndarray, encoding: str) -
     pixels = np.ascontiguousarray(pixels)
     h, w = pixels.shape[:2]
     data = pixels.astype(pixels.dtype.newbyteorder("<"), copy=False).tobytes()
-    return {"header": ros_header(stamp_ns, frame_id), "height": h, "width": w, "encoding": encoding,
-            "is_bigendian": 0, "step": len(data) // h, "data": data}
+    return {
+        "header": ros_header(stamp_ns, frame_id),
+        "height": h,
+        "width": w,
+        "encoding": encoding,
+        "is_bigendian": 0,
+        "step": len(data) // h,
+        "data": data,
+    }
 
 
 def ros_compressed(stamp_ns: int, frame_id: str, data: bytes, fmt: str) -> dict:
     return {"header": ros_header(stamp_ns, frame_id), "format": fmt, "data": data}
 
 
-def ros_camera_info(stamp_ns: int, frame_id: str, K: np.ndarray, width: int, height: int,
-                    D=(), model: str = "plumb_bob", P: np.ndarray | None = None) -> dict:
+def ros_camera_info(
+    stamp_ns: int,
+    frame_id: str,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    D=(),
+    model: str = "plumb_bob",
+    P: np.ndarray | None = None,
+) -> dict:
     K = np.asarray(K, dtype=np.float64)
     P = np.hstack([K, np.zeros((3, 1))]) if P is None else np.asarray(P, dtype=np.float64)
-    D = list(map(float, D)) or [0.0] * (8 if model == "rational_polynomial" else 4 if model == "equidistant" else 5)
-    return {"header": ros_header(stamp_ns, frame_id), "height": height, "width": width,
-            "distortion_model": model, "d": D, "k": K.ravel().tolist(), "r": np.eye(3).ravel().tolist(),
-            "p": P.ravel().tolist(), "binning_x": 0, "binning_y": 0,
-            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
+    D = list(map(float, D)) or [0.0] * (
+        8 if model == "rational_polynomial" else 4 if model == "equidistant" else 5
+    )
+    return {
+        "header": ros_header(stamp_ns, frame_id),
+        "height": height,
+        "width": width,
+        "distortion_model": model,
+        "d": D,
+        "k": K.ravel().tolist(),
+        "r": np.eye(3).ravel().tolist(),
+        "p": P.ravel().tolist(),
+        "binning_x": 0,
+        "binning_y": 0,
+        "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+    }
 
 
 def ros_transform(stamp_ns: int, parent: str, child: str, T: np.ndarray) -> dict:
     t, q = split_transform(T)
-    return {"header": ros_header(stamp_ns, parent), "child_frame_id": child,
-            "transform": {"translation": dict(zip("xyz", map(float, t), strict=True)),
-                          "rotation": dict(zip("xyzw", map(float, q), strict=True))}}
+    return {
+        "header": ros_header(stamp_ns, parent),
+        "child_frame_id": child,
+        "transform": {
+            "translation": dict(zip("xyz", map(float, t), strict=True)),
+            "rotation": dict(zip("xyzw", map(float, q), strict=True)),
+        },
+    }
 
 
 def ros_tf(transforms: list[dict]) -> dict:
@@ -136,9 +182,13 @@ def ros_tf(transforms: list[dict]) -> dict:
 
 def ros_pose_stamped(stamp_ns: int, frame_id: str, T: np.ndarray) -> dict:
     t, q = split_transform(T)
-    return {"header": ros_header(stamp_ns, frame_id),
-            "pose": {"position": dict(zip("xyz", map(float, t), strict=True)),
-                     "orientation": dict(zip("xyzw", map(float, q), strict=True))}}
+    return {
+        "header": ros_header(stamp_ns, frame_id),
+        "pose": {
+            "position": dict(zip("xyz", map(float, t), strict=True)),
+            "orientation": dict(zip("xyzw", map(float, q), strict=True)),
+        },
+    }
 
 
 # --- codecs ------------------------------------------------------------------------------------
@@ -209,8 +259,13 @@ def rvl_encode(values: np.ndarray) -> bytes:
     return words.tobytes()
 
 
-def encode_compressed_depth(depth_m: np.ndarray, encoding: str = "16UC1", codec: str = "png",
-                            depth_max: float = 10.0, z0: float = 100.0) -> tuple[bytes, str]:
+def encode_compressed_depth(
+    depth_m: np.ndarray,
+    encoding: str = "16UC1",
+    codec: str = "png",
+    depth_max: float = 10.0,
+    z0: float = 100.0,
+) -> tuple[bytes, str]:
     """(data, format) of a compressedDepth message, as compressed_depth_image_transport writes it."""
     if encoding == "16UC1":
         q = depth_to_mm(depth_m)
@@ -231,7 +286,13 @@ def encode_compressed_depth(depth_m: np.ndarray, encoding: str = "16UC1", codec:
 
 # --- the TF tree a robot would publish ---------------------------------------------------------
 
-WORLD, ODOM, BASE, CAMERA_LINK, OPTICAL = "map", "odom", "base_link", "camera_link", "camera_color_optical_frame"
+WORLD, ODOM, BASE, CAMERA_LINK, OPTICAL = (
+    "map",
+    "odom",
+    "base_link",
+    "camera_link",
+    "camera_color_optical_frame",
+)
 
 
 def _rigid(rotvec, translation) -> np.ndarray:
@@ -254,7 +315,9 @@ def map_to_odom(t_s: float, drift: bool) -> np.ndarray:
     return _rigid([0.0, 0.0, np.deg2rad(0.1) * t_s], [0.01 * t_s, -0.005 * t_s, 0.0])
 
 
-def camera_tf_edges(cam_to_world: np.ndarray, t_s: float, drift: bool = True) -> list[tuple[str, str, np.ndarray]]:
+def camera_tf_edges(
+    cam_to_world: np.ndarray, t_s: float, drift: bool = True
+) -> list[tuple[str, str, np.ndarray]]:
     """Dynamic (parent, child, T) edges whose composition with the static mount is `cam_to_world`."""
     T_map_odom = map_to_odom(t_s, drift)
     T_base_opt = BASE_TO_CAMERA_LINK @ CAMERA_LINK_TO_OPTICAL
@@ -294,8 +357,9 @@ class Ros2LogWriter:
     def write(self, topic: str, datatype: str, message: dict, log_time: int) -> None:
         if datatype not in self._schemas:
             self._schemas[datatype] = self._writer.register_msgdef(datatype, msgdef(datatype))
-        self._writer.write_message(topic, self._schemas[datatype], message, log_time=int(log_time),
-                                   publish_time=int(log_time))
+        self._writer.write_message(
+            topic, self._schemas[datatype], message, log_time=int(log_time), publish_time=int(log_time)
+        )
 
     def finish(self) -> None:
         self._writer.finish()
@@ -343,11 +407,21 @@ def export_mcap(
     if compressed_depth not in (None, "png", "rvl"):
         raise InputError(f"compressed_depth must be None, 'png' or 'rvl', not {compressed_depth!r}")
     if profile == "foxglove" and compressed_depth == "rvl":
-        raise InputError("RVL depth exists only in the ROS 2 profile; use compressed_depth='png' for Foxglove")
+        raise InputError(
+            "RVL depth exists only in the ROS 2 profile; use compressed_depth='png' for Foxglove"
+        )
     stamps = frame_stamps(scan, start_ns, fps)
-    options = dict(compressed=compressed, compressed_depth=compressed_depth, depth_encoding=depth_encoding,
-                   jpeg_quality=jpeg_quality, depth_max=depth_max, z0=depth_quantization, drift=drift,
-                   depth_delay_ns=depth_delay_ns, latency_ns=latency_ns)
+    options = dict(
+        compressed=compressed,
+        compressed_depth=compressed_depth,
+        depth_encoding=depth_encoding,
+        jpeg_quality=jpeg_quality,
+        depth_max=depth_max,
+        z0=depth_quantization,
+        drift=drift,
+        depth_delay_ns=depth_delay_ns,
+        latency_ns=latency_ns,
+    )
     write = _write_ros2 if profile == "ros2" else _write_foxglove
     with atomic_output(path) as f:
         write(scan, stamps, f, **options)
@@ -364,46 +438,101 @@ def _depth_payload(depth, *, compressed_depth, depth_encoding, depth_max, z0):
     return "raw", np.where(depth > 0, depth, np.nan).astype(np.float32), "32FC1"
 
 
-def _write_ros2(scan, stamps, f, *, compressed, compressed_depth, depth_encoding, jpeg_quality, depth_max, z0,
-                drift, depth_delay_ns, latency_ns) -> None:
+def _write_ros2(
+    scan,
+    stamps,
+    f,
+    *,
+    compressed,
+    compressed_depth,
+    depth_encoding,
+    jpeg_quality,
+    depth_max,
+    z0,
+    drift,
+    depth_delay_ns,
+    latency_ns,
+) -> None:
     log = Ros2LogWriter(f)
     color_topic = "/camera/color/image_raw" + ("/compressed" if compressed else "")
     depth_base = "/camera/aligned_depth_to_color"
     depth_topic = depth_base + "/image_raw" + ("/compressedDepth" if compressed_depth else "")
     t0 = min(stamps.values(), default=0)
-    log.write("/tf_static", "tf2_msgs/msg/TFMessage",
-              ros_tf([ros_transform(t0, p, c, T) for p, c, T in STATIC_EDGES]), t0)
+    log.write(
+        "/tf_static",
+        "tf2_msgs/msg/TFMessage",
+        ros_tf([ros_transform(t0, p, c, T) for p, c, T in STATIC_EDGES]),
+        t0,
+    )
     for frame in scan.iter_frames():
         stamp = stamps[frame.index]
         log_time = stamp + latency_ns
         if frame.cam_to_world is not None:
             edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, drift)
-            log.write("/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(stamp, p, c, T) for p, c, T in edges]),
-                      log_time)
+            log.write(
+                "/tf",
+                "tf2_msgs/msg/TFMessage",
+                ros_tf([ros_transform(stamp, p, c, T) for p, c, T in edges]),
+                log_time,
+            )
         h, w = frame.depth.shape
         info = ros_camera_info(stamp, OPTICAL, frame.K, w, h)
         log.write("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", info, log_time)
         if compressed:
-            msg = ros_compressed(stamp, OPTICAL, encode_jpeg(frame.color, jpeg_quality), "rgb8; jpeg compressed bgr8")
+            msg = ros_compressed(
+                stamp, OPTICAL, encode_jpeg(frame.color, jpeg_quality), "rgb8; jpeg compressed bgr8"
+            )
             log.write(color_topic, "sensor_msgs/msg/CompressedImage", msg, log_time)
         else:
-            log.write(color_topic, "sensor_msgs/msg/Image", ros_image(stamp, OPTICAL, frame.color, "rgb8"), log_time)
+            log.write(
+                color_topic, "sensor_msgs/msg/Image", ros_image(stamp, OPTICAL, frame.color, "rgb8"), log_time
+            )
         d_stamp = stamp + depth_delay_ns
-        kind, payload, enc = _depth_payload(frame.depth, compressed_depth=compressed_depth,
-                                            depth_encoding=depth_encoding, depth_max=depth_max, z0=z0)
+        kind, payload, enc = _depth_payload(
+            frame.depth,
+            compressed_depth=compressed_depth,
+            depth_encoding=depth_encoding,
+            depth_max=depth_max,
+            z0=z0,
+        )
         if kind == "compressed":
-            log.write(depth_topic, "sensor_msgs/msg/CompressedImage", ros_compressed(d_stamp, OPTICAL, payload, enc),
-                      d_stamp + latency_ns)
+            log.write(
+                depth_topic,
+                "sensor_msgs/msg/CompressedImage",
+                ros_compressed(d_stamp, OPTICAL, payload, enc),
+                d_stamp + latency_ns,
+            )
         else:
-            log.write(depth_topic, "sensor_msgs/msg/Image", ros_image(d_stamp, OPTICAL, payload, enc),
-                      d_stamp + latency_ns)
-        log.write(depth_base + "/camera_info", "sensor_msgs/msg/CameraInfo", ros_camera_info(d_stamp, OPTICAL,
-                  frame.K, w, h), d_stamp + latency_ns)
+            log.write(
+                depth_topic,
+                "sensor_msgs/msg/Image",
+                ros_image(d_stamp, OPTICAL, payload, enc),
+                d_stamp + latency_ns,
+            )
+        log.write(
+            depth_base + "/camera_info",
+            "sensor_msgs/msg/CameraInfo",
+            ros_camera_info(d_stamp, OPTICAL, frame.K, w, h),
+            d_stamp + latency_ns,
+        )
     log.finish()
 
 
-def _write_foxglove(scan, stamps, f, *, compressed, compressed_depth, depth_encoding, jpeg_quality, depth_max, z0,
-                    drift, depth_delay_ns, latency_ns) -> None:
+def _write_foxglove(
+    scan,
+    stamps,
+    f,
+    *,
+    compressed,
+    compressed_depth,
+    depth_encoding,
+    jpeg_quality,
+    depth_max,
+    z0,
+    drift,
+    depth_delay_ns,
+    latency_ns,
+) -> None:
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -430,8 +559,15 @@ def _write_foxglove(scan, stamps, f, *, compressed, compressed_depth, depth_enco
     def raw(stamp: int, pixels: np.ndarray, encoding: str) -> RawImage:
         data = np.ascontiguousarray(pixels).tobytes()
         h, w = pixels.shape[:2]
-        return RawImage(timestamp=stamp_of(stamp), frame_id=OPTICAL, width=w, height=h, encoding=encoding,
-                        step=len(data) // h, data=data)
+        return RawImage(
+            timestamp=stamp_of(stamp),
+            frame_id=OPTICAL,
+            width=w,
+            height=h,
+            encoding=encoding,
+            step=len(data) // h,
+            data=data,
+        )
 
     writer = Writer(f)
     t0 = min(stamps.values(), default=0)
@@ -444,27 +580,54 @@ def _write_foxglove(scan, stamps, f, *, compressed, compressed_depth, depth_enco
             writer.write_message("/tf", transforms(stamp, edges), log_time=log_time, publish_time=log_time)
         h, w = frame.depth.shape
         K = np.asarray(frame.K, dtype=np.float64)
-        calib = CameraCalibration(timestamp=stamp_of(stamp), frame_id=OPTICAL, width=w, height=h,
-                                  distortion_model="plumb_bob", D=[0.0] * 5, K=K.ravel().tolist(),
-                                  R=np.eye(3).ravel().tolist(), P=np.hstack([K, np.zeros((3, 1))]).ravel().tolist())
+        calib = CameraCalibration(
+            timestamp=stamp_of(stamp),
+            frame_id=OPTICAL,
+            width=w,
+            height=h,
+            distortion_model="plumb_bob",
+            D=[0.0] * 5,
+            K=K.ravel().tolist(),
+            R=np.eye(3).ravel().tolist(),
+            P=np.hstack([K, np.zeros((3, 1))]).ravel().tolist(),
+        )
         writer.write_message("/camera/color/calibration", calib, log_time=log_time, publish_time=log_time)
         if compressed:
-            msg = CompressedImage(timestamp=stamp_of(stamp), frame_id=OPTICAL, format="jpeg",
-                                  data=encode_jpeg(frame.color, jpeg_quality))
+            msg = CompressedImage(
+                timestamp=stamp_of(stamp),
+                frame_id=OPTICAL,
+                format="jpeg",
+                data=encode_jpeg(frame.color, jpeg_quality),
+            )
             writer.write_message("/camera/color/compressed", msg, log_time=log_time, publish_time=log_time)
         else:
-            writer.write_message("/camera/color/image", raw(stamp, frame.color, "rgb8"), log_time=log_time,
-                                 publish_time=log_time)
+            writer.write_message(
+                "/camera/color/image",
+                raw(stamp, frame.color, "rgb8"),
+                log_time=log_time,
+                publish_time=log_time,
+            )
         d_stamp = stamp + depth_delay_ns
         if compressed_depth == "png":
             mm = depth_to_mm(frame.depth)
             mm[mm > depth_max * 1000] = 0
-            msg = CompressedImage(timestamp=stamp_of(d_stamp), frame_id=OPTICAL, format="png", data=encode_png(mm))
-            writer.write_message("/camera/depth/compressed", msg, log_time=d_stamp + latency_ns,
-                                 publish_time=d_stamp + latency_ns)
+            msg = CompressedImage(
+                timestamp=stamp_of(d_stamp), frame_id=OPTICAL, format="png", data=encode_png(mm)
+            )
+            writer.write_message(
+                "/camera/depth/compressed",
+                msg,
+                log_time=d_stamp + latency_ns,
+                publish_time=d_stamp + latency_ns,
+            )
         else:
-            _, pixels, enc = _depth_payload(frame.depth, compressed_depth=None, depth_encoding=depth_encoding,
-                                            depth_max=depth_max, z0=z0)
-            writer.write_message("/camera/depth/image", raw(d_stamp, pixels, enc), log_time=d_stamp + latency_ns,
-                                 publish_time=d_stamp + latency_ns)
+            _, pixels, enc = _depth_payload(
+                frame.depth, compressed_depth=None, depth_encoding=depth_encoding, depth_max=depth_max, z0=z0
+            )
+            writer.write_message(
+                "/camera/depth/image",
+                raw(d_stamp, pixels, enc),
+                log_time=d_stamp + latency_ns,
+                publish_time=d_stamp + latency_ns,
+            )
     writer.finish()

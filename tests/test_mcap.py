@@ -55,17 +55,32 @@ def depth(k: int) -> np.ndarray:
     return d
 
 
-def write_log(path, n=4, *, color_topic="/cam/color/image_raw", color_enc="rgb8",
-              depth_topic="/cam/aligned_depth_to_color/image_raw", info_topic="/cam/color/camera_info",
-              image_frame=OPTICAL, tf_frames=None, tf_child=OPTICAL, tf=True, depth_delay=0,
-              compression="zstd", chunk_size=1 << 20, extra=None):
+def write_log(
+    path,
+    n=4,
+    *,
+    color_topic="/cam/color/image_raw",
+    color_enc="rgb8",
+    depth_topic="/cam/aligned_depth_to_color/image_raw",
+    info_topic="/cam/color/camera_info",
+    image_frame=OPTICAL,
+    tf_frames=None,
+    tf_child=OPTICAL,
+    tf=True,
+    depth_delay=0,
+    compression="zstd",
+    chunk_size=1 << 20,
+    extra=None,
+):
     """A small ROS 2 log: colour, aligned 16UC1 depth, camera info, /tf map → cam_optical."""
     with atomic_output(path) as f:
         w = Ros2LogWriter(f, chunk_size=chunk_size, compression=compression)
         for k in range(n):
             t = T0 + k * S // 30
             if tf and (tf_frames is None or k in tf_frames):
-                w.write("/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t, "map", tf_child, pose(k))]), t)
+                w.write(
+                    "/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t, "map", tf_child, pose(k))]), t
+                )
             if info_topic:
                 w.write(info_topic, "sensor_msgs/msg/CameraInfo", ros_camera_info(t, image_frame, K, W, H), t)
             if color_topic:
@@ -211,10 +226,16 @@ def test_real_redwood_frames_multi_link_tf(tmp_path, redwood_dir):
 
 def test_auto_detection_prefers_aligned_depth_and_describes(tmp_path):
     def extra(w, k, t):
-        w.write("/cam/infra1/image_rect_raw", "sensor_msgs/msg/Image",
-                ros_image(t, "cam_infra1", color(k)[..., 0], "mono8"), t)
+        w.write(
+            "/cam/infra1/image_rect_raw",
+            "sensor_msgs/msg/Image",
+            ros_image(t, "cam_infra1", color(k)[..., 0], "mono8"),
+            t,
+        )
         mm = np.round(depth(k) * 1000).astype(np.uint16)
-        w.write("/cam/depth/image_rect_raw", "sensor_msgs/msg/Image", ros_image(t, "cam_depth", mm, "16UC1"), t)
+        w.write(
+            "/cam/depth/image_rect_raw", "sensor_msgs/msg/Image", ros_image(t, "cam_depth", mm, "16UC1"), t
+        )
         w.write("/other/color/image_raw", "sensor_msgs/msg/Image", ros_image(t, OPTICAL, color(k), "rgb8"), t)
 
     path = write_log(tmp_path / "many.mcap", n=6, color_topic="/cam/color/image_raw", extra=extra)
@@ -229,8 +250,12 @@ def test_auto_detection_prefers_aligned_depth_and_describes(tmp_path):
     assert topics["/cam/color/image_raw"]["rate_hz"] == pytest.approx(30.0, rel=0.01)
     assert info["tf_frames"] == ["cam_optical", "map"]
     # overrides
-    scan = open_mcap(str(path), rgb_topic="/other/color/image_raw", depth_topic="/cam/aligned_depth_to_color/image_raw",
-                     camera_info_topic="/cam/color/camera_info")
+    scan = open_mcap(
+        str(path),
+        rgb_topic="/other/color/image_raw",
+        depth_topic="/cam/aligned_depth_to_color/image_raw",
+        camera_info_topic="/cam/color/camera_info",
+    )
     assert scan.metadata["rgb_topic"] == "/other/color/image_raw"
 
 
@@ -239,15 +264,33 @@ def test_unaligned_depth_is_registered_into_the_colour_camera(tmp_path):
 
     def extra(w, k, t):
         if k == 0:
-            w.write("/tf_static", "tf2_msgs/msg/TFMessage",
-                    ros_tf([ros_transform(t, "/" + OPTICAL, "cam_depth_optical", baseline)]), t)
+            w.write(
+                "/tf_static",
+                "tf2_msgs/msg/TFMessage",
+                ros_tf([ros_transform(t, "/" + OPTICAL, "cam_depth_optical", baseline)]),
+                t,
+            )
         mm = np.full((H, W), 2000, np.uint16)  # a wall 2 m away, parallel to the image plane
-        w.write("/cam/depth/image_rect_raw", "sensor_msgs/msg/Image", ros_image(t, "cam_depth_optical", mm, "16UC1"), t)
-        w.write("/cam/depth/camera_info", "sensor_msgs/msg/CameraInfo", ros_camera_info(t, "cam_depth_optical", K, W, H), t)
+        w.write(
+            "/cam/depth/image_rect_raw",
+            "sensor_msgs/msg/Image",
+            ros_image(t, "cam_depth_optical", mm, "16UC1"),
+            t,
+        )
+        w.write(
+            "/cam/depth/camera_info",
+            "sensor_msgs/msg/CameraInfo",
+            ros_camera_info(t, "cam_depth_optical", K, W, H),
+            t,
+        )
 
-    path = write_log(tmp_path / "unaligned.mcap", depth_topic="/cam/aligned_depth_to_color/ignored", extra=extra)
+    path = write_log(
+        tmp_path / "unaligned.mcap", depth_topic="/cam/aligned_depth_to_color/ignored", extra=extra
+    )
     scan = open_mcap(str(path), depth_topic="/cam/depth/image_rect_raw")
-    assert not scan.metadata["depth_aligned"] and scan.metadata["depth_info_topic"] == "/cam/depth/camera_info"
+    assert (
+        not scan.metadata["depth_aligned"] and scan.metadata["depth_info_topic"] == "/cam/depth/camera_info"
+    )
     d = scan[1].depth
     # shifted by fx · baseline / z = 2.5 px: the left 2 columns are unseen, no holes elsewhere
     assert np.all(d[:, 2:] == 2.0) and np.all(d[:, :2] == 0)
@@ -258,8 +301,12 @@ def test_distorted_calibration_is_undistorted_into_P(tmp_path):
     P = np.hstack([K * [[0.9], [0.9], [1]], np.zeros((3, 1))])
 
     def extra(w, k, t):
-        w.write("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo",
-                ros_camera_info(t, OPTICAL, K, W, H, D=D, P=P), t)
+        w.write(
+            "/cam/color/camera_info",
+            "sensor_msgs/msg/CameraInfo",
+            ros_camera_info(t, OPTICAL, K, W, H, D=D, P=P),
+            t,
+        )
 
     path = write_log(tmp_path / "distorted.mcap", info_topic=None, extra=extra)
     scan = open_mcap(str(path))
@@ -277,13 +324,23 @@ def test_pose_topics_without_tf(tmp_path):
 
     def odom_extra(w, k, t):
         if k == 0:
-            w.write("/tf_static", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t, "base_link", OPTICAL, mount)]), t)
+            w.write(
+                "/tf_static",
+                "tf2_msgs/msg/TFMessage",
+                ros_tf([ros_transform(t, "base_link", OPTICAL, mount)]),
+                t,
+            )
         body = pose(k) @ np.linalg.inv(mount)
         msg = ros_pose_stamped(t, "odom", body)
-        msg = {"header": msg["header"], "child_frame_id": "base_link",
-               "pose": {"pose": msg["pose"], "covariance": [0.0] * 36},
-               "twist": {"twist": {"linear": {"x": 0, "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": 0}},
-                         "covariance": [0.0] * 36}}
+        msg = {
+            "header": msg["header"],
+            "child_frame_id": "base_link",
+            "pose": {"pose": msg["pose"], "covariance": [0.0] * 36},
+            "twist": {
+                "twist": {"linear": {"x": 0, "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": 0}},
+                "covariance": [0.0] * 36,
+            },
+        }
         w.write("/odom", "nav_msgs/msg/Odometry", msg, t)
 
     scan = open_mcap(str(write_log(tmp_path / "odom.mcap", tf=False, extra=odom_extra)))
@@ -295,7 +352,9 @@ def test_pose_topics_without_tf(tmp_path):
     def pose_extra(w, k, t):
         w.write("/slam/pose", "geometry_msgs/msg/PoseStamped", ros_pose_stamped(t, "/world", pose(k)), t)
 
-    scan = open_mcap(str(write_log(tmp_path / "pose.mcap", tf=False, extra=pose_extra)), pose_topic="/slam/pose")
+    scan = open_mcap(
+        str(write_log(tmp_path / "pose.mcap", tf=False, extra=pose_extra)), pose_topic="/slam/pose"
+    )
     assert scan.metadata["world_frame"] == "world"
     np.testing.assert_allclose(scan.infos[3].cam_to_world, pose(3), atol=1e-9)
 
@@ -311,10 +370,21 @@ def test_rosbag2_split_directory_is_one_input(tmp_path):
         for k in range(3, 6):
             t = T0 + k * S // 30
             w.write("/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t, "map", OPTICAL, pose(k))]), t)
-            w.write("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo", ros_camera_info(t, OPTICAL, K, W, H), t)
-            w.write("/cam/color/image_raw", "sensor_msgs/msg/Image", ros_image(t, OPTICAL, color(k), "rgb8"), t)
-            w.write("/cam/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image",
-                    ros_image(t, OPTICAL, np.round(depth(k) * 1000).astype(np.uint16), "16UC1"), t)
+            w.write(
+                "/cam/color/camera_info",
+                "sensor_msgs/msg/CameraInfo",
+                ros_camera_info(t, OPTICAL, K, W, H),
+                t,
+            )
+            w.write(
+                "/cam/color/image_raw", "sensor_msgs/msg/Image", ros_image(t, OPTICAL, color(k), "rgb8"), t
+            )
+            w.write(
+                "/cam/aligned_depth_to_color/image_raw",
+                "sensor_msgs/msg/Image",
+                ros_image(t, OPTICAL, np.round(depth(k) * 1000).astype(np.uint16), "16UC1"),
+                t,
+            )
         w.finish()
     scan = open_scan(str(bag))
     assert scan.loader == "mcap" and len(scan) == 6
@@ -384,15 +454,25 @@ def no_image_log(tmp_path):
         w = Ros2LogWriter(f)
         for k in range(3):
             t = T0 + k * S
-            w.write("/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t, "map", "base_link", pose(k))]), t)
-            w.write("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo", ros_camera_info(t, OPTICAL, K, W, H), t)
+            w.write(
+                "/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t, "map", "base_link", pose(k))]), t
+            )
+            w.write(
+                "/cam/color/camera_info",
+                "sensor_msgs/msg/CameraInfo",
+                ros_camera_info(t, OPTICAL, K, W, H),
+                t,
+            )
         w.finish()
     return path
 
 
 def test_no_image_topic_lists_topics(no_image_log):
-    with pytest.raises(InputError, match=r"no image topics.*topics present: /tf \(tf2_msgs/msg/TFMessage\), "
-                                         r"/cam/color/camera_info"):
+    with pytest.raises(
+        InputError,
+        match=r"no image topics.*topics present: /tf \(tf2_msgs/msg/TFMessage\), "
+        r"/cam/color/camera_info",
+    ):
         open_mcap(str(no_image_log))
     assert "no image topics" in describe_mcap(no_image_log)["problem"]
 
@@ -426,7 +506,9 @@ def tf_unconnected_log(tmp_path):
 
 
 def test_tf_never_connects_the_camera(tf_unconnected_log):
-    with pytest.raises(InputError, match=r"TF never connects the camera frame 'cam_optical'.*frames: base_link, map"):
+    with pytest.raises(
+        InputError, match=r"TF never connects the camera frame 'cam_optical'.*frames: base_link, map"
+    ):
         open_mcap(str(tf_unconnected_log))
 
 
@@ -457,7 +539,9 @@ def test_rectified_topic_uses_P_and_calibration_size_is_scaled(tmp_path):
         info = ros_camera_info(t, OPTICAL, big, 2 * W, 2 * H, D=[0.1, 0, 0, 0, 0], P=Pbig)
         w.write("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo", info, t)
 
-    path = write_log(tmp_path / "rect.mcap", color_topic="/cam/color/image_rect_color", info_topic=None, extra=extra)
+    path = write_log(
+        tmp_path / "rect.mcap", color_topic="/cam/color/image_rect_color", info_topic=None, extra=extra
+    )
     scan = open_mcap(str(path))
     np.testing.assert_allclose(scan.infos[0].K, P[:, :3])
     assert np.array_equal(scan[0].color, color(0))  # no undistortion on a rectified topic
@@ -471,6 +555,32 @@ def test_pointcloud2_xyz():
     pts = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("i", "<u1"), ("pad", "V3")])
     pts["x"], pts["y"], pts["z"] = [1, 2, np.nan], [4, 5, 6], [7, 8, 9]
     fields = [SimpleNamespace(name=n, offset=4 * k, datatype=7, count=1) for k, n in enumerate("xyz")]
-    msg = SimpleNamespace(height=1, width=3, fields=fields, is_bigendian=False, point_step=16, row_step=48,
-                          data=pts.tobytes())
+    msg = SimpleNamespace(
+        height=1, width=3, fields=fields, is_bigendian=False, point_step=16, row_step=48, data=pts.tobytes()
+    )
     np.testing.assert_array_equal(pointcloud2_xyz(msg), [[1, 4, 7], [2, 5, 8]])
+
+
+@pytest.mark.parametrize(
+    "model,D",
+    [
+        ("plumb_bob", [-0.2, 0.05, 0.001, -0.002, 0.0]),
+        ("rational_polynomial", [-0.2, 0.05, 0.001, -0.002, 0.01, 0.1, 0.0, 0.01]),
+        ("equidistant", [0.1, -0.02, 0.003, 0.0]),
+    ],
+)
+def test_undistort_maps_sample_the_distorted_image(model, D):
+    from loaders.mcap_decode import undistort_maps
+
+    newK = K * [[0.8], [0.8], [1]]
+    map_x, map_y = undistort_maps(K, np.array(D), model, (W, H), newK)
+    u, v = 30, 100  # an output (undistorted) pixel → where it is in the distorted image
+    x = np.array([[[(u - newK[0, 2]) / newK[0, 0], (v - newK[1, 2]) / newK[1, 1]]]])
+    if model == "equidistant":
+        expected = cv2.fisheye.distortPoints(x, K, np.array(D))[0, 0]
+    else:
+        pts = np.array([[x[0, 0, 0], x[0, 0, 1], 1.0]])
+        expected = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, np.array(D))[0][0, 0]
+    np.testing.assert_allclose([map_x[v, u], map_y[v, u]], expected, atol=1e-2)
+    with pytest.raises(InputError, match="unsupported distortion model 'mei'"):
+        undistort_maps(K, np.zeros(5), "mei", (W, H), newK)

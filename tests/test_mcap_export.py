@@ -65,11 +65,25 @@ def test_ros2_layout_and_tf_tree(room, tmp_path):
     path = export_mcap(source, tmp_path / "layout.mcap", compressed=True, compressed_depth="png")
     info = describe_mcap(path)
     topics = {t["topic"]: t for t in info["topics"]}
-    assert set(topics) == {"/camera/color/image_raw/compressed", "/camera/aligned_depth_to_color/image_raw/compressedDepth",
-                           "/camera/color/camera_info", "/camera/aligned_depth_to_color/camera_info", "/tf", "/tf_static"}
-    assert topics["/camera/aligned_depth_to_color/image_raw/compressedDepth"]["encoding"] == "16UC1; compressedDepth png"
+    assert set(topics) == {
+        "/camera/color/image_raw/compressed",
+        "/camera/aligned_depth_to_color/image_raw/compressedDepth",
+        "/camera/color/camera_info",
+        "/camera/aligned_depth_to_color/camera_info",
+        "/tf",
+        "/tf_static",
+    }
+    assert (
+        topics["/camera/aligned_depth_to_color/image_raw/compressedDepth"]["encoding"]
+        == "16UC1; compressedDepth png"
+    )
     edges = {(e["parent"], e["child"]): e for e in info["tf_edges"]}
-    assert set(edges) == {("map", "odom"), ("odom", "base_link"), ("base_link", "camera_link"), ("camera_link", OPTICAL)}
+    assert set(edges) == {
+        ("map", "odom"),
+        ("odom", "base_link"),
+        ("base_link", "camera_link"),
+        ("camera_link", OPTICAL),
+    }
     assert not edges["map", "odom"]["static"] and edges["base_link", "camera_link"]["static"]
     assert edges["odom", "base_link"]["samples"] == len(source)
     tf = build_index([path]).tf

@@ -27,12 +27,17 @@ def tree() -> TfBuffer:
 
 def test_exact_samples_compose_the_chain(tree):
     T = tree.lookup("map", "camera", 1 * S)
-    expected = (make_transform([1, 0, 0], rot_z(90)) @ make_transform([0.5, 0, 0], rot_z(0))
-                @ make_transform([0, 0, 1], rot_z(-90)))
+    expected = (
+        make_transform([1, 0, 0], rot_z(90))
+        @ make_transform([0.5, 0, 0], rot_z(0))
+        @ make_transform([0, 0, 1], rot_z(-90))
+    )
     np.testing.assert_allclose(T, expected, atol=1e-12)
     # the inverse direction and a lookup between siblings' descendants
     np.testing.assert_allclose(tree.lookup("camera", "map", 1 * S), np.linalg.inv(expected), atol=1e-12)
-    np.testing.assert_allclose(tree.lookup("base_link", "camera", 7 * S), make_transform([0, 0, 1], rot_z(-90)))
+    np.testing.assert_allclose(
+        tree.lookup("base_link", "camera", 7 * S), make_transform([0, 0, 1], rot_z(-90))
+    )
 
 
 def test_interpolation_lerps_translation_and_slerps_rotation(tree):
