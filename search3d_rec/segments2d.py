@@ -75,6 +75,23 @@ def paint_masks(masks: Sequence[np.ndarray], shape: tuple[int, int], min_area: i
     return finalize_labels(labels, min_area)
 
 
+def region_purity(labels: np.ndarray, gt: np.ndarray, ignore: int = -1) -> tuple[float, float]:
+    """How well regions stay inside one ground-truth segment: (mean over regions, pixel-weighted).
+
+    Purity of a region = share of its pixels carrying its most frequent `gt` id; pixels with label 0 or
+    gt == `ignore` are left out.
+    """
+    m = (labels > 0) & (gt != ignore)
+    if not m.any():
+        return float("nan"), float("nan")
+    _, g = np.unique(gt[m], return_inverse=True)
+    _, r = np.unique(labels[m], return_inverse=True)
+    counts = np.zeros((r.max() + 1, g.max() + 1), dtype=np.int64)
+    np.add.at(counts, (r, g), 1)
+    size = counts.sum(1)
+    return float((counts.max(1) / size).mean()), float(counts.max(1).sum() / size.sum())
+
+
 # --------------------------------------------------------------------------- graph segmentation (default)
 
 
@@ -169,12 +186,14 @@ class GraphSegmenter:
     (geometry terms only where both pixels have valid depth). Threshold τ = k / |component|.
     """
 
-    k: float = 200.0
-    min_size: int = 150
-    sigma: float = 0.8
-    depth_weight: float = 400.0
+    # tuned on the synthetic rooms (3 rooms × 3 frames at 640×480): region purity w.r.t. the GT parts
+    # 0.92 (pixel-weighted 0.97) at ~56 regions per frame
+    k: float = 500.0
+    min_size: int = 400
+    sigma: float = 1.5
+    depth_weight: float = 1500.0
     depth_jump: float = 0.02
-    normal_weight: float = 40.0
+    normal_weight: float = 120.0
     normal_max_jump: float = 0.05
     min_area: int = MIN_REGION
     name: str = "default"
@@ -243,11 +262,14 @@ class SamSegmenter:
         return paint_masks(masks, color.shape[:2], self.min_area)
 
 
-def _sam_generator(ckpt: Path) -> object:
-    """Build the automatic mask generator; imports are local so the package stays optional."""
+def _device() -> str:
     import torch
 
-    device = "cuda" if torch.cuda.is_available() else "cpu"
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def _sam_generator(ckpt: Path) -> object:
+    """Build the automatic mask generator; imports are local so the package stays optional."""
     stem = ckpt.name.lower()
     if stem.startswith("sam2"):
         try:
@@ -258,6 +280,7 @@ def _sam_generator(ckpt: Path) -> object:
         size = next((v for k, v in _SAM2_CONFIGS.items() if k in stem), None)
         if size is None:
             raise InputError(f"cannot tell the sam2 model size from {ckpt.name} (expected tiny/small/base_plus/large)")
+        device = _device()
         version = "sam2.1" if stem.startswith("sam2.1") else "sam2"
         model = build_sam2(f"configs/{version}/{version}_hiera_{size}.yaml", str(ckpt), device=device)
         return SAM2AutomaticMaskGenerator(model, **SAM_SETTINGS)
@@ -266,7 +289,7 @@ def _sam_generator(ckpt: Path) -> object:
     except ImportError as err:
         raise InputError(f"sam:{ckpt} needs the segment-anything package (pip install segment-anything)") from err
     kind = next((k for k in ("vit_h", "vit_l", "vit_b") if k in stem), "vit_h")
-    model = sam_model_registry[kind](checkpoint=str(ckpt)).to(device)
+    model = sam_model_registry[kind](checkpoint=str(ckpt)).to(_device())
     return SamAutomaticMaskGenerator(model, **SAM_SETTINGS)
 
 

@@ -12,6 +12,7 @@ from search3d_rec.segments2d import (
     finalize_labels,
     get_segmenter,
     paint_masks,
+    region_purity,
 )
 
 H, W = 120, 160
@@ -151,3 +152,33 @@ def test_sam_real_checkpoint():
     img, depth = two_colour_scene(np.random.default_rng(0))
     labels = get_segmenter(f"sam:{ckpt}")(img, depth, K)
     check_label_map(labels)
+
+
+def test_region_purity():
+    labels = np.array([[1, 1, 2, 2], [1, 1, 2, 0]])
+    gt = np.array([[5, 5, 7, 8], [5, 6, 7, 9]])
+    mean, weighted = region_purity(labels, gt)
+    assert mean == pytest.approx((3 / 4 + 2 / 3) / 2) and weighted == pytest.approx(5 / 7)
+
+
+@pytest.fixture(scope="module")
+def room():
+    synthetic = pytest.importorskip("loaders.synthetic")
+    return synthetic.make_scene("small", seed=2, frames=12)
+
+
+def test_graph_segmenter_purity_on_synthetic_room(room):
+    seg = get_segmenter("default")
+    weighted = []
+    for i in (1, 6, 11):
+        color, depth = room.render(i)
+        lab = room.render_labels(i)
+        labels = seg(color, depth, room.K)
+        ids, counts = np.unique(labels, return_counts=True)
+        assert (counts[ids > 0] >= 75).all() and ids.max() == len(ids[ids > 0])
+        # parts of objects, structure surfaces by class; pixels with no hit ignored
+        key = np.where(lab["part_instance"] >= 0, lab["part_instance"], -2 - lab["object_class"])
+        key[lab["face"] < 0] = -1
+        weighted.append(region_purity(labels, key)[1])
+        assert 5 <= labels.max() <= 400
+    assert np.mean(weighted) > 0.9
