@@ -40,15 +40,21 @@ import numpy as np
 
 from loaders.mcap_decode import (
     DEPTH_ENCODINGS,
-    decode_compressed,
-    decode_raw,
+    CameraModel,
+    camera_model,
+    cdr_header,
+    decode_image,
+    frame_id_of,
+    pose_of,
     register_depth,
     remap,
     resize_to,
+    stamp_ns,
+    transforms_of,
     undistort_maps,
 )
 from loaders.registry import register
-from loaders.tf_tree import TfBuffer, TfLookupError, clean_frame, make_transform
+from loaders.tf_tree import TfBuffer, TfLookupError, clean_frame
 from search3d_rec.errors import FrameReadError, InputError
 from search3d_rec.scan import FrameInfo, Scan, scale_intrinsics
 
@@ -121,43 +127,6 @@ class MsgRef(NamedTuple):
     slot: int
     log_time: int
     stamp: int
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """One calibration (CameraInfo or CameraCalibration), hashable so equal ones deduplicate."""
-
-    frame_id: str
-    width: int
-    height: int
-    K: tuple[float, ...]
-    D: tuple[float, ...]
-    model: str
-    P: tuple[float, ...]
-    binning: tuple[int, int] = (0, 0)
-    roi: tuple[int, int, int, int] = (0, 0, 0, 0)  # x_offset, y_offset, width, height
-
-    def matrix(self, which: str, size: tuple[int, int]) -> np.ndarray:
-        """K ("K") or P's left 3×3 ("P") for an image of `size` (W, H): ROI, binning, then scaling."""
-        M = np.array(self.K, dtype=np.float64).reshape(3, 3)
-        if which == "P" and len(self.P) == 12 and self.P[0] > 0:
-            M = np.array(self.P, dtype=np.float64).reshape(3, 4)[:, :3].copy()
-        w, h = self.width, self.height
-        if self.roi[2] > 0 and self.roi[3] > 0:
-            M[0, 2] -= self.roi[0]
-            M[1, 2] -= self.roi[1]
-            w, h = self.roi[2], self.roi[3]
-        bx, by = max(self.binning[0], 1), max(self.binning[1], 1)
-        M[0, [0, 2]] /= bx
-        M[1, [1, 2]] /= by
-        w, h = w // bx, h // by
-        if w > 0 and h > 0 and (w, h) != tuple(size):
-            M = scale_intrinsics(M, (w, h), size)
-        return M
-
-    @property
-    def distorted(self) -> bool:
-        return any(abs(d) > 0 for d in self.D)
 
 
 @dataclass
@@ -245,87 +214,6 @@ def _records(f, size: int, name: str, damage: Damage) -> Iterator[tuple[int, int
         f"{name} is truncated at byte {offset} of {size} (no footer: the recording was cut "
         f"off); {size - offset} trailing bytes could not be read"
     )
-
-
-def _cdr_header(data: bytes) -> tuple[int, str]:
-    """(stamp ns, frame_id) of a CDR message that starts with std_msgs/Header (or foxglove_msgs time +
-    frame_id), without decoding the rest."""
-    order = "<" if data[1] & 1 else ">"
-    sec, nanosec, n = struct.unpack_from(order + "iII", data, 4)
-    return sec * 1_000_000_000 + nanosec, data[16 : 16 + max(n - 1, 0)].decode("utf-8", "replace")
-
-
-def _stamp(msg) -> int:
-    header = getattr(msg, "header", None)
-    t = header.stamp if header is not None else msg.timestamp
-    if hasattr(t, "nanosec"):
-        return int(t.sec) * 1_000_000_000 + int(t.nanosec)
-    return int(t.seconds) * 1_000_000_000 + int(t.nanos)
-
-
-def _frame_id(msg) -> str:
-    header = getattr(msg, "header", None)
-    return clean_frame(header.frame_id if header is not None else msg.frame_id)
-
-
-def _first(msg, *names, default=None):
-    for n in names:
-        if hasattr(msg, n):
-            return getattr(msg, n)
-    return default
-
-
-def camera_model(msg) -> CameraModel:
-    """CameraModel of a sensor_msgs/CameraInfo or foxglove CameraCalibration."""
-    roi = getattr(msg, "roi", None)
-    return CameraModel(
-        frame_id=_frame_id(msg),
-        width=int(msg.width),
-        height=int(msg.height),
-        K=tuple(map(float, _first(msg, "k", "K"))),
-        D=tuple(map(float, _first(msg, "d", "D", default=()))),
-        model=str(msg.distortion_model),
-        P=tuple(map(float, _first(msg, "p", "P", default=()))),
-        binning=(int(getattr(msg, "binning_x", 0)), int(getattr(msg, "binning_y", 0))),
-        roi=(int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height)) if roi else (0, 0, 0, 0),
-    )
-
-
-def decode_image(msg):
-    """("color"|"depth", pixels) of an Image/RawImage/CompressedImage message."""
-    if hasattr(msg, "format"):
-        return decode_compressed(msg.format, msg.data)
-    return decode_raw(
-        msg.encoding,
-        int(msg.width),
-        int(msg.height),
-        int(msg.step),
-        msg.data,
-        bool(getattr(msg, "is_bigendian", 0)),
-    )
-
-
-def _transforms(msg) -> list[tuple[int, str, str, np.ndarray, np.ndarray]]:
-    """(stamp, parent, child, translation, quaternion) of a TFMessage or FrameTransform(s)."""
-    items = msg.transforms if hasattr(msg, "transforms") else [msg]
-    out = []
-    for tr in items:
-        if hasattr(tr, "transform"):  # geometry_msgs/TransformStamped
-            parent, t, q = tr.header.frame_id, tr.transform.translation, tr.transform.rotation
-        else:
-            parent, t, q = tr.parent_frame_id, tr.translation, tr.rotation
-        out.append(
-            (_stamp(tr), parent, tr.child_frame_id, np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))
-        )
-    return out
-
-
-def _pose(msg) -> tuple[int, str, str, np.ndarray]:
-    """(stamp, parent frame, child frame or "", T_parent_child) of PoseStamped / Odometry / …Covariance."""
-    pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
-    p, q = pose.position, pose.orientation
-    T = make_transform([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
-    return _stamp(msg), msg.header.frame_id, clean_frame(getattr(msg, "child_frame_id", "")), T
 
 
 class _Decoders:
@@ -418,10 +306,10 @@ def _index_message(
     try:
         if info.kind in IMAGE_KINDS:
             if encoding == "cdr" and info.refs:  # stamp without decoding the pixels
-                stamp, _ = _cdr_header(data)
+                stamp, _ = cdr_header(data)
             else:
                 msg = decoders.decode(schema, encoding, data)
-                stamp = _stamp(msg)
+                stamp = stamp_ns(msg)
                 if not info.refs:
                     _describe_image(info, msg)
             info.refs.append(ref._replace(stamp=stamp))
@@ -431,14 +319,14 @@ def _index_message(
             models = index.camera_infos.setdefault(topic, [])
             model = camera_model(msg)
             if not models or models[-1][1] != model:
-                models.append((_stamp(msg), model))
+                models.append((stamp_ns(msg), model))
         elif info.kind == "tf":
             static = topic.rstrip("/").endswith("tf_static")
-            for stamp, parent, child, t, q in _transforms(msg):
+            for stamp, parent, child, t, q in transforms_of(msg):
                 index.tf.add(parent, child, stamp, t, q, static=static)
                 index.tf_samples += 1
         elif info.kind == "pose":
-            index.poses.setdefault(topic, []).append(_pose(msg))
+            index.poses.setdefault(topic, []).append(pose_of(msg))
     except Exception:  # a malformed message: count it, keep going
         index.damage.undecodable[topic] += 1
 
@@ -446,7 +334,7 @@ def _index_message(
 def _describe_image(info: TopicInfo, msg) -> None:
     """Encoding, frame, size and role of an image topic, from its first message."""
     info.encoding = str(getattr(msg, "format", None) or getattr(msg, "encoding", ""))
-    info.frame_id = _frame_id(msg)
+    info.frame_id = frame_id_of(msg)
     try:
         role, pixels = decode_image(msg)
         info.role, info.size = role, (int(pixels.shape[1]), int(pixels.shape[0]))

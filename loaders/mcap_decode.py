@@ -1,5 +1,6 @@
-"""Pixel decoding for robot-log images: raw encodings, JPEG/PNG, compressedDepth (PNG and RVL),
-PointCloud2, lens undistortion and depth registration. Pure functions over bytes and numpy arrays.
+"""Decoding for robot-log messages: image encodings, JPEG/PNG, compressedDepth (PNG and RVL), the fields
+of image / calibration / transform / pose messages (ROS 2 and Foxglove), PointCloud2, lens undistortion
+and depth registration. Pure functions over bytes, decoded messages and numpy arrays.
 
 Colour comes out as (H, W, 3) uint8 RGB; depth as (H, W) float32 metres with 0 = invalid.
 """
@@ -7,11 +8,14 @@ Colour comes out as (H, W, 3) uint8 RGB; depth as (H, W) float32 metres with 0 =
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from loaders.tf_tree import clean_frame, make_transform
 from search3d_rec.errors import InputError
+from search3d_rec.scan import scale_intrinsics
 
 # encoding → (numpy dtype, channels); REP 118 names plus the Foxglove aliases
 RAW_LAYOUTS: dict[str, tuple[str, int]] = {
@@ -221,6 +225,133 @@ def rvl_decode(stream: bytes, num_pixels: int) -> np.ndarray:
     out = np.zeros(num_pixels, dtype=np.uint16)
     out[is_nonzero] = (np.cumsum(deltas) & 0xFFFF).astype(np.uint16)
     return out
+
+
+# --- message fields (ROS 2 and Foxglove messages alike) ----------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """One calibration (CameraInfo or CameraCalibration), hashable so equal ones deduplicate."""
+
+    frame_id: str
+    width: int
+    height: int
+    K: tuple[float, ...]
+    D: tuple[float, ...]
+    model: str
+    P: tuple[float, ...]
+    binning: tuple[int, int] = (0, 0)
+    roi: tuple[int, int, int, int] = (0, 0, 0, 0)  # x_offset, y_offset, width, height
+
+    def matrix(self, which: str, size: tuple[int, int]) -> np.ndarray:
+        """K ("K") or P's left 3×3 ("P") for an image of `size` (W, H): ROI, binning, then scaling."""
+        M = np.array(self.K, dtype=np.float64).reshape(3, 3)
+        if which == "P" and len(self.P) == 12 and self.P[0] > 0:
+            M = np.array(self.P, dtype=np.float64).reshape(3, 4)[:, :3].copy()
+        w, h = self.width, self.height
+        if self.roi[2] > 0 and self.roi[3] > 0:
+            M[0, 2] -= self.roi[0]
+            M[1, 2] -= self.roi[1]
+            w, h = self.roi[2], self.roi[3]
+        bx, by = max(self.binning[0], 1), max(self.binning[1], 1)
+        M[0, [0, 2]] /= bx
+        M[1, [1, 2]] /= by
+        w, h = w // bx, h // by
+        if w > 0 and h > 0 and (w, h) != tuple(size):
+            M = scale_intrinsics(M, (w, h), size)
+        return M
+
+    @property
+    def distorted(self) -> bool:
+        return any(abs(d) > 0 for d in self.D)
+
+
+def cdr_header(data: bytes) -> tuple[int, str]:
+    """(stamp ns, frame_id) of a CDR message that starts with std_msgs/Header (or foxglove_msgs time +
+    frame_id), without decoding the rest."""
+    order = "<" if data[1] & 1 else ">"
+    sec, nanosec, n = struct.unpack_from(order + "iII", data, 4)
+    return sec * 1_000_000_000 + nanosec, data[16 : 16 + max(n - 1, 0)].decode("utf-8", "replace")
+
+
+def stamp_ns(msg) -> int:
+    header = getattr(msg, "header", None)
+    t = header.stamp if header is not None else msg.timestamp
+    if hasattr(t, "nanosec"):
+        return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+    return int(t.seconds) * 1_000_000_000 + int(t.nanos)
+
+
+def frame_id_of(msg) -> str:
+    header = getattr(msg, "header", None)
+    return clean_frame(header.frame_id if header is not None else msg.frame_id)
+
+
+def first_field(msg, *names, default=None):
+    for n in names:
+        if hasattr(msg, n):
+            return getattr(msg, n)
+    return default
+
+
+def camera_model(msg) -> CameraModel:
+    """CameraModel of a sensor_msgs/CameraInfo or foxglove CameraCalibration."""
+    roi = getattr(msg, "roi", None)
+    return CameraModel(
+        frame_id=frame_id_of(msg),
+        width=int(msg.width),
+        height=int(msg.height),
+        K=tuple(map(float, first_field(msg, "k", "K"))),
+        D=tuple(map(float, first_field(msg, "d", "D", default=()))),
+        model=str(msg.distortion_model),
+        P=tuple(map(float, first_field(msg, "p", "P", default=()))),
+        binning=(int(getattr(msg, "binning_x", 0)), int(getattr(msg, "binning_y", 0))),
+        roi=(int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height)) if roi else (0, 0, 0, 0),
+    )
+
+
+def decode_image(msg):
+    """("color"|"depth", pixels) of an Image/RawImage/CompressedImage message."""
+    if hasattr(msg, "format"):
+        return decode_compressed(msg.format, msg.data)
+    return decode_raw(
+        msg.encoding,
+        int(msg.width),
+        int(msg.height),
+        int(msg.step),
+        msg.data,
+        bool(getattr(msg, "is_bigendian", 0)),
+    )
+
+
+def transforms_of(msg) -> list[tuple[int, str, str, np.ndarray, np.ndarray]]:
+    """(stamp, parent, child, translation, quaternion) of a TFMessage or FrameTransform(s)."""
+    items = msg.transforms if hasattr(msg, "transforms") else [msg]
+    out = []
+    for tr in items:
+        if hasattr(tr, "transform"):  # geometry_msgs/TransformStamped
+            parent, t, q = tr.header.frame_id, tr.transform.translation, tr.transform.rotation
+        else:
+            parent, t, q = tr.parent_frame_id, tr.translation, tr.rotation
+        out.append(
+            (
+                stamp_ns(tr),
+                parent,
+                tr.child_frame_id,
+                np.array([t.x, t.y, t.z]),
+                np.array([q.x, q.y, q.z, q.w]),
+            )
+        )
+    return out
+
+
+def pose_of(msg) -> tuple[int, str, str, np.ndarray]:
+    """(stamp, parent frame, child frame or "", T_parent_child) of PoseStamped / Odometry / …Covariance."""
+    pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+    p, q = pose.position, pose.orientation
+    T = make_transform([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+    return stamp_ns(msg), msg.header.frame_id, clean_frame(getattr(msg, "child_frame_id", "")), T
 
 
 # --- geometry ----------------------------------------------------------------------------------
