@@ -173,3 +173,79 @@ def test_segment_features_bad_input():
     hier.segment_ids = hier.segment_ids[:-1]
     with pytest.raises(InputError):
         segment_features(scan, scan.mesh, hier, [0], HistogramEncoder(), StripeSegmenter())
+
+
+# --------------------------------------------------------------------------- on a synthetic room
+
+
+@pytest.fixture(scope="module")
+def room():
+    synthetic = pytest.importorskip("loaders.synthetic")
+    return synthetic.make_scene("small", seed=3, frames=12)
+
+
+def demo_encoder():
+    from search3d_rec.encoders import get_encoder
+
+    try:
+        return get_encoder("demo", device="cpu")
+    except InputError as err:
+        pytest.skip(f"demo encoder unavailable: {err}")
+
+
+@pytest.fixture(params=["histogram", "demo"])
+def encoder(request):
+    return HistogramEncoder() if request.param == "histogram" else demo_encoder()
+
+
+def gt_hierarchy(gt):
+    """Objects = GT object instances, segments = GT parts (renumbered 0..S-1)."""
+    inside = (gt.object_instance >= 0) & (gt.part_instance >= 0)
+    parts, seg = np.unique(gt.part_instance[inside], return_inverse=True)
+    segment_ids = np.full(gt.part_instance.shape, -1, np.int32)
+    segment_ids[inside] = seg
+    first = np.array([np.flatnonzero(gt.part_instance == p)[0] for p in parts])
+    hier = Hierarchy(
+        object_ids=gt.object_instance.astype(np.int32),
+        segment_ids=segment_ids,
+        segment_object=gt.object_instance[first].astype(np.int32),
+        num_objects=int(gt.object_instance.max()) + 1,
+    )
+    return hier, first
+
+
+def test_segment_features_synthetic_parts(room, encoder):
+    scan = room.scan()
+    hier, first = gt_hierarchy(scan.gt)
+    seg = get_segmenter("default")
+    maps = []
+    fa = segment_features(scan, scan.mesh, hier, np.arange(0, 6), encoder, seg, on_label_map=lambda f, m: maps.append(m))
+    fb = segment_features(scan, scan.mesh, hier, np.arange(6, 12), encoder, seg)
+    for m in maps:  # non-overlapping label maps, no region under 75 px
+        ids, counts = np.unique(m, return_counts=True)
+        assert (counts[ids > 0] >= 75).all()
+    both = np.flatnonzero(fa.any(1) & fb.any(1))
+    assert len(both) >= 4
+    colour, material = scan.gt.color_name[first], scan.gt.material[first]
+    same = np.mean([fa[s] @ fb[s] for s in both])
+    diff = np.mean([fa[a] @ fb[b] for a in both for b in both
+                    if colour[a] != colour[b] or material[a] != material[b]])
+    # the same part seen in other frames agrees more than parts of other colour/material
+    assert same > diff + 0.05
+
+
+def test_object_features_synthetic(room, encoder):
+    scan = room.scan()
+    hier, _ = gt_hierarchy(scan.gt)
+    M = hier.num_objects
+    views = object_views(scan, hier.object_ids, M, np.arange(0, 12, 2))
+    counts = {}
+    feats = object_features(scan, views, encoder, on_crops=lambda o, c, r: counts.setdefault(o, len(c)))
+    assert feats.shape == (M, encoder.dim)
+    assert np.allclose(np.linalg.norm(feats, axis=1), 1, atol=1e-5)
+    assert all(counts[o] == 3 * len(views.top_views[o]) for o in range(M))
+    if encoder.name != "test-histogram":  # a real encoder: each object is nearest to its own class name
+        names = [scan.gt.object_class_of(o) for o in range(M)]
+        text = encoder.encode_texts([n.replace("_", " ") for n in names])
+        sims = feats @ text.T
+        assert np.mean(np.diag(sims)) > np.mean(sims[~np.eye(M, dtype=bool)])
