@@ -31,7 +31,7 @@ Entities
 | `/world/camera/image/crops`          | Boxes2D of the crops taken from this frame  | frame           |
 | `/world/objects`                     | Mesh3D class_ids = object id     | stage 2                    |
 | `/world/objects/boxes`               | Boxes3D (axis-aligned), labels   | stage 2                    |
-| `/world/segments`                    | Mesh3D class_ids = segment id + AnnotationContext | stage 3; every merge_step |
+| `/world/segments`                    | Mesh3D class_ids = segment id + AnnotationContext | stage 3; merge_step (every `merge_every`-th) |
 | `/world/merges`                      | LineStrips3D centroid a–b, all merges so far | stage 5, merge_step |
 | `/world/features/objects`, `…/segments` | Mesh3D, PCA-RGB vertex colours | stage 4 / 5              |
 | `/pipeline/input`                    | TextDocument about the scan      | static                     |
@@ -121,8 +121,13 @@ class RerunRecorder:
         frame_every: int = 1,
         jpeg_quality: int = 85,
         depth: str = "png",
+        merge_every: int = 1,
     ) -> None:
-        """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none"."""
+        """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
+
+        `merge_every`: re-log the per-vertex segment ids on every k-th merge only (N × 2 bytes each);
+        the merge log line and the centroid lines are logged for every merge.
+        """
         if out is None and not serve and not spawn:
             raise ValueError("RerunRecorder needs an output file, serve=True or spawn=True")
         if depth not in ("png", "raw", "none"):
@@ -132,6 +137,7 @@ class RerunRecorder:
         self.frame_every = max(1, int(frame_every))
         self.jpeg_quality = int(jpeg_quality)
         self.depth = depth
+        self.merge_every = max(1, int(merge_every))
         self.timings: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
         self.viewer: subprocess.Popen | None = None
         self.server: rr.GrpcServerSink | None = None
@@ -435,8 +441,9 @@ class RerunRecorder:
         if not self._merge_lines:
             self._log_before_merging(step, mesh)
         self._at(stage=5, merge_step=step)
-        self._static_geometry("/world/segments", mesh)
-        self.rec.log("/world/segments", rr.Mesh3D.from_fields(class_ids=class_ids(segment_ids)))
+        if len(self._merge_lines) % self.merge_every == 0:
+            self._static_geometry("/world/segments", mesh)
+            self.rec.log("/world/segments", rr.Mesh3D.from_fields(class_ids=class_ids(segment_ids)))
         self.rec.log("/pipeline/merges", rr.TextLog(merge_text(step, record)))
         self._merge_lines.append(np.stack([record.centroid_a, record.centroid_b]).astype(np.float32))
         self._merge_objects.append(int(record.object_id))

@@ -26,6 +26,7 @@ from recorders import NullRecorder, Recorder  # noqa: E402
 from recorders.colors import colormap, palette, pca_rgb, rgba32  # noqa: E402
 from recorders.rerun import RerunRecorder, id_boxes, merge_text, viewer_command  # noqa: E402
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
+from search3d_rec.scan import Mesh  # noqa: E402
 
 NUM_FRAMES = 8
 FRAME_EVERY = 2
@@ -235,6 +236,39 @@ def test_segments_relogged_on_each_merge_step(recording):
         r["merge_step"] for r in _rows(chunks, "/world/segments") if r.get("merge_step") is not None
     )
     assert steps == [-1, *range(NUM_MERGES)]  # -1: the state before the first merge
+
+
+def _grid_mesh(n: int = 6) -> Mesh:
+    """An n × n vertex grid in the z = 0 plane, two triangles per cell."""
+    xs, ys = np.meshgrid(np.arange(n, dtype=np.float32), np.arange(n, dtype=np.float32))
+    vertices = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n, np.float32)], axis=1) * 0.1
+    i = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+    faces = np.concatenate([np.stack([i, i + 1, i + n], 1), np.stack([i + 1, i + n + 1, i + n], 1)])
+    return Mesh(vertices, faces)
+
+
+def test_merge_every_and_reconstructed_mesh(tmp_path):
+    mesh = _grid_mesh()
+    seg = (np.arange(mesh.num_vertices) // 6).astype(np.int32)  # 6 segments, one per grid row
+    h = Hierarchy(np.zeros_like(seg), seg, np.zeros(6, np.int32), 1)
+    out = tmp_path / "small.rrd"
+    rec = RerunRecorder(out, merge_every=2)
+    rec.on_geometry(mesh, "tsdf")  # no scan mesh: the reconstruction becomes /world/mesh
+    rec.on_segments(mesh, h)
+    ids = seg.copy()
+    for step in range(4):
+        ids[ids == step + 1] = 0
+        rec.on_merge(step, _merge(step, h, 0, step + 1), mesh, ids)
+    rec.close()
+    chunks = defaultdict(list)
+    for ch in RrdReader(str(out)).store().stream():
+        chunks[ch.entity_path].append(ch)
+    assert "/world/mesh" in chunks and "/world/geometry" not in chunks
+    steps = sorted(
+        r["merge_step"] for r in _rows(chunks, "/world/segments") if r.get("merge_step") is not None
+    )
+    assert steps == [-1, 0, 2]
+    assert len(_rows(chunks, "/pipeline/merges")) == 4
 
 
 def test_merge_text_format():
