@@ -16,7 +16,8 @@ Choices, in the order they are made:
   stamps (so camera motion between them is compensated).
 * pose — TF (`/tf`, `/tf_static`; Foxglove FrameTransform(s)) from the colour frame up to the root of its
   tree (`world_frame` overrides), interpolated, never extrapolated; frames outside TF are skipped and
-  counted. Without TF, a PoseStamped/Odometry topic (`pose_topic`) gives the pose of the camera rig's
+  counted. Transforms on a `*tf_static` topic hold at all times, and so does a Foxglove transform sent
+  only once (Foxglove keeps a transform until it is replaced). Without TF, a PoseStamped/Odometry topic (`pose_topic`) gives the pose of the camera rig's
   root frame (Odometry: of its child_frame_id).
 * pixels — colour RGB at the depth image's resolution (K scaled accordingly), undistorted with the
   calibration (plumb_bob, rational_polynomial, equidistant) into the projection matrix P's camera;
@@ -173,6 +174,7 @@ class LogIndex:
     camera_infos: dict[str, list[tuple[int, CameraModel]]] = field(default_factory=dict)
     tf: TfBuffer = field(default_factory=TfBuffer)
     tf_samples: int = 0
+    foxglove_edges: dict[str, list] = field(default_factory=dict)  # child → [samples, (parent, t, q)]
     poses: dict[str, list[tuple[int, str, str, np.ndarray]]] = field(default_factory=dict)
     channels: list[dict[int, tuple[str, object, str]]] = field(
         default_factory=list
@@ -287,6 +289,9 @@ def build_index(files: list[Path]) -> LogIndex:
         info.refs.sort(key=lambda r: r.stamp)
     for models in index.camera_infos.values():
         models.sort(key=lambda sm: sm[0])
+    for child, (samples, (parent, t, q)) in index.foxglove_edges.items():
+        if samples == 1:  # Foxglove holds a transform until it changes: one sample means "always"
+            index.tf.add(parent, child, 0, t, q, static=True)
     return index
 
 
@@ -325,6 +330,9 @@ def _index_message(
             for stamp, parent, child, t, q in transforms_of(msg):
                 index.tf.add(parent, child, stamp, t, q, static=static)
                 index.tf_samples += 1
+                if name.startswith("foxglove"):
+                    seen = index.foxglove_edges.setdefault(clean_frame(child), [0, (parent, t, q)])
+                    seen[0] += 1
         elif info.kind == "pose":
             index.poses.setdefault(topic, []).append(pose_of(msg))
     except Exception:  # a malformed message: count it, keep going

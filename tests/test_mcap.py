@@ -584,3 +584,74 @@ def test_undistort_maps_sample_the_distorted_image(model, D):
     np.testing.assert_allclose([map_x[v, u], map_y[v, u]], expected, atol=1e-2)
     with pytest.raises(InputError, match="unsupported distortion model 'mei'"):
         undistort_maps(K, np.zeros(5), "mei", (W, H), newK)
+
+
+def test_lz4_chunks(tmp_path):
+    scan = open_mcap(str(write_log(tmp_path / "lz4.mcap", compression="lz4")))
+    assert len(scan) == 4 and np.array_equal(scan[3].color, color(3))
+
+
+def test_foxglove_transform_sent_once_holds(tmp_path):
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+    from google.protobuf.timestamp_pb2 import Timestamp
+    from mcap_protobuf.writer import Writer
+
+    from loaders.tf_tree import split_transform
+
+    def transform(t_ns, parent, child, T):
+        stamp = Timestamp()
+        stamp.FromNanoseconds(t_ns)
+        tr = FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child)
+        (tr.translation.x, tr.translation.y, tr.translation.z), q = (
+            split_transform(T)[0],
+            split_transform(T)[1],
+        )
+        tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = q
+        return tr, stamp
+
+    mount = make_transform([0, 0, 1], [0.5, -0.5, 0.5, -0.5])
+    path = tmp_path / "fox.mcap"
+    with atomic_output(path) as f:
+        w = Writer(f)
+        for k in range(4):
+            t = T0 + k * S // 30
+            if k == 0:  # the camera mount, sent once on the same topic as the moving base
+                w.write_message("/tf", transform(t, "base", OPTICAL, mount)[0], log_time=t, publish_time=t)
+            tr, stamp = transform(t, "world", "base", pose(k) @ np.linalg.inv(mount))
+            w.write_message("/tf", tr, log_time=t, publish_time=t)
+            cal = CameraCalibration(
+                timestamp=stamp,
+                frame_id=OPTICAL,
+                width=W,
+                height=H,
+                distortion_model="plumb_bob",
+                D=[0.0] * 5,
+                K=K.ravel().tolist(),
+                P=np.hstack([K, np.zeros((3, 1))]).ravel().tolist(),
+            )
+            w.write_message("/cam/calibration", cal, log_time=t, publish_time=t)
+            for topic, pixels, enc in (
+                ("/cam/color", color(k), "rgb8"),
+                ("/cam/depth", np.round(depth(k) * 1000).astype(np.uint16), "16UC1"),
+            ):
+                data = pixels.tobytes()
+                w.write_message(
+                    topic,
+                    RawImage(
+                        timestamp=stamp,
+                        frame_id=OPTICAL,
+                        width=W,
+                        height=H,
+                        encoding=enc,
+                        step=len(data) // H,
+                        data=data,
+                    ),
+                    log_time=t,
+                    publish_time=t,
+                )
+        w.finish()
+    scan = open_mcap(str(path))
+    assert len(scan) == 4 and scan.metadata["world_frame"] == "world"
+    np.testing.assert_allclose(scan.infos[3].cam_to_world, pose(3), atol=1e-9)
