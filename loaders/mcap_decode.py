@@ -276,6 +276,7 @@ def cdr_header(data: bytes) -> tuple[int, str]:
 
 
 def stamp_ns(msg) -> int:
+    """Header stamp (ROS) or timestamp (Foxglove) in ns."""
     header = getattr(msg, "header", None)
     t = header.stamp if header is not None else msg.timestamp
     if hasattr(t, "nanosec"):
@@ -284,6 +285,7 @@ def stamp_ns(msg) -> int:
 
 
 def frame_id_of(msg) -> str:
+    """The message's frame id, without a leading '/'."""
     header = getattr(msg, "header", None)
     return clean_frame(header.frame_id if header is not None else msg.frame_id)
 

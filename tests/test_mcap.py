@@ -604,10 +604,8 @@ def test_foxglove_transform_sent_once_holds(tmp_path):
         stamp = Timestamp()
         stamp.FromNanoseconds(t_ns)
         tr = FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child)
-        (tr.translation.x, tr.translation.y, tr.translation.z), q = (
-            split_transform(T)[0],
-            split_transform(T)[1],
-        )
+        t, q = split_transform(T)
+        tr.translation.x, tr.translation.y, tr.translation.z = t
         tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = q
         return tr, stamp
 
