@@ -423,7 +423,7 @@ class RerunRecorder:
             self._seg2d_context(top)
         self._at(frame=frame.index, sensor_time=frame.timestamp, stage=5)
         ids = np.clip(label_map, 0, NONE_ID - 1).astype(np.uint16)
-        self.rec.log("/world/camera/image/segments_2d", rr.SegmentationImage(ids))
+        self.rec.log("/world/camera/image/segments_2d", rr.SegmentationImage(ids, opacity=0.5))
 
     def _seg2d_context(self, top: int) -> None:
         n = 256
