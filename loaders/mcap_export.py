@@ -14,6 +14,7 @@ import os
 import struct
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import BinaryIO
 
@@ -411,52 +412,51 @@ def export_mcap(
             "RVL depth exists only in the ROS 2 profile; use compressed_depth='png' for Foxglove"
         )
     stamps = frame_stamps(scan, start_ns, fps)
-    options = dict(
-        compressed=compressed,
-        compressed_depth=compressed_depth,
-        depth_encoding=depth_encoding,
-        jpeg_quality=jpeg_quality,
-        depth_max=depth_max,
-        z0=depth_quantization,
-        drift=drift,
-        depth_delay_ns=depth_delay_ns,
-        latency_ns=latency_ns,
+    options = _Options(
+        compressed,
+        compressed_depth,
+        depth_encoding,
+        jpeg_quality,
+        depth_max,
+        depth_quantization,
+        drift,
+        depth_delay_ns,
+        latency_ns,
     )
     write = _write_ros2 if profile == "ros2" else _write_foxglove
     with atomic_output(path) as f:
-        write(scan, stamps, f, **options)
+        write(scan, stamps, f, options)
     return Path(path)
 
 
-def _depth_payload(depth, *, compressed_depth, depth_encoding, depth_max, z0):
+@dataclass(frozen=True)
+class _Options:
+    compressed: bool
+    compressed_depth: str | None
+    depth_encoding: str
+    jpeg_quality: int
+    depth_max: float
+    z0: float
+    drift: bool
+    depth_delay_ns: int
+    latency_ns: int
+
+
+def _depth_payload(depth: np.ndarray, o: _Options) -> tuple[str, object, str]:
     """('compressed', data, format) or ('raw', pixels, encoding) for one depth image."""
-    if compressed_depth:
-        data, fmt = encode_compressed_depth(depth, depth_encoding, compressed_depth, depth_max, z0)
+    if o.compressed_depth:
+        data, fmt = encode_compressed_depth(depth, o.depth_encoding, o.compressed_depth, o.depth_max, o.z0)
         return "compressed", data, fmt
-    if depth_encoding == "16UC1":
+    if o.depth_encoding == "16UC1":
         return "raw", depth_to_mm(depth), "16UC1"
     return "raw", np.where(depth > 0, depth, np.nan).astype(np.float32), "32FC1"
 
 
-def _write_ros2(
-    scan,
-    stamps,
-    f,
-    *,
-    compressed,
-    compressed_depth,
-    depth_encoding,
-    jpeg_quality,
-    depth_max,
-    z0,
-    drift,
-    depth_delay_ns,
-    latency_ns,
-) -> None:
+def _write_ros2(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options) -> None:
     log = Ros2LogWriter(f)
-    color_topic = "/camera/color/image_raw" + ("/compressed" if compressed else "")
+    color_topic = "/camera/color/image_raw" + ("/compressed" if o.compressed else "")
     depth_base = "/camera/aligned_depth_to_color"
-    depth_topic = depth_base + "/image_raw" + ("/compressedDepth" if compressed_depth else "")
+    depth_topic = depth_base + "/image_raw" + ("/compressedDepth" if o.compressed_depth else "")
     t0 = min(stamps.values(), default=0)
     log.write(
         "/tf_static",
@@ -466,9 +466,9 @@ def _write_ros2(
     )
     for frame in scan.iter_frames():
         stamp = stamps[frame.index]
-        log_time = stamp + latency_ns
+        log_time = stamp + o.latency_ns
         if frame.cam_to_world is not None:
-            edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, drift)
+            edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, o.drift)
             log.write(
                 "/tf",
                 "tf2_msgs/msg/TFMessage",
@@ -478,61 +478,41 @@ def _write_ros2(
         h, w = frame.depth.shape
         info = ros_camera_info(stamp, OPTICAL, frame.K, w, h)
         log.write("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", info, log_time)
-        if compressed:
+        if o.compressed:
             msg = ros_compressed(
-                stamp, OPTICAL, encode_jpeg(frame.color, jpeg_quality), "rgb8; jpeg compressed bgr8"
+                stamp, OPTICAL, encode_jpeg(frame.color, o.jpeg_quality), "rgb8; jpeg compressed bgr8"
             )
             log.write(color_topic, "sensor_msgs/msg/CompressedImage", msg, log_time)
         else:
             log.write(
                 color_topic, "sensor_msgs/msg/Image", ros_image(stamp, OPTICAL, frame.color, "rgb8"), log_time
             )
-        d_stamp = stamp + depth_delay_ns
-        kind, payload, enc = _depth_payload(
-            frame.depth,
-            compressed_depth=compressed_depth,
-            depth_encoding=depth_encoding,
-            depth_max=depth_max,
-            z0=z0,
-        )
+        d_stamp = stamp + o.depth_delay_ns
+        kind, payload, enc = _depth_payload(frame.depth, o)
         if kind == "compressed":
             log.write(
                 depth_topic,
                 "sensor_msgs/msg/CompressedImage",
                 ros_compressed(d_stamp, OPTICAL, payload, enc),
-                d_stamp + latency_ns,
+                d_stamp + o.latency_ns,
             )
         else:
             log.write(
                 depth_topic,
                 "sensor_msgs/msg/Image",
                 ros_image(d_stamp, OPTICAL, payload, enc),
-                d_stamp + latency_ns,
+                d_stamp + o.latency_ns,
             )
         log.write(
             depth_base + "/camera_info",
             "sensor_msgs/msg/CameraInfo",
             ros_camera_info(d_stamp, OPTICAL, frame.K, w, h),
-            d_stamp + latency_ns,
+            d_stamp + o.latency_ns,
         )
     log.finish()
 
 
-def _write_foxglove(
-    scan,
-    stamps,
-    f,
-    *,
-    compressed,
-    compressed_depth,
-    depth_encoding,
-    jpeg_quality,
-    depth_max,
-    z0,
-    drift,
-    depth_delay_ns,
-    latency_ns,
-) -> None:
+def _write_foxglove(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options) -> None:
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -574,9 +554,9 @@ def _write_foxglove(
     writer.write_message("/tf_static", transforms(t0, STATIC_EDGES), log_time=t0, publish_time=t0)
     for frame in scan.iter_frames():
         stamp = stamps[frame.index]
-        log_time = stamp + latency_ns
+        log_time = stamp + o.latency_ns
         if frame.cam_to_world is not None:
-            edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, drift)
+            edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, o.drift)
             writer.write_message("/tf", transforms(stamp, edges), log_time=log_time, publish_time=log_time)
         h, w = frame.depth.shape
         K = np.asarray(frame.K, dtype=np.float64)
@@ -592,12 +572,12 @@ def _write_foxglove(
             P=np.hstack([K, np.zeros((3, 1))]).ravel().tolist(),
         )
         writer.write_message("/camera/color/calibration", calib, log_time=log_time, publish_time=log_time)
-        if compressed:
+        if o.compressed:
             msg = CompressedImage(
                 timestamp=stamp_of(stamp),
                 frame_id=OPTICAL,
                 format="jpeg",
-                data=encode_jpeg(frame.color, jpeg_quality),
+                data=encode_jpeg(frame.color, o.jpeg_quality),
             )
             writer.write_message("/camera/color/compressed", msg, log_time=log_time, publish_time=log_time)
         else:
@@ -607,27 +587,25 @@ def _write_foxglove(
                 log_time=log_time,
                 publish_time=log_time,
             )
-        d_stamp = stamp + depth_delay_ns
-        if compressed_depth == "png":
+        d_stamp = stamp + o.depth_delay_ns
+        if o.compressed_depth == "png":
             mm = depth_to_mm(frame.depth)
-            mm[mm > depth_max * 1000] = 0
+            mm[mm > o.depth_max * 1000] = 0
             msg = CompressedImage(
                 timestamp=stamp_of(d_stamp), frame_id=OPTICAL, format="png", data=encode_png(mm)
             )
             writer.write_message(
                 "/camera/depth/compressed",
                 msg,
-                log_time=d_stamp + latency_ns,
-                publish_time=d_stamp + latency_ns,
+                log_time=d_stamp + o.latency_ns,
+                publish_time=d_stamp + o.latency_ns,
             )
         else:
-            _, pixels, enc = _depth_payload(
-                frame.depth, compressed_depth=None, depth_encoding=depth_encoding, depth_max=depth_max, z0=z0
-            )
+            _, pixels, enc = _depth_payload(frame.depth, replace(o, compressed_depth=None))
             writer.write_message(
                 "/camera/depth/image",
                 raw(d_stamp, pixels, enc),
-                log_time=d_stamp + latency_ns,
-                publish_time=d_stamp + latency_ns,
+                log_time=d_stamp + o.latency_ns,
+                publish_time=d_stamp + o.latency_ns,
             )
     writer.finish()
