@@ -103,7 +103,7 @@ def wood(lat, x, y, z, fp):
 def metal(lat, x, y, z, fp):
     """Brushed streaks along x and a faint large-scale sheen variation."""
     streaks = 0.28 * detail(lat, x, y, z, fp, 4.0, 400.0, 400.0, 1 / 400.0)
-    mid = 0.2 * detail(lat, x, y, z, fp, 2.0, 60.0, 60.0, 1 / 60.0)
+    mid = 0.1 * detail(lat, x, y, z, fp, 2.0, 60.0, 60.0, 1 / 60.0)
     return 0.92 + streaks + mid + 0.1 * (noise(lat, 2 * x, 2 * y, 2 * z) - 0.5)
 
 
@@ -124,15 +124,15 @@ def fabric(lat, x, y, z, fp):
 @_jit
 def leather(lat, x, y, z, fp):
     """Pebbled grain with faint darker creases and soft patina."""
-    crease = 1.0 - 2.0 * abs(detail(lat, x + 3.1, y + 3.1, z + 3.1, fp, 45.0, 45.0, 45.0, 1 / 45.0))
+    crease = 1.0 - 2.0 * abs(detail(lat, x + 3.1, y + 3.1, z + 3.1, fp, 90.0, 90.0, 90.0, 1 / 90.0))
     grain = 0.2 * detail(lat, x, y, z, fp, 250.0, 250.0, 250.0, 1 / 250.0)
-    return 0.9 + grain - 0.1 * crease**8 + 0.14 * (fbm2(lat, 4 * x, 4 * y, 4 * z) - 0.5)
+    return 0.9 + grain - 0.05 * crease**8 + 0.14 * (fbm2(lat, 4 * x, 4 * y, 4 * z) - 0.5)
 
 
 @_jit
 def plastic(lat, x, y, z, fp):
     """Almost uniform, with faint moulding texture."""
-    return 0.97 + 0.08 * detail(lat, x, y, z, fp, 80.0, 80.0, 80.0, 1 / 80.0) + 0.04 * (noise(lat, 3 * x, 3 * y, 3 * z) - 0.5)
+    return 0.97 + 0.03 * detail(lat, x, y, z, fp, 80.0, 80.0, 80.0, 1 / 80.0) + 0.04 * (noise(lat, 3 * x, 3 * y, 3 * z) - 0.5)
 
 
 @_jit

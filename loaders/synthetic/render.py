@@ -8,7 +8,7 @@ light and ambient, both scaled by ambient occlusion baked per vertex, plus a mat
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -20,6 +20,25 @@ from loaders.synthetic.materials import LATTICE, SPECULAR, albedo, albedo_sample
 warnings.filterwarnings("ignore", message="The TBB threading layer requires", category=numba.NumbaWarning)
 
 _KEY_LIGHT = (np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])).astype(np.float32)
+
+
+@dataclass
+class Lighting:
+    """Scene lighting: key light direction (towards the light), colour tint and exposure."""
+
+    direction: np.ndarray = field(default_factory=lambda: _KEY_LIGHT.copy())
+    tint: np.ndarray = field(default_factory=lambda: np.ones(3, np.float32))
+    exposure: float = 1.0
+
+    @staticmethod
+    def random(rng: np.random.Generator) -> Lighting:
+        """Key light 50–80° above the horizon from any side, warm to cool tint, ±15 % exposure."""
+        azimuth, elevation = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(50, 80))
+        direction = np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
+                              np.sin(elevation)], np.float32)
+        warmth = rng.uniform(-0.06, 0.08)
+        tint = np.array([1 + warmth, 1.0, 1 - warmth], np.float32)
+        return Lighting(direction, tint, float(rng.uniform(0.9, 1.15)))
 _SPECULAR = np.array([SPECULAR[m] for m in MATERIALS], np.float32)
 
 
@@ -97,7 +116,7 @@ def smooth_on_mesh(values: np.ndarray, faces: np.ndarray, iterations: int) -> np
 
 @numba.njit(cache=True, fastmath=True, parallel=True)
 def _shade_pixels(lat, origin, directions, t, face, uv, normal, faces, face_surface, occlusion, material,
-                  base_rgb, linear, shift, pattern, gloss, fx, light, out):
+                  base_rgb, linear, shift, pattern, gloss, fx, light, tint, out):
     """Texture and light every hit pixel (fused loop: no per-pixel temporaries)."""
     for p in numba.prange(len(t)):
         f = face[p]
@@ -127,16 +146,16 @@ def _shade_pixels(lat, origin, directions, t, face, uv, normal, faces, face_surf
             hx, hy, hz = vx + light[0], vy + light[1], vz + light[2]
             cos_half = (nx * hx + ny * hy + nz * hz) / np.sqrt(hx * hx + hy * hy + hz * hz)
             highlight = gloss[s] * max(cos_half, 0.0) ** 40
-        out[p, 0] = np.uint8(min(max((r * shade + highlight) * 255.0 + 0.5, 0.0), 255.0))
-        out[p, 1] = np.uint8(min(max((g * shade + highlight) * 255.0 + 0.5, 0.0), 255.0))
-        out[p, 2] = np.uint8(min(max((b * shade + highlight) * 255.0 + 0.5, 0.0), 255.0))
+        out[p, 0] = np.uint8(min(max((r * shade + highlight) * tint[0] * 255.0 + 0.5, 0.0), 255.0))
+        out[p, 1] = np.uint8(min(max((g * shade + highlight) * tint[1] * 255.0 + 0.5, 0.0), 255.0))
+        out[p, 2] = np.uint8(min(max((b * shade + highlight) * tint[2] * 255.0 + 0.5, 0.0), 255.0))
 
 
 class Renderer:
     """Holds the ray-casting acceleration structure for one mesh."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, face_surface: np.ndarray,
-                 textures: TextureTable) -> None:
+                 textures: TextureTable, lighting: Lighting | None = None) -> None:
         import open3d as o3d
 
         self._o3d = o3d
@@ -146,6 +165,7 @@ class Renderer:
         self.faces = np.ascontiguousarray(faces, np.int64)
         self.face_surface = np.ascontiguousarray(face_surface, np.int64)
         self.textures = textures
+        self.lighting = lighting or Lighting()
         self._directions: dict[tuple, np.ndarray] = {}
         self.occlusion = np.ones(len(vertices), np.float32)  # set by bake_occlusion
 
@@ -180,7 +200,9 @@ class Renderer:
         _shade_pixels(LATTICE, rays[0, :3].copy(), np.ascontiguousarray(rays[:, 3:]), cast["t"], cast["face"],
                       cast["uv"], cast["normal"], self.faces, self.face_surface, self.occlusion,
                       tex.material.astype(np.int64), tex.base_rgb.astype(np.float32), linear, shift,
-                      tex.pattern.astype(np.int64), _SPECULAR[tex.material], np.float32(fx), _KEY_LIGHT, out)
+                      tex.pattern.astype(np.int64), _SPECULAR[tex.material], np.float32(fx),
+                      self.lighting.direction.astype(np.float32),
+                      (self.lighting.tint * self.lighting.exposure).astype(np.float32), out)
         return out.reshape(height, width, 3)
 
     def bake_occlusion(self, vertices: np.ndarray, rng: np.random.Generator, rays_per_vertex: int = 5,

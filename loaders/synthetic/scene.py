@@ -18,7 +18,7 @@ from loaders.synthetic.catalog import (
 from loaders.synthetic.furniture import Furniture, Style, build, pick_style, vary_rgb
 from loaders.synthetic.layout import ROOM_SPECS, FloorPlan, Placement, choose_classes
 from loaders.synthetic.materials import PATTERN_PLAIN, PATTERN_PLANKS, PATTERN_TILES
-from loaders.synthetic.render import Renderer, TextureTable
+from loaders.synthetic.render import Lighting, Renderer, TextureTable
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan
 
@@ -85,6 +85,7 @@ class SyntheticScene:
     pose_noise: float = 0.0
     face_surface: np.ndarray = field(repr=False, default=None)
     textures: TextureTable = field(repr=False, default=None)
+    lighting: Lighting = field(default_factory=Lighting)
     _renderer: Renderer | None = field(repr=False, default=None)
     _last_cast: tuple[int, dict] | None = field(repr=False, default=None)
     _labels_by_surface: dict[str, np.ndarray] | None = field(repr=False, default=None)
@@ -92,7 +93,8 @@ class SyntheticScene:
     @property
     def renderer(self) -> Renderer:
         if self._renderer is None:
-            self._renderer = Renderer(self.mesh.vertices, self.mesh.faces, self.face_surface, self.textures)
+            self._renderer = Renderer(self.mesh.vertices, self.mesh.faces, self.face_surface, self.textures,
+                                      self.lighting)
         return self._renderer
 
     def __len__(self) -> int:
@@ -201,7 +203,7 @@ def _grain_axes(vertices: np.ndarray) -> np.ndarray:
 def _structure(size: tuple[float, float, float], rng: np.random.Generator, floor_material: str) -> list[_Surface]:
     sx, sy, sz = size
     h = STRUCTURE_SPACING
-    floor_colors = {"wood": ["brown", "beige", "orange"], "marble": ["white", "gray", "beige", "black"],
+    floor_colors = {"wood": ["brown", "brown", "beige"], "marble": ["white", "gray", "beige", "black"],
                     "fabric": ["gray", "beige", "blue", "green", "red", "brown"]}[floor_material]
     floor_style = pick_style(rng, [floor_material], floor_colors)
     wall_style = pick_style(rng, ["plaster"])
@@ -353,7 +355,7 @@ def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = No
                                                  texture_rng)
     K = intrinsics(width, height)
     scene = SyntheticScene(kind, int(seed), mesh, gt, K, width, height, [], [], objects, size, float(depth_noise),
-                           float(pose_noise), face_surface, textures)
+                           float(pose_noise), face_surface, textures, Lighting.random(light_rng))
     scene.renderer.bake_occlusion(mesh.vertices, light_rng)
     scene.poses = look_at_trajectory(size, frames, camera_rng, _object_centres(mesh, gt), scene.renderer.distance)
     scene.reported_poses = perturb_poses(scene.poses, pose_noise, np.random.default_rng([int(seed), 7]))
