@@ -1,6 +1,6 @@
 """Benchmark the MCAP loader on a long log: peak memory and frames/s.
 
-    python examples/bench_mcap.py --frames 2000 --out /tmp/bench.mcap
+    python examples/bench_mcap.py --frames 2000 --out bench.mcap
 
 Writes a 640×480 RealSense-style ROS 2 log (JPEG colour, compressedDepth PNG depth, a moving TF chain)
 from the 5 Redwood sample frames repeated along a moving trajectory (a synthetic room when the sample is

@@ -412,12 +412,10 @@ def _pick_image(index: LogIndex, topic: str | None, role: str, color: TopicInfo 
     else:
         candidates = [t for t in images if t.role == role]
         if not candidates:
+            option = "rgb_topic" if role == "color" else "depth_topic"
             raise InputError(
-                f"{index.name} has no {role} image topic; image topics: "
-                f"{_topic_list(index, IMAGE_KINDS)}; name one with {role}_topic=… "
-                f"(roles: {', '.join(f'{t.topic}={t.role}' for t in images)})".replace(
-                    "color_topic", "rgb_topic"
-                )
+                f"{index.name} has no {role} image topic; image topics: {_topic_list(index, IMAGE_KINDS)} "
+                f"(roles: {', '.join(f'{t.topic}={t.role}' for t in images)}); name one with {option}=…"
             )
         score = _color_score if role == "color" else (lambda t: _depth_score(t, color))
         chosen = max(candidates, key=score)

@@ -653,3 +653,24 @@ def test_foxglove_transform_sent_once_holds(tmp_path):
     scan = open_mcap(str(path))
     assert len(scan) == 4 and scan.metadata["world_frame"] == "world"
     np.testing.assert_allclose(scan.infos[3].cam_to_world, pose(3), atol=1e-9)
+
+
+@pytest.fixture
+def colour_only_log(tmp_path):
+    """Colour and camera info, but no depth stream."""
+    path = tmp_path / "colour_only.mcap"
+    with atomic_output(path) as f:
+        w = Ros2LogWriter(f)
+        w.write("/cam/color/image_raw", "sensor_msgs/msg/Image", ros_image(T0, OPTICAL, color(0), "rgb8"), T0)
+        w.write(
+            "/cam/color/camera_info", "sensor_msgs/msg/CameraInfo", ros_camera_info(T0, OPTICAL, K, W, H), T0
+        )
+        w.finish()
+    return path
+
+
+def test_no_depth_topic(colour_only_log):
+    with pytest.raises(
+        InputError, match=r"no depth image topic.*/cam/color/image_raw=color\); name one with depth_topic"
+    ):
+        open_mcap(str(colour_only_log))
