@@ -615,8 +615,8 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
         frames[n] = FramePlan(c, d, model, d_model, T_cd)
     if not infos:
         raise InputError(
-            f"TF covers none of the {len(pairs)} colour/depth pairs ({color.frame_id} in {world}: "
-            f"TF spans {_tf_span(tf, color.frame_id)}, images {_span(color.refs)}); "
+            f"TF covers none of the {len(pairs)} colour/depth pairs ({', '.join(f'{n} {why}' for why, n in skipped.items() if n)}; "
+            f"{color.frame_id} in {world}: TF spans {_tf_span(tf, color.frame_id)}, images {_span(color.refs)}); "
             "check /tf or pass pose_topic=…"
         )
     return Plan(
@@ -656,7 +656,7 @@ class MessageReader:
         if self._pid != os.getpid():  # forked: handles are not shared between processes
             self._files, self._pid = {}, os.getpid()
         if file_i not in self._files:
-            self._files[file_i] = open(self._index.files[file_i], "rb")  # noqa: SIM115 (kept open while reading)
+            self._files[file_i] = open(self._index.files[file_i], "rb")  # kept open while frames are read
         return self._files[file_i]
 
     def _record(self, ref: MsgRef):

@@ -674,3 +674,16 @@ def test_no_depth_topic(colour_only_log):
         InputError, match=r"no depth image topic.*/cam/color/image_raw=color\); name one with depth_topic"
     ):
         open_mcap(str(colour_only_log))
+
+
+def test_tf_that_covers_no_frame(tmp_path):
+    def late_tf(w, k, t):  # TF only long after the images
+        w.write(
+            "/tf", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t + 60 * S, "map", OPTICAL, pose(k))]), t
+        )
+
+    path = write_log(tmp_path / "late.mcap", tf=False, extra=late_tf)
+    with pytest.raises(
+        InputError, match=r"TF covers none of the 4 colour/depth pairs \(4 no TF at the colour stamp"
+    ):
+        open_mcap(str(path))
