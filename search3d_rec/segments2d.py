@@ -166,6 +166,26 @@ def depth_normals(depth: np.ndarray, K: np.ndarray, max_jump: float = 0.05) -> t
     return n.astype(np.float32), ok
 
 
+@numba.njit(cache=True)
+def _edge_weights(
+    lab: np.ndarray, d: np.ndarray, n: np.ndarray, ok: np.ndarray, ea: np.ndarray, eb: np.ndarray,
+    use_geometry: bool, depth_weight: float, depth_jump: float, normal_weight: float,
+) -> np.ndarray:
+    """|ΔLab| + depth_weight·max(0, |Δd|/min(d) − depth_jump) + normal_weight·(1 − n_a·n_b) per edge."""
+    w = np.empty(ea.shape[0], dtype=np.float32)
+    for e in range(ea.shape[0]):
+        a, b = ea[e], eb[e]
+        dl, da, db = lab[a, 0] - lab[b, 0], lab[a, 1] - lab[b, 1], lab[a, 2] - lab[b, 2]
+        x = np.sqrt(dl * dl + da * da + db * db)
+        if use_geometry:
+            if d[a] > 0 and d[b] > 0:
+                x += depth_weight * max(0.0, abs(d[a] - d[b]) / min(d[a], d[b]) - depth_jump)
+            if ok[a] and ok[b]:
+                x += normal_weight * (1.0 - (n[a, 0] * n[b, 0] + n[a, 1] * n[b, 1] + n[a, 2] * n[b, 2]))
+        w[e] = x
+    return w
+
+
 def _grid_edges(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
     """8-connected grid edges (each once) as flat pixel index pairs."""
     idx = np.arange(H * W, dtype=np.int64).reshape(H, W)
@@ -184,6 +204,8 @@ class GraphSegmenter:
 
     weight = |ΔLab| + depth_weight·max(0, |Δd|/min(d) − depth_jump) + normal_weight·(1 − n_a·n_b)
     (geometry terms only where both pixels have valid depth). Threshold τ = k / |component|.
+    `k` and `min_size` are given for 640×480 and scale with the image area (`scale_with_area`), so a
+    smaller image is cut into about as many regions; `min_area` (75 px, §5.1) stays absolute.
     """
 
     # tuned on the synthetic rooms (3 rooms × 3 frames at 640×480): region purity w.r.t. the GT parts
@@ -196,27 +218,27 @@ class GraphSegmenter:
     normal_weight: float = 120.0
     normal_max_jump: float = 0.05
     min_area: int = MIN_REGION
+    scale_with_area: bool = True
     name: str = "default"
 
     def edge_weights(
         self, color: np.ndarray, depth: np.ndarray | None, K: np.ndarray | None, ea: np.ndarray, eb: np.ndarray
     ) -> np.ndarray:
+        """(E,) float32 weight of every grid edge (ea[e], eb[e])."""
         img = color.astype(np.float32) / 255.0
         if self.sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.sigma)
         lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab).reshape(-1, 3)
-        w = np.linalg.norm(lab[ea] - lab[eb], axis=1)
-        if depth is not None and K is not None and (self.depth_weight > 0 or self.normal_weight > 0):
-            d = depth.reshape(-1)
-            both = (d[ea] > 0) & (d[eb] > 0)
-            dmin = np.where(both, np.minimum(d[ea], d[eb]), 1.0)
-            jump = np.maximum(0.0, np.abs(d[ea] - d[eb]) / dmin - self.depth_jump)
+        use_geometry = depth is not None and K is not None and (self.depth_weight > 0 or self.normal_weight > 0)
+        if use_geometry:
             normals, ok = depth_normals(depth, K, self.normal_max_jump)
-            n = normals.reshape(-1, 3)
-            okf = ok.reshape(-1)
-            crease = np.where(okf[ea] & okf[eb], 1.0 - np.einsum("ij,ij->i", n[ea], n[eb]), 0.0)
-            w = w + np.where(both, self.depth_weight * jump, 0.0) + self.normal_weight * crease
-        return w.astype(np.float64)
+            d = depth.reshape(-1)
+        else:
+            normals, ok, d = np.zeros((1, 3), np.float32), np.zeros(1, bool), np.zeros(1, np.float32)
+        return _edge_weights(
+            lab, d, normals.reshape(-1, 3), ok.reshape(-1), ea, eb, use_geometry,
+            float(self.depth_weight), float(self.depth_jump), float(self.normal_weight),
+        )
 
     def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
         if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
@@ -227,7 +249,9 @@ class GraphSegmenter:
         ea, eb = _grid_edges(H, W)
         w = self.edge_weights(color, depth, K, ea, eb)
         order = np.argsort(w, kind="stable")
-        roots = _felzenszwalb(H * W, ea[order], eb[order], w[order], float(self.k), int(self.min_size))
+        scale = H * W / (640 * 480) if self.scale_with_area else 1.0
+        k, min_size = float(self.k) * scale, max(1, round(self.min_size * scale))
+        roots = _felzenszwalb(H * W, ea[order], eb[order], w[order], k, min_size)
         return finalize_labels(roots.reshape(H, W) + 1, self.min_area)
 
 
