@@ -216,11 +216,31 @@ def _plane_extent(points: np.ndarray, normal: np.ndarray) -> tuple[float, float]
     return float(ext[0]), float(ext[1])
 
 
+def hidden_behind(
+    points: np.ndarray, on_plane: np.ndarray, behind: np.ndarray, normal: np.ndarray, cell: float = 0.25
+) -> int:
+    """How many `behind` points lie behind the plane's own surface: their projection falls in an in-plane
+    cell (of `cell` metres) that holds `on_plane` points. Points seen through a hole (a window) do not."""
+    if not on_plane.any() or not behind.any():
+        return 0
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    basis = np.stack([u, v], axis=1)
+
+    def keys(p: np.ndarray) -> np.ndarray:
+        c = np.floor(p @ basis / cell).astype(np.int64)
+        return c[:, 0] * 1_000_003 + c[:, 1]
+
+    return int(np.count_nonzero(np.isin(keys(points[behind]), np.unique(keys(points[on_plane])))))
+
+
 def find_structure_planes(
     points: np.ndarray,
     distance: float = 0.03,
     min_extent: float = 1.0,
-    outside_fraction: float = 0.03,
+    hidden_fraction: float = 0.2,
     up: np.ndarray | None = None,
     max_angle_deg: float = 15.0,
     max_planes: int = 12,
@@ -229,10 +249,12 @@ def find_structure_planes(
 ) -> list[Plane]:
     """Planes found by iterative Open3D RANSAC, each judged as structure or not.
 
-    A plane is structure when it (1) spans at least `min_extent` metres in both in-plane directions, (2)
-    bounds the scene — fewer than `outside_fraction` of the surface samples lie more than 2·`distance`
-    beyond it — and (3) when `up` is given, is horizontal or vertical within `max_angle_deg`. Test (2) is what
-    keeps table tops and shelves: they have surface on both sides (legs and floor below, objects above).
+    Points are surface samples (uniform by area). A plane is structure when it (1) spans at least
+    `min_extent` metres in both in-plane directions, (2) hides nothing: the surface found more than
+    2·`distance` behind it, where the plane itself has surface, is under `hidden_fraction` of the plane's
+    own samples — and (3) when `up` is given, is horizontal or vertical within `max_angle_deg`. Test (2)
+    keeps table tops and shelves (the floor and legs lie under them) while accepting a wall with a window
+    (what is seen through the hole is not behind the wall's surface). "Behind" is the side with fewer points.
     """
     import open3d as o3d
 
@@ -252,16 +274,15 @@ def find_structure_planes(
         on_plane = np.abs(dist) <= distance
         inl = np.flatnonzero(on_plane)
         inl = np.intersect1d(inl, remaining, assume_unique=True)
-        above = np.count_nonzero(dist > 2 * distance)
-        below = np.count_nonzero(dist < -2 * distance)
-        if above < below:  # orient the normal into the scene
-            normal, offset, above, below = -normal, -offset, below, above
+        if np.count_nonzero(dist > 2 * distance) < np.count_nonzero(dist < -2 * distance):
+            normal, offset, dist = -normal, -offset, -dist  # orient the normal into the scene
+        hidden = hidden_behind(points, on_plane, dist < -2 * distance, normal)
         extent = _plane_extent(points[inl], normal) if inl.size >= 3 else (0.0, 0.0)
         reason = ""
         if min(extent) < min_extent:
             reason = f"small ({extent[0]:.2f}×{extent[1]:.2f} m)"
-        elif below > outside_fraction * points.shape[0]:
-            reason = f"inside the scene ({below / points.shape[0]:.1%} of the surface beyond it)"
+        elif hidden > hidden_fraction * np.count_nonzero(on_plane):
+            reason = f"inside the scene (hides {hidden / np.count_nonzero(on_plane):.0%} of its area)"
         elif up is not None:
             cosang = abs(float(normal @ (np.asarray(up) / np.linalg.norm(up))))
             if not (
@@ -410,7 +431,7 @@ def geometric_objects(
     mesh: Mesh,
     plane_distance: float = 0.03,
     min_plane_extent: float = 1.0,
-    outside_fraction: float = 0.03,
+    hidden_fraction: float = 0.2,
     up: tuple[float, float, float] | None = (0.0, 0.0, 1.0),
     radius: float = 0.03,
     min_vertices: int = 200,
@@ -427,7 +448,7 @@ def geometric_objects(
         pts,
         plane_distance,
         min_plane_extent,
-        outside_fraction,
+        hidden_fraction,
         None if up is None else np.asarray(up),
         seed=seed,
     )

@@ -204,3 +204,21 @@ def test_mask_file_errors(tmp_path):
         propose_objects(mesh, f"masks:{tmp_path / 'm.txt'}")
     with pytest.raises(InputError, match="unknown object backend"):
         propose_objects(mesh, "mask3d")
+
+
+def test_geometric_backend_on_the_fused_redwood_frames(redwood_dir):
+    from test_reconstruct import redwood_scan
+
+    from search3d_rec.reconstruct import fuse_tsdf
+
+    mesh = fuse_tsdf(redwood_scan(redwood_dir), voxel_size=0.02)
+    props = propose_objects(mesh, seed=0)  # this world is y-up: the floor test falls back to contact
+    check_proposals(props, mesh.num_vertices)
+    assert 3 <= len(props) <= 20
+    covered = props.labels(mesh.num_vertices) >= 0
+    y = mesh.vertices[:, 1]
+    floor = y < np.percentile(y, 1) + 0.03
+    assert covered[floor].mean() < 0.2  # the floor is structure
+    assert 0.2 < covered.mean() < 0.8  # furniture and curtains are objects, the floor and back wall not
+    for m in props.masks:
+        assert np.ptp(mesh.vertices[m], axis=0).max() < 2.0  # no proposal spans the room
