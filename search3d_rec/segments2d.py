@@ -304,17 +304,25 @@ def _sam_generator(ckpt: Path) -> object:
         size = next((v for k, v in _SAM2_CONFIGS.items() if k in stem), None)
         if size is None:
             raise InputError(f"cannot tell the sam2 model size from {ckpt.name} (expected tiny/small/base_plus/large)")
-        device = _device()
         version = "sam2.1" if stem.startswith("sam2.1") else "sam2"
-        model = build_sam2(f"configs/{version}/{version}_hiera_{size}.yaml", str(ckpt), device=device)
+        config = f"configs/{version}/{version}_hiera_{size}.yaml"
+        model = _load(lambda: build_sam2(config, str(ckpt), device=_device()), ckpt)
         return SAM2AutomaticMaskGenerator(model, **SAM_SETTINGS)
     try:
         from segment_anything import SamAutomaticMaskGenerator, sam_model_registry
     except ImportError as err:
         raise InputError(f"sam:{ckpt} needs the segment-anything package (pip install segment-anything)") from err
     kind = next((k for k in ("vit_h", "vit_l", "vit_b") if k in stem), "vit_h")
-    model = sam_model_registry[kind](checkpoint=str(ckpt)).to(_device())
+    model = _load(lambda: sam_model_registry[kind](checkpoint=str(ckpt)).to(_device()), ckpt)
     return SamAutomaticMaskGenerator(model, **SAM_SETTINGS)
+
+
+def _load(build, ckpt: Path):
+    """Run a model constructor; any failure becomes one InputError line naming the checkpoint."""
+    try:
+        return build()
+    except Exception as err:  # third-party loaders raise anything
+        raise InputError(f"could not load SAM checkpoint {ckpt}: {type(err).__name__}: {err}") from err
 
 
 def get_segmenter(spec: str = "default") -> Segmenter:
