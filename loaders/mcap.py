@@ -31,6 +31,7 @@ import io
 import logging
 import os
 import struct
+import threading
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -647,10 +648,21 @@ class MessageReader:
 
     def __init__(self, index: LogIndex) -> None:
         self._index = index
+        self._reset()
+
+    def _reset(self) -> None:
         self._files: dict[int, object] = {}
         self._pid = os.getpid()
         self._chunks: dict[tuple[int, int], list] = {}
         self._decoders: dict[int, _Decoders] = {}
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict:  # picklable: open files and decoders are recreated on demand
+        return {"_index": self._index}
+
+    def __setstate__(self, state: dict) -> None:
+        self._index = state["_index"]
+        self._reset()
 
     def _handle(self, file_i: int):
         if self._pid != os.getpid():  # forked: handles are not shared between processes
@@ -660,6 +672,10 @@ class MessageReader:
         return self._files[file_i]
 
     def _record(self, ref: MsgRef):
+        with self._lock:  # one seek + read at a time per reader
+            return self._record_unlocked(ref)
+
+    def _record_unlocked(self, ref: MsgRef):
         from mcap.data_stream import ReadDataStream
         from mcap.records import Chunk, Message
         from mcap.stream_reader import breakup_chunk
@@ -682,7 +698,8 @@ class MessageReader:
     def decode(self, ref: MsgRef):
         record = self._record(ref)
         _, schema, encoding = self._index.channels[ref.file][record.channel_id]
-        decoders = self._decoders.setdefault(ref.file, _Decoders())
+        with self._lock:
+            decoders = self._decoders.setdefault(ref.file, _Decoders())
         return decoders.decode(schema, encoding, record.data)
 
     def close(self) -> None:

@@ -687,3 +687,15 @@ def test_tf_that_covers_no_frame(tmp_path):
         InputError, match=r"TF covers none of the 4 colour/depth pairs \(4 no TF at the colour stamp"
     ):
         open_mcap(str(path))
+
+
+def test_scan_pickles_and_reads_from_threads(tmp_path):
+    import pickle
+    from concurrent.futures import ThreadPoolExecutor
+
+    scan = open_mcap(str(write_log(tmp_path / "p.mcap", n=6, chunk_size=1)))
+    copy = pickle.loads(pickle.dumps(scan))
+    assert np.array_equal(copy[5].color, color(5))
+    with ThreadPoolExecutor(3) as pool:
+        frames = list(pool.map(lambda i: scan[i], [5, 0, 3, 1, 4, 2] * 3))
+    assert all(np.array_equal(f.color, color(int(round((f.timestamp - T0) * 30 / S)))) for f in frames)
