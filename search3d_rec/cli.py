@@ -106,6 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("inspect", help="show what the loader sees, without running anything")
     _add_input_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable, with every frame's stamp, K and pose")
+
+    from search3d_rec import bench, eval_synthetic
+
+    bench.add_arguments(sub.add_parser("bench", help="stage timings, memory and sizes on synthetic rooms"))
+    eval_synthetic.add_arguments(sub.add_parser("eval", help="benchmark the method on procedural rooms with ground truth"))
     return parser
 
 
@@ -142,6 +147,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_run(args)
     if args.command == "query":
         return _cmd_query(args)
+    if args.command == "bench":
+        from search3d_rec import bench
+
+        return bench.run(args)
+    if args.command == "eval":
+        from search3d_rec import eval_synthetic
+
+        return eval_synthetic.run(args)
     raise InputError(f"unknown command {args.command!r}")
 
 

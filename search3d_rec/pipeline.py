@@ -143,6 +143,7 @@ def run_pipeline(
         if mesh.num_vertices == 0:
             raise InputError(f"{scan.source}: the scene mesh is empty; check the depth and poses (`search3d-rec inspect`)")
     counts["vertices"] = mesh.num_vertices
+    scan = scan.with_mesh(mesh)
     recorder.on_geometry(mesh, source)
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
@@ -181,13 +182,17 @@ def run_pipeline(
             depth_tol=config.object_depth_tol,
             top_k=config.top_k_views,
         )
-        recorder.on_views(views.frame_indices, views.pixel_counts, views.top_views)
+        frame_index = np.asarray([info.index for info in scan.infos], dtype=np.int64)
+        recorder.on_views(frame_index[views.positions], views.pixel_counts,
+                          [frame_index[v] for v in views.top_views])
         hierarchy.object_features = features.object_features(
             scan, views, encoder, levels=config.crop_levels, ratio=config.crop_ratio,
             on_crops=recorder.on_object_crops,
         )
     recorder.on_features(mesh, hierarchy, "objects")
-    recorder.on_stage(4, "object features", timings["4 object features"], {"crops": "top-K × levels"})
+    seen = int(sum(len(v) > 0 for v in views.top_views))
+    counts["objects seen"] = seen
+    recorder.on_stage(4, "object features", timings["4 object features"], {"objects seen": seen})
 
     # 5 segment features + semantic merging
     with timed(timings, "5 segment features"):
@@ -267,12 +272,9 @@ def write_scene(result: PipelineResult, path: str, encoder, config: PipelineConf
 def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: str = "auto",
                    mode: str = "avg", top: int = 10, mesh: Mesh | None = None, recorder=None) -> list:
     """Encode the queries and run the hierarchical search; each result is also sent to the recorder."""
-    from search3d_rec.search import search
+    from search3d_rec.search import search_texts
 
-    for q in queries:
-        encoder.check_query(q)
-    embeddings = encoder.encode_texts(queries)
-    results = search(hierarchy, np.asarray(embeddings), queries, target=level, mode=mode, top=top)
+    results = search_texts(hierarchy, encoder, queries, target=level, mode=mode, top=top)
     if recorder is not None and mesh is not None:
         for i, r in enumerate(results):
             recorder.on_query(i, r, mesh, hierarchy)

@@ -1,0 +1,116 @@
+"""`search3d-rec` end to end on a small synthetic room: outputs, recording contents, query parity, errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from search3d_rec.cli import main
+
+ROOM = "synthetic:small?seed=1"
+QUERIES = ["wooden", "seat of the chair", "chair"]
+
+
+@pytest.fixture(scope="module")
+def run_outputs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    rrd, scene = out / "run.rrd", out / "scene.s3d"
+    argv = ["--quiet", "run", ROOM, "--encoder", "demo", "--out", str(rrd), "--scene-out", str(scene), "--json"]
+    for q in QUERIES:
+        argv += ["--query", q]
+    code, stdout, _ = _call(argv)
+    return code, rrd, scene, json.loads(stdout)
+
+
+def _call(argv):
+    """Run the CLI in-process and capture its output."""
+    import contextlib
+    import io
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main(argv)
+    return code, stdout.getvalue(), stderr.getvalue()
+
+
+def test_run_writes_recording_and_scene(run_outputs):
+    code, rrd, scene, results = run_outputs
+    assert code == 0
+    assert rrd.exists() and rrd.stat().st_size > 0
+    assert scene.exists() and scene.stat().st_size > 0
+    assert [r["query"] for r in results] == QUERIES
+    assert all(r["hits"] for r in results)
+    assert not list(rrd.parent.glob(".*partial*"))  # no temporary files left behind
+
+
+def test_recording_holds_every_step(run_outputs):
+    from rerun.chunk import RrdReader
+
+    _, rrd, _, _ = run_outputs
+    schema = RrdReader(str(rrd)).store().schema()
+    paths = set(schema.entity_paths())
+    for expected in ("/world/mesh", "/world/camera", "/world/camera/image/rgb", "/world/camera/image/depth",
+                     "/world/camera/image/segments_2d", "/world/objects", "/world/segments",
+                     "/world/features/objects", "/world/features/segments", "/pipeline/crops",
+                     "/pipeline/merges", "/world/merges", "/pipeline/summary"):
+        assert expected in paths, expected
+    for i in range(len(QUERIES)):
+        for part in ("heatmap", "results", "ranking", "scores", "text"):
+            assert f"/queries/{i}/{part}" in paths
+    timelines = {c.name for c in schema.index_columns()}
+    assert {"frame", "sensor_time", "stage", "merge_step", "query"} <= timelines
+
+
+def test_recording_verifies(run_outputs):
+    _, rrd, _, _ = run_outputs
+    rerun = Path(sys.executable).parent / "rerun"
+    result = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+
+
+def test_query_on_the_scene_file_matches_run(run_outputs):
+    _, _, scene, results = run_outputs
+    argv = ["query", str(scene), "--json"]
+    for q in QUERIES:
+        argv += ["--query", q]
+    code, stdout, _ = _call(argv)
+    assert code == 0
+    again = json.loads(stdout)
+    for a, b in zip(results, again, strict=True):
+        assert [(h["kind"], h["id"]) for h in a["hits"]] == [(h["kind"], h["id"]) for h in b["hits"]]
+        assert [h["score"] for h in a["hits"]] == pytest.approx([h["score"] for h in b["hits"]], abs=2e-3)
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["run", "/no/such/input", "--encoder", "demo"], "no loader recognises"),
+        (["run", ROOM, "--encoder", "nonsense"], "encoder"),
+        (["run", ROOM, "--encoder", "demo", "--query", "flibbertigibbet chair"], "flibbertigibbet"),
+        (["run", ROOM, "--encoder", "demo", "--segments2d", "sam:/no/such/checkpoint.pth"], "sam"),
+        (["run", ROOM, "--encoder", "demo", "--objects", "masks:/no/such/masks.pt"], "masks.pt"),
+        (["query", "/no/such/scene.s3d", "--query", "chair"], "not found"),
+        (["run"], "input"),
+        (["inspect", "synthetic:nowhere"], "nowhere"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, fragment, tmp_path):
+    if argv[0] == "run":
+        argv += ["--out", str(tmp_path / "x.rrd"), "--scene-out", str(tmp_path / "x.s3d")]
+    code, stdout, stderr = _call(["--quiet", *argv])
+    assert code == 2
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, stderr
+    assert fragment.lower() in lines[0].lower()
+    assert "Traceback" not in stderr
+
+
+def test_inspect_json_lists_every_frame():
+    code, stdout, _ = _call(["inspect", ROOM, "--json"])
+    assert code == 0
+    doc = json.loads(stdout)
+    frames = doc["per_frame"]
+    assert len(frames) == 30
+    assert {"index", "timestamp", "K", "cam_to_world"} <= set(frames[0])
