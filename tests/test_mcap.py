@@ -699,3 +699,12 @@ def test_scan_pickles_and_reads_from_threads(tmp_path):
     with ThreadPoolExecutor(3) as pool:
         frames = list(pool.map(lambda i: scan[i], [5, 0, 3, 1, 4, 2] * 3))
     assert all(np.array_equal(f.color, color(int(round((f.timestamp - T0) * 30 / S)))) for f in frames)
+
+
+def test_cdr_header_fast_path_both_byte_orders():
+    from loaders.mcap_decode import cdr_header
+
+    for order, kind in (("<", 1), (">", 0)):
+        frame = b"/cam_optical\x00"
+        data = bytes([0, kind, 0, 0]) + struct.pack(order + "iII", 12, 345, len(frame)) + frame + b"rest"
+        assert cdr_header(data) == (12 * S + 345, "/cam_optical")
