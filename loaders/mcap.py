@@ -17,8 +17,11 @@ Choices, in the order they are made:
 * pose — TF (`/tf`, `/tf_static`; Foxglove FrameTransform(s)) from the colour frame up to the root of its
   tree (`world_frame` overrides), interpolated, never extrapolated; frames outside TF are skipped and
   counted. Transforms on a `*tf_static` topic hold at all times, and so does a Foxglove transform sent
-  only once (Foxglove keeps a transform until it is replaced). Without TF, a PoseStamped/Odometry topic (`pose_topic`) gives the pose of the camera rig's
-  root frame (Odometry: of its child_frame_id).
+  only once (Foxglove keeps a transform until it is replaced). Without TF, a PoseStamped/Odometry topic
+  (`pose_topic`; used by itself when it is the only one) gives the pose of the camera rig's root frame
+  (Odometry: of its child_frame_id), composed with any static TF down to the camera.
+* damage — a truncated file is read up to the cut, chunks failing their CRC are skipped; both are
+  reported in one warning line and in `scan.metadata["damage"]`.
 * pixels — colour RGB at the depth image's resolution (K scaled accordingly), undistorted with the
   calibration (plumb_bob, rational_polynomial, equidistant) into the projection matrix P's camera;
   `*rect*` topics use P and no distortion.
