@@ -7,6 +7,7 @@ visible pixels of each mask in each view, count pixels per (view, mask) and take
 Scene: a 10 m × 8 m room with `--objects` boxes on the floor (each box one object, subdivided to give a
 dense vertex array), `--views` cameras at head height looking around, depth rendered by Open3D ray
 casting at 640×480. Frames are rendered before timing, so both methods read the same in-memory frames.
+Memory is the peak traced by tracemalloc during each call (numpy registers its buffers with it).
 
     python examples/bench_visibility.py                    # 100 objects × 60 views at 640×480
     python examples/bench_visibility.py --dense-views 20   # dense on fewer views, extrapolated linearly
@@ -116,7 +117,7 @@ def main() -> None:
     pos = np.arange(args.views)
     print(f"scene: {len(ids)} vertices, {args.objects} objects, {args.views} views at {args.width}x{args.height}")
 
-    object_views(scan, ids, args.objects, pos[:2], top_k=args.top_k)  # warm-up (first-touch costs)
+    object_views(scan, ids, args.objects, pos[:2], top_k=args.top_k)  # warm-up: numba JIT compile/cache load
     sparse, t_s, m_s = measure(lambda: object_views(scan, ids, args.objects, pos, top_k=args.top_k))
     nd = args.dense_views or args.views
     (counts, ranked), t_d, m_d = measure(lambda: dense_top_k(scan, ids, args.objects, pos[:nd], args.top_k))
