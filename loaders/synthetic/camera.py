@@ -15,6 +15,7 @@ import numpy as np
 from loaders.synthetic.layout import CAMERA_MARGIN
 
 MIN_CLEARANCE = 0.3  # metres between the camera and any surface
+MIN_TARGET_DISTANCE = 1.6  # metres from the camera to the look-at point it is given
 
 
 def intrinsics(width: int, height: int) -> np.ndarray:
@@ -39,15 +40,41 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = _WORLD_UP) -> 
     return pose
 
 
-def _object_targets(s_look: np.ndarray, centre: np.ndarray, objects: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Look-at points: a smooth, angle-weighted blend of object centres around the viewing direction."""
-    if len(objects) == 0:
-        return fallback
-    theta = np.arctan2(objects[:, 1] - centre[1], objects[:, 0] - centre[0])
-    weight = np.exp(4.0 * np.cos(theta[None, :] - s_look[:, None]))  # (frames, objects)
-    weight = np.concatenate([weight, np.full((len(s_look), 1), 0.5)], axis=1)
-    points = np.concatenate([np.broadcast_to(objects, (len(s_look), *objects.shape)), fallback[:, None]], axis=1)
-    return np.einsum("fo,foc->fc", weight, points) / weight.sum(1, keepdims=True)
+def _object_targets(eye: np.ndarray, s_look: np.ndarray, centre: np.ndarray, objects: np.ndarray,
+                    fallback: np.ndarray) -> np.ndarray:
+    """Look-at points: a blend of object centres around the viewing direction, favouring objects at
+    least ~1.5 m from the camera; the resulting view direction is then smoothed along the loop."""
+    frames = len(s_look)
+    if len(objects):
+        theta = np.arctan2(objects[:, 1] - centre[1], objects[:, 0] - centre[0])
+        weight = np.exp(4.0 * np.cos(theta[None, :] - s_look[:, None]))  # (frames, objects)
+        distance = np.linalg.norm(objects[None, :, :2] - eye[:, None, :2], axis=2)
+        weight = weight / (1.0 + np.exp(-(distance - 1.5) / 0.25))
+        weight = np.concatenate([weight, np.full((frames, 1), 0.5)], axis=1)
+        points = np.concatenate([np.broadcast_to(objects, (frames, *objects.shape)), fallback[:, None]], axis=1)
+        target = np.einsum("fo,foc->fc", weight, points) / weight.sum(1, keepdims=True)
+    else:
+        target = fallback
+    return _smooth_view(eye, target)
+
+
+def _smooth_view(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Targets re-placed along a smoothed viewing direction: yaw and pitch are low-pass filtered along the
+    closed loop (yaw after removing its net turn), so the camera turns gradually."""
+    from scipy.ndimage import gaussian_filter1d
+
+    frames = len(eye)
+    offset = target - eye
+    yaw = np.unwrap(np.arctan2(offset[:, 1], offset[:, 0]))
+    pitch = np.arctan2(offset[:, 2], np.linalg.norm(offset[:, :2], axis=1))
+    if frames > 3:
+        turn = np.round((yaw[-1] - yaw[0]) / (2 * np.pi)) * 2 * np.pi  # net turn of a closed loop
+        trend = turn * np.arange(frames) / frames
+        sigma = max(frames / 15, 0.5)
+        yaw = gaussian_filter1d(yaw - trend, sigma, mode="wrap") + trend
+        pitch = gaussian_filter1d(pitch, sigma, mode="wrap")
+    direction = np.stack([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)], axis=1)
+    return eye + MIN_TARGET_DISTANCE * direction
 
 
 def _loop(size, frames: int, centre: np.ndarray, radii: np.ndarray, phase: np.ndarray, direction: float,
@@ -61,7 +88,7 @@ def _loop(size, frames: int, centre: np.ndarray, radii: np.ndarray, phase: np.nd
     reach = np.array([sx / 2 - 0.5, sy / 2 - 0.5])
     far_point = np.stack([sx / 2 + reach[0] * np.cos(look), sy / 2 + reach[1] * np.sin(look),
                           0.6 + 0.15 * np.sin(2 * s + phase[3])], axis=1)
-    return eye, _object_targets(look, np.array([sx / 2, sy / 2]), objects, far_point)
+    return eye, _object_targets(eye, look, np.array([sx / 2, sy / 2]), objects, far_point)
 
 
 def look_at_trajectory(size: tuple[float, float, float], frames: int, rng: np.random.Generator,
