@@ -265,7 +265,7 @@ def _furnish(kind: str, size: tuple[float, float, float], rng: np.random.Generat
     return plan.placed
 
 
-def _object_surfaces(placements: list[Placement], rng: np.random.Generator) -> tuple[list[_Surface], list[ObjectInfo]]:
+def _object_surfaces(placements: list[Placement]) -> tuple[list[_Surface], list[ObjectInfo]]:
     surfaces, objects = [], []
     part_id = 0
     for instance, placement in enumerate(placements):
@@ -350,7 +350,7 @@ def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = No
     size = tuple(float(round(v, 2)) for v in size)
     floor_material = str(style_rng.choice(spec.floors))
     placements = _furnish(kind, size, layout_rng, num_objects)
-    object_surfaces, objects = _object_surfaces(placements, style_rng)
+    object_surfaces, objects = _object_surfaces(placements)
     mesh, gt, face_surface, textures = _assemble(_structure(size, style_rng, floor_material) + object_surfaces,
                                                  texture_rng)
     K = intrinsics(width, height)
