@@ -71,8 +71,9 @@ def _leg(spacing: float, x: float, y: float, height: float, thickness: float, ro
 
 
 def _four_legs(spacing: float, style: Style, w: float, d: float, height: float, thickness: float,
-               inset: float, z0: float = 0.0) -> list[Part]:
-    round_ = style.material == "metal"
+               inset: float, z0: float = 0.0, round_: bool | None = None) -> list[Part]:
+    """Legs at the corners of a w × d rectangle; round (cylinders) for metal unless told otherwise."""
+    round_ = style.material == "metal" if round_ is None else round_
     xs = (-w / 2 + inset, w / 2 - inset)
     ys = (-d / 2 + inset, d / 2 - inset)
     return [_part("leg", _leg(spacing, x, y, height, thickness, round_, z0), style) for x in xs for y in ys]
@@ -89,7 +90,8 @@ def chair(rng: Rng, spacing: float) -> Furniture:
     seat_style = frame if rng.random() < 0.4 else pick_style(rng, ["fabric", "leather", "plastic", "wood"])
     back_style = seat_style if rng.random() < 0.8 else frame
     leg_t = 0.026 if frame.material == "metal" else rng.uniform(0.03, 0.045)
-    parts = _four_legs(spacing, frame, w, d, seat_h - seat_t, leg_t, leg_t / 2 + 0.01)
+    round_legs = frame.material == "metal" or rng.random() < 0.3
+    parts = _four_legs(spacing, frame, w, d, seat_h - seat_t, leg_t, leg_t / 2 + 0.01, round_=round_legs)
     seat_box = (w, d, seat_t)
     seat_centre = (0.0, 0.0, seat_h - seat_t / 2)
     if seat_style.material in ("fabric", "leather"):
@@ -98,8 +100,11 @@ def chair(rng: Rng, spacing: float) -> Furniture:
         seat = shapes.box(seat_box, spacing, seat_centre)
     parts.append(_part("seat", seat, seat_style))
     back_t = 0.03
-    parts.append(_part("backrest", shapes.box((w, back_t, back_h), spacing,
-                                              (0.0, d / 2 - back_t / 2, seat_h + back_h / 2)), back_style))
+    # the backrest leans back by up to 12° about its bottom edge
+    back_v, back_f = shapes.box((w, back_t, back_h), spacing, (0.0, 0.0, back_h / 2))
+    lean = shapes.rotation_x(-np.radians(rng.uniform(0.0, 12.0)))
+    back_v = shapes.transform(back_v, lean, (0.0, d / 2 - back_t / 2, seat_h))
+    parts.append(_part("backrest", (back_v, back_f), back_style))
     if rng.random() < 0.3:
         arm_h, arm_t = 0.2, 0.03
         for sx in (-1, 1):
