@@ -1,0 +1,211 @@
+"""`search3d-rec eval synthetic`: GT encodings, metric plumbing with perfect features, the CLI table, and
+(with the shipped demo weights) quality floors on a held-out room."""
+
+import argparse
+import json
+import zlib
+
+import numpy as np
+import pytest
+
+from loaders import open_scan
+from search3d_rec import eval_synthetic as ev
+from search3d_rec.evaluate import evaluate_instances
+
+SMALL = "synthetic:small?seed=1"
+
+
+class HashEncoder:
+    """Test-only encoder: images → unit 4×4×4 colour histogram, texts → a fixed random unit vector each."""
+
+    name = "test-hash"
+    dim = 64
+    merge_threshold = 0.9
+
+    def check_query(self, text: str) -> None:
+        assert text.strip()
+
+    def encode_images(self, images):
+        out = np.zeros((len(images), self.dim), np.float32)
+        for i, img in enumerate(images):
+            q = (img.reshape(-1, 3) // 64).astype(int)
+            out[i] = np.bincount(q[:, 0] * 16 + q[:, 1] * 4 + q[:, 2], minlength=64)
+        return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
+
+    def encode_texts(self, texts):
+        rows = [np.random.default_rng(zlib.crc32(t.encode())).standard_normal(self.dim) for t in texts]
+        out = np.asarray(rows, np.float32)
+        return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return open_scan(SMALL)
+
+
+def test_joint_ids_round_trip(small):
+    gt = small.gt
+    obj, part = np.array([0, 3, 11]), np.array([0, 7, 2])
+    assert ev.joint_id(0, 0) == 1001 and ev.joint_id(5, 25) == 6026
+    back = ev.split_joint(ev.joint_id(obj, part))
+    np.testing.assert_array_equal(back[0], obj)
+    np.testing.assert_array_equal(back[1], part)
+
+    ids = ev.part_gt_ids(gt)
+    on_part = gt.part_instance >= 0
+    assert np.all(ids[~on_part] == 0) and np.all(ids[on_part] > 1000 * 1000)
+    o, p = ev.split_joint(ids[on_part] // 1000)
+    np.testing.assert_array_equal(o, gt.object_class[on_part])
+    np.testing.assert_array_equal(p, gt.part_class[on_part])
+    # one value per GT part instance, instance numbers 1..n within each joint class
+    assert len(np.unique(ids[on_part])) == len(np.unique(gt.part_instance[on_part]))
+    for joint in np.unique(ids[on_part] // 1000):
+        ks = np.unique(ids[ids // 1000 == joint] % 1000)
+        np.testing.assert_array_equal(ks, np.arange(1, len(ks) + 1))
+
+    objects = ev.object_gt_ids(gt)
+    on_obj = gt.object_instance >= 0
+    np.testing.assert_array_equal(objects[on_obj] // 1000 - 1, gt.object_class[on_obj])
+    assert len(np.unique(objects[on_obj])) == len(np.unique(gt.object_instance[on_obj]))
+
+
+def test_queries_name_the_catalogue(small):
+    pq = ev.part_queries(small.gt)
+    assert "seat of the chair" in pq.texts and "door of the washing machine" in pq.texts
+    assert len(set(pq.class_ids)) == len(pq.class_ids)
+    assert ev.material_queries(small.gt).texts[0] == "wooden"
+    assert "trash can" in ev.object_queries(small.gt).texts
+
+
+def test_gt_hierarchy_is_the_gt_parts(small):
+    h = ev.gt_hierarchy(small.mesh, small.gt)
+    gt = small.gt
+    assert h.num_objects == len(np.unique(gt.object_instance[gt.object_instance >= 0]))
+    assert h.num_segments == len(np.unique(gt.part_instance[gt.part_instance >= 0]))
+    np.testing.assert_array_equal(h.segment_ids >= 0, gt.part_instance >= 0)
+    for s, mask in enumerate(h.segment_masks()):
+        assert len(np.unique(gt.part_instance[mask])) == 1
+        assert np.all(h.object_ids[mask] == h.segment_object[s])
+    assert np.all(np.diff(h.segment_object) >= 0)  # numbered object by object
+
+
+def _one_hot_oracle(scan):
+    """GT hierarchy with one-hot class features and matching text embeddings (perfect features)."""
+    gt = scan.gt
+    h = ev.gt_hierarchy(scan.mesh, gt)
+    pq, oq = ev.part_queries(gt), ev.object_queries(gt)
+    n_obj = len(gt.object_labels)
+    dim = n_obj + len(pq.class_ids)
+    joint_index = {c: i for i, c in enumerate(pq.class_ids)}
+    obj_feat = np.zeros((h.num_objects, dim), np.float32)
+    for o, mask in enumerate(h.object_masks()):
+        obj_feat[o, gt.object_class[mask[0]]] = 1
+    seg_feat = np.zeros((h.num_segments, dim), np.float32)
+    for s, mask in enumerate(h.segment_masks()):
+        v = mask[0]
+        seg_feat[s, n_obj + joint_index[int(ev.joint_id(gt.object_class[v], gt.part_class[v]))]] = 1
+    h.object_features, h.segment_features = obj_feat, seg_feat
+    part_text = np.zeros((len(pq.class_ids), dim), np.float32)
+    for i, c in enumerate(pq.class_ids):
+        part_text[i, ev.split_joint(c)[0]] = part_text[i, n_obj + i] = 1
+    object_text = np.zeros((len(oq.class_ids), dim), np.float32)
+    for i, c in enumerate(oq.class_ids):
+        object_text[i, c - 1] = 1
+    return h, pq, oq, part_text, object_text
+
+
+def test_perfect_features_give_ap_one(small):
+    h, pq, oq, part_text, object_text = _one_hot_oracle(small)
+    gt_ids = ev.part_gt_ids(small.gt)
+    for level in ("avg", "segment"):  # "max" ties every part of an object at the object cosine
+        preds = ev.labelled_predictions(h.segment_masks(), ev.class_scores(h, part_text, level), pq.class_ids)
+        res = evaluate_instances([(gt_ids, preds)], pq.class_ids, pq.texts, min_region_size=ev.PART_MIN_REGION)
+        assert res.ap == pytest.approx(1.0) and res.ap25 == pytest.approx(1.0), level
+    # objects alone cannot tell a chair's seat from its backrest: the hierarchy needs the segment term
+    parent_only = ev.class_scores(h, part_text, "object")[h.segment_object]
+    preds = ev.labelled_predictions(h.segment_masks(), parent_only, pq.class_ids)
+    res = evaluate_instances([(gt_ids, preds)], pq.class_ids, pq.texts, min_region_size=ev.PART_MIN_REGION)
+    assert res.ap < 0.5
+    object_preds = ev.labelled_predictions(h.object_masks(), ev.class_scores(h, object_text, "object"), oq.class_ids)
+    res = evaluate_instances([(ev.object_gt_ids(small.gt), object_preds)], oq.class_ids, oq.texts)
+    assert res.ap == pytest.approx(1.0)
+
+
+def test_perfect_features_give_perfect_retrieval(small):
+    h, pq, _, part_text, _ = _one_hot_oracle(small)
+    gt_ids = ev.part_gt_ids(small.gt)
+    scores = ev.class_scores(h, part_text, "avg")
+    present = set(np.unique(gt_ids[gt_ids > 0] // 1000).tolist())
+    ious = [ev.best_match_iou(h, scores[:, c], gt_ids, cid) for c, cid in enumerate(pq.class_ids) if cid in present]
+    assert ious and min(ious) == pytest.approx(1.0)
+    absent = next(c for c, cid in enumerate(pq.class_ids) if cid not in present)
+    assert np.isnan(ev.best_match_iou(h, scores[:, absent], gt_ids, pq.class_ids[absent]))
+    # precision@k of a per-segment label against itself: every returned segment is relevant
+    labels = np.where(h.segment_ids >= 0, h.segment_object[np.maximum(h.segment_ids, 0)], -1)
+    rec = ev.precision_at_k(h, (h.segment_object == 0).astype(float), labels, 0)
+    assert rec["precision"] == 1.0 and rec["k"] == min(10, rec["relevant"])
+
+
+def _args(**kw):
+    base = dict(dataset="synthetic", seeds=[1], kind="small", frames=10, encoder="demo", objects="geometric",
+                device="cpu", json=False, quiet=True)
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_run_prints_every_row(capsys):
+    assert ev.run(_args(), encoder=HashEncoder()) == 0
+    out = capsys.readouterr().out
+    for metric in ("oracle: GT part segments", "mIoU / mAcc", "precision@10", "best-match IoU",
+                   ev.PAPER_SOURCE[:20], *ev.VARIANTS):
+        assert metric in out, metric
+    assert "7.9 / 14.5 / 31.5" in out and "49.5" in out and "20.2 / 38.4" in out  # the paper's numbers
+    assert "synthetic:small?seed=1&frames=10" in out
+
+
+def test_run_json_and_bad_seed(capsys):
+    from search3d_rec.errors import InputError
+
+    assert ev.run(_args(json=True), encoder=HashEncoder()) == 0
+    doc = json.loads(capsys.readouterr().out)
+    ours = doc["ours"]
+    assert set(ours["ablation"]) == set(ev.VARIANTS)
+    for key in ("part", "oracle", "object"):
+        assert 0.0 <= ours[key]["ap25"] <= 1.0
+    assert 0.0 <= ours["material"]["miou"] <= 1.0
+    assert doc["paper"]["oracle"]["ap"] == 49.5
+    with pytest.raises(InputError, match="training rooms"):
+        ev.run(_args(seeds=[1000]), encoder=HashEncoder())
+
+
+def _demo_encoder():
+    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, DemoEncoder
+
+    if not DEFAULT_WEIGHTS.is_file():
+        pytest.skip("demo encoder weights not present")
+    return DemoEncoder(device="cpu")
+
+
+@pytest.mark.slow
+def test_quality_floors_on_a_held_out_room():
+    """With the shipped demo encoder on an unseen room: material retrieval and part retrieval work."""
+    encoder = _demo_encoder()
+    s = ev.evaluate_room(open_scan("synthetic:small?seed=7"), encoder)
+    ret = s["retrieval"]
+    assert max(ret["material_precision_at_10"].values()) >= 0.8, ret["material_precision_at_10"]
+    assert ret["part_queries_iou_at_least_0.5"] >= 0.5, ret["part_best_match_iou"]
+    assert s["oracle"]["ap"] > s["part"]["ap"]  # GT segments are the easier problem
+
+
+def test_feature_pass_matches_the_pipeline():
+    """The one-pass features of the predicted hierarchy equal `run_pipeline`'s (merging off)."""
+    from search3d_rec.pipeline import PipelineConfig, run_pipeline
+
+    scan = open_scan("synthetic:small?seed=1&frames=10")
+    encoder = HashEncoder()
+    config = PipelineConfig(merge=False)
+    predicted, oracle = ev.room_features(scan, encoder, config)
+    reference = run_pipeline(scan, config, encoder=encoder).hierarchy
+    np.testing.assert_array_equal(predicted.segment_ids, reference.segment_ids)
+    np.testing.assert_allclose(predicted.object_features, reference.object_features, atol=1e-5)
+    np.testing.assert_allclose(predicted.segment_features, reference.segment_features, atol=1e-5)
+    assert oracle.segment_features.shape == (oracle.num_segments, encoder.dim)
