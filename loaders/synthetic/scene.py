@@ -107,9 +107,12 @@ class SyntheticScene:
 
     def _cast(self, i: int) -> dict[str, np.ndarray]:
         """Ray hits of frame i; the last frame's are kept, since colour and labels are often asked together."""
-        if self._last_cast is None or self._last_cast[0] != i:
-            self._last_cast = (i, self.renderer.cast(self.K, self._pose(i), self.width, self.height))
-        return self._last_cast[1]
+        cached = self._last_cast  # read once: safe when frames are rendered from several threads
+        if cached is not None and cached[0] == i:
+            return cached[1]
+        cast = self.renderer.cast(self.K, self._pose(i), self.width, self.height)
+        self._last_cast = (i, cast)
+        return cast
 
     def render(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(colour uint8 RGB HxWx3, depth float32 HxW metres, 0 = no hit) of frame i."""
