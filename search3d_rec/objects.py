@@ -427,6 +427,90 @@ def floating_components(
     return [bool(np.isinf(tree.query(vertices[m], distance_upper_bound=radius)[0]).all()) for m in masks]
 
 
+def vertex_areas(mesh: Mesh) -> np.ndarray:
+    """A third of the area of every incident face, per vertex (m²)."""
+    v = mesh.vertices.astype(np.float64)
+    f = mesh.faces
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    out = np.zeros(mesh.num_vertices)
+    for i in range(3):
+        np.add.at(out, f[:, i], area / 3)
+    return out
+
+
+def _eroded_cells(points2d: np.ndarray, cell: float) -> set[tuple[int, int]]:
+    """Grid cells holding points whose 8 neighbours hold points too (the surface minus its rim)."""
+    occupied = {tuple(c) for c in np.unique(np.floor(points2d / cell).astype(np.int64), axis=0)}
+    ring = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    return {c for c in occupied if all((c[0] + dx, c[1] + dy) in occupied for dx, dy in ring)}
+
+
+def split_resting(
+    mesh: Mesh,
+    mask: np.ndarray,
+    up: np.ndarray,
+    normals: np.ndarray,
+    areas: np.ndarray,
+    radius: float = 0.03,
+    min_vertices: int = 200,
+    min_support_area: float = 0.15,
+    band: float = 0.015,
+    cell: float = 0.03,
+) -> list[np.ndarray]:
+    """Split objects standing on the top surface of another (a monitor on a desk) out of one component.
+
+    The support is the highest up-facing level of the component with at least `min_support_area` m². It
+    splits only when everything above that level (+`band`) forms pieces that each stand inside the
+    surface (≥ 95 % of their footprint over its interior: `cell`-sized grid cells whose neighbours all hold
+    surface): so a chair's backrest at the edge of its seat, a bed's headboard or a bookshelf's books
+    never split off. Vertices in the band that face sideways or down and
+    are mesh-connected to a piece (the underside of a monitor's base) go with it.
+    """
+    pts = mesh.vertices[mask].astype(np.float64)
+    height = pts @ up
+    upward = normals[mask] @ up > 0.9
+    if not upward.any():
+        return [mask]
+    bins = np.floor(height[upward] / (2 * band)).astype(np.int64)
+    level_area = np.bincount(bins - bins.min(), weights=areas[mask][upward])
+    big = np.flatnonzero(level_area >= min_support_area)
+    if big.size == 0:
+        return [mask]
+    level = (big[-1] + bins.min() + 0.5) * 2 * band
+    surface = upward & (np.abs(height - level) <= 2 * band)
+    candidate = (height > level + band) | ((np.abs(height - level) <= 2 * band) & ~upward)
+    if not (height > level + band).any():
+        return [mask]
+    sub = Mesh(pts, np.zeros((0, 3), np.int32))
+    local = np.full(mesh.num_vertices, -1, dtype=np.int64)
+    local[mask] = np.arange(mask.size)
+    f = local[mesh.faces.astype(np.int64)]
+    f = f[(f >= 0).all(axis=1)]
+    sub.faces = f.astype(np.int32)
+    pieces = cluster_vertices(sub, candidate, radius, 1, 0.0)
+    e = np.cross(up, np.eye(3)[int(np.argmin(np.abs(up)))])
+    e /= np.linalg.norm(e)
+    basis = np.stack([e, np.cross(up, e)], axis=1)
+    inner = _eroded_cells(pts[surface] @ basis, cell)
+    resting, rest_count = [], 0
+    for piece in pieces:
+        top = piece[height[piece] > level + band]
+        if top.size == 0:
+            continue  # the support's own rim
+        cells = np.floor(pts[top] @ basis / cell).astype(np.int64)
+        inside = np.fromiter((tuple(c) in inner for c in cells), bool, cells.shape[0])
+        if inside.mean() < 0.95 or piece.size < min_vertices:
+            return [mask]
+        resting.append(piece)
+        rest_count += piece.size
+    if not resting or rest_count > 0.8 * mask.size:
+        return [mask]
+    taken = np.zeros(mask.size, bool)
+    for piece in resting:
+        taken[piece] = True
+    return [mask[~taken]] + [mask[np.sort(p)] for p in resting]
+
+
 def geometric_objects(
     mesh: Mesh,
     plane_distance: float = 0.03,
@@ -437,6 +521,7 @@ def geometric_objects(
     min_vertices: int = 200,
     min_extent: float = 0.1,
     max_gap: float = 0.3,
+    split_on_top: bool = True,
     samples: int = 20000,
     seed: int = 0,
 ) -> ObjectProposals:
@@ -459,6 +544,12 @@ def geometric_objects(
     up_axis = None if up is None else np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     floating = floating_components(mesh.vertices, masks, planes, structure, up_axis, radius, plane_distance)
     masks = merge_floating(mesh.vertices, masks, floating, max_gap)
+    if up_axis is not None and split_on_top and floor_height(planes, up_axis) is not None:
+        normals, areas = vertex_normals(mesh), vertex_areas(mesh)
+        masks = [
+            p for m in masks for p in split_resting(mesh, m, up_axis, normals, areas, radius, min_vertices)
+        ]
+        masks.sort(key=lambda m: int(m[0]))
     return ObjectProposals(masks, None, "geometric")
 
 
