@@ -69,12 +69,13 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from recorders.blueprint import default_blueprint
@@ -125,7 +126,7 @@ class RerunRecorder:
     ) -> None:
         """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
 
-        `merge_every`: re-log the per-vertex segment ids on every k-th merge only (N × 2 bytes each);
+        `merge_every`: re-log the segment AnnotationContext on every k-th merge only (S entries each);
         the merge log line and the centroid lines are logged for every merge.
         """
         if out is None and not serve and not spawn:
@@ -148,7 +149,9 @@ class RerunRecorder:
         self._normals: dict[int, tuple[Mesh, np.ndarray]] = {}
         self._scan_mesh: Mesh | None = None
         self._seg2d_ids = 0
-        self._segments_before: np.ndarray | None = None
+        self._replay: MergeReplay | None = None
+        self._replay_logged = 0  # merges applied in the last logged segment context
+        self._last_merge_step: int | None = None
         self._merge_lines: list[np.ndarray] = []
         self._merge_objects: list[int] = []
         self._crop_boxes: dict[int, list[tuple]] = defaultdict(list)
@@ -220,9 +223,7 @@ class RerunRecorder:
     def _context(self, path: str, labels: list[str], colors: np.ndarray | None = None) -> None:
         """Static AnnotationContext: id i → labels[i] in a palette colour; NONE_ID → grey 'none'."""
         colors = palette(len(labels)) if colors is None else colors
-        classes = [(i, label, tuple(int(c) for c in colors[i])) for i, label in enumerate(labels)]
-        classes.append((NONE_ID, "none", tuple(int(c) for c in GREY)))
-        self.rec.log(path, rr.AnnotationContext(classes), static=True)
+        self.rec.log(path, id_context(labels, rgba32(colors)), static=True)
 
     # ------------------------------------------------------------------ input
 
@@ -333,18 +334,48 @@ class RerunRecorder:
 
     @_timed
     def on_segments(self, mesh: Mesh, hierarchy: Hierarchy, name: str = "segments") -> None:
-        """Stage 3: per-vertex segment ids at `/world/<name>` with a 'segment s · object o' context."""
+        """Stage 3: per-vertex segment ids at `/world/<name>` with a 'segment s · object o' context.
+
+        The pre-merge "segments" are logged once (stage 3 and merge step -1); merges then only re-log the
+        AnnotationContext. A later segmentation that coarsens them (e.g. "segments_merged") becomes a final
+        context on `/world/segments` at stage 5 instead of a second mesh.
+        """
+        if name == "segments":
+            self._replay = MergeReplay(hierarchy.segment_ids, hierarchy.segment_object)
+            self._log_segment_base(mesh, stage=3, merge_step=-1)
+            return
+        if self._replay is not None and self._log_renumbered(hierarchy):
+            return
         path = f"/world/{rr.escape_entity_path_part(name)}"
-        self._segment_context(path, hierarchy.segment_object)
-        self._at(stage=3)
+        labels = [f"segment {s} · object {int(o)}" for s, o in enumerate(hierarchy.segment_object)]
+        self._context(path, labels)
+        self._at(stage=5 if self._merge_lines else 3)
         self._static_geometry(path, mesh)
         self.rec.log(path, rr.Mesh3D.from_fields(class_ids=class_ids(hierarchy.segment_ids)))
-        if name == "segments":
-            self._segments_before = np.array(hierarchy.segment_ids, copy=True)
 
-    def _segment_context(self, path: str, segment_object: np.ndarray) -> None:
-        labels = [f"segment {s} · object {int(o)}" for s, o in enumerate(segment_object)]
-        self._context(path, labels)
+    def _log_segment_base(self, mesh: Mesh, **times: int) -> None:
+        """The pre-merge class ids (the only time they are logged) and the identity context."""
+        self._at(**times)
+        self._static_geometry("/world/segments", mesh)
+        self.rec.log("/world/segments", rr.Mesh3D.from_fields(class_ids=self._replay.base), self._replay.context())
+        self._replay_logged = self._replay.steps
+
+    def _flush_replay(self) -> None:
+        """Log the last merge state when `merge_every` skipped it."""
+        if self._replay is not None and self._replay_logged != self._replay.steps:
+            self._at(stage=5, merge_step=self._last_merge_step)
+            self.rec.log("/world/segments", self._replay.context())
+            self._replay_logged = self._replay.steps
+
+    def _log_renumbered(self, hierarchy: Hierarchy) -> bool:
+        """Final context 'segment new (was old ← …)' on `/world/segments` if `hierarchy` coarsens it."""
+        old_to_new = self._replay.renumbering(hierarchy.segment_ids)
+        if old_to_new is None:
+            return False
+        self._flush_replay()
+        self._at(stage=5)
+        self.rec.log("/world/segments", self._replay.context(old_to_new, hierarchy.segment_object))
+        return True
 
     # ------------------------------------------------------------------ stage 4
 
@@ -405,7 +436,11 @@ class RerunRecorder:
         if feats is None:
             return
         path = f"/world/features/{kind}"
-        self._at(stage=stage)
+        if kind == "segments":  # before merging on step -1, after it on the last merge step
+            after = self._last_merge_step
+            self._at(stage=stage, merge_step=-1 if after is None else after)
+        else:
+            self._at(stage=stage)
         self._static_geometry(path, mesh)
         colors = per_vertex(ids, pca_rgb(feats))
         self.rec.log(path, rr.Mesh3D.from_fields(vertex_colors=rgba32(colors)))
@@ -429,21 +464,30 @@ class RerunRecorder:
         n = 256
         while n <= top:
             n *= 2
-        colors = palette(n)
-        classes = [(0, "none", (0, 0, 0, 0))]
-        classes += [(i, f"region {i}", tuple(int(c) for c in colors[i])) for i in range(1, n)]
-        self.rec.log("/world/camera/image/segments_2d", rr.AnnotationContext(classes), static=True)
+        colors = rgba32(palette(n))
+        colors[0] = 0  # region 0 = none, transparent
+        labels = ["none"] + [f"region {i}" for i in range(1, n)]
+        self.rec.log("/world/camera/image/segments_2d", id_context(labels, colors, none=False), static=True)
         self._seg2d_ids = n
 
     @_timed
     def on_merge(self, step: int, record: Any, mesh: Mesh, segment_ids: np.ndarray) -> None:
-        """Stage 5: one merge → TextLog line, the segment ids after it, and the centroid lines so far."""
-        if not self._merge_lines:
-            self._log_before_merging(step, mesh)
+        """Stage 5: one merge → TextLog line, a remapping AnnotationContext, the centroid lines so far.
+
+        The context maps every pre-merge segment id to the colour and label of the merged segment it now
+        belongs to (every `merge_every`-th merge), so scrubbing `merge_step` recolours the mesh for
+        S entries per step instead of N per-vertex ids.
+        """
         self._at(stage=5, merge_step=step)
-        if len(self._merge_lines) % self.merge_every == 0:
-            self._static_geometry("/world/segments", mesh)
-            self.rec.log("/world/segments", rr.Mesh3D.from_fields(class_ids=class_ids(segment_ids)))
+        if self._replay is None:  # no on_segments before merging: the first state seen is the base
+            self._replay = MergeReplay(segment_ids, None)
+            self._log_segment_base(mesh, stage=5, merge_step=step)
+        else:
+            self._replay.merge(int(record.a), int(record.b), int(record.object_id))
+            if (self._replay.steps - 1) % self.merge_every == 0:
+                self.rec.log("/world/segments", self._replay.context())
+                self._replay_logged = self._replay.steps
+        self._last_merge_step = int(step)
         self.rec.log("/pipeline/merges", rr.TextLog(merge_text(step, record)))
         self._merge_lines.append(np.stack([record.centroid_a, record.centroid_b]).astype(np.float32))
         self._merge_objects.append(int(record.object_id))
@@ -451,13 +495,6 @@ class RerunRecorder:
             "/world/merges",
             rr.LineStrips3D(np.stack(self._merge_lines), class_ids=self._merge_objects, radii=0.006),
         )
-
-    def _log_before_merging(self, step: int, mesh: Mesh) -> None:
-        if self._segments_before is None:
-            return
-        self._at(stage=5, merge_step=step - 1)
-        self._static_geometry("/world/segments", mesh)
-        self.rec.log("/world/segments", rr.Mesh3D.from_fields(class_ids=class_ids(self._segments_before)))
 
     # ------------------------------------------------------------------ stage 6
 
@@ -470,7 +507,9 @@ class RerunRecorder:
         self._last_query = index
         base = f"/queries/{index}"
         scores = vertex_scores(result, hierarchy)
-        self.rec.log(f"{base}/heatmap", self._mesh3d(mesh, vertex_colors=rgba32(colormap(scores))))
+        self._static_geometry("/queries/heatmap", mesh)
+        self.rec.log("/queries/heatmap", rr.Mesh3D.from_fields(vertex_colors=rgba32(colormap(scores))))
+        self.rec.log(f"{base}/heatmap", rr.TextDocument(heatmap_legend(result, scores)))
         self._log_hits(base, result.hits[:MAX_HITS], mesh, hierarchy)
         self.rec.log(f"{base}/ranking", rr.TextDocument(ranking_table(result)))
         level = result.segment_scores if result.target == "segment" else result.object_scores
@@ -536,6 +575,7 @@ class RerunRecorder:
         if self._closed:
             return
         self._closed = True
+        self._flush_replay()
         self.rec.reset_time()
         self.rec.log("/pipeline/summary", rr.TextDocument(self.summary()), static=True)
         self.rec.flush()
@@ -570,6 +610,152 @@ def _wait_for_port(port: int, timeout: float = 10.0) -> None:
                 return
         time.sleep(0.1)
     raise TimeoutError(f"no viewer listening on 127.0.0.1:{port} after {timeout:.0f} s")
+
+
+_CONTEXT_TYPE = rr.components.AnnotationContextBatch._ARROW_DATATYPE
+
+
+def id_context(
+    labels: Sequence[str], colors: np.ndarray, ids: np.ndarray | None = None, *, none: bool = True
+) -> rr.AnnotationContext:
+    """AnnotationContext of ids (default 0..n-1) → labels and packed RGBA colours, built as one Arrow
+    array (a Python ClassDescription per id costs ~50 µs); `none` adds NONE_ID → grey 'none'."""
+    ids = np.arange(len(labels), dtype=np.uint16) if ids is None else np.asarray(ids, dtype=np.uint16)
+    colors = np.asarray(colors, dtype=np.uint32)
+    labels = list(labels)
+    if none:
+        ids = np.append(ids, np.uint16(NONE_ID))
+        colors = np.append(colors, rgba32(GREY[None])[0])
+        labels.append("none")
+    entry = _CONTEXT_TYPE.value_type
+    desc = entry.field("class_description").type
+    info = pa.StructArray.from_arrays(
+        [pa.array(ids, pa.uint16()), pa.array(labels, pa.string()), pa.array(colors, pa.uint32())],
+        fields=list(desc.field("info").type),
+    )
+    n = len(ids)
+    empty = pa.array(np.zeros(n + 1, np.int32))
+
+    def no_keypoints(name: str) -> pa.Array:
+        t = desc.field(name).type
+        return pa.ListArray.from_arrays(empty, pa.array([], t.value_type), type=t)
+
+    described = pa.StructArray.from_arrays(
+        [info, no_keypoints("keypoint_annotations"), no_keypoints("keypoint_connections")],
+        fields=list(desc),
+    )
+    entries = pa.StructArray.from_arrays([pa.array(ids, pa.uint16()), described], fields=list(entry))
+    return rr.AnnotationContext(pa.ListArray.from_arrays(pa.array([0, n], pa.int32()), entries, type=_CONTEXT_TYPE))
+
+
+class MergeReplay:
+    """Which merged segment each pre-merge segment belongs to, as merges arrive (S-sized, no per-vertex work).
+
+    `base` holds the per-vertex class ids (logged once); `context()` maps every original id to its current
+    root's palette colour and a 'segment a (← b, c) · object o' label.
+    """
+
+    MAX_LISTED = 8
+
+    def __init__(self, segment_ids: np.ndarray, segment_object: np.ndarray | None) -> None:
+        ids = np.asarray(segment_ids)
+        self.base = class_ids(ids)
+        n = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
+        if segment_object is not None:
+            n = max(n, len(segment_object))
+        self.root = np.arange(n)
+        self.members: dict[int, list[int]] = {}  # root → its merged-in ids (only roots with merges)
+        self.objects = np.full(n, -1, np.int64)
+        if segment_object is not None:
+            self.objects[: len(segment_object)] = np.asarray(segment_object)
+        self.colors = rgba32(palette(n))
+        self.labels = [self._label(s) for s in range(n)]
+        self.steps = 0
+
+    def _grow(self, n: int) -> None:
+        old = len(self.root)
+        if n <= old:
+            return
+        self.root = np.concatenate([self.root, np.arange(old, n)])
+        self.objects = np.concatenate([self.objects, np.full(n - old, -1, np.int64)])
+        self.colors = rgba32(palette(n))
+        self.labels += [self._label(s) for s in range(old, n)]
+
+    def _merged(self, r: int) -> str:
+        """' ← b, c' for a root with merged-in segments, else ''."""
+        merged = self.members.get(r)
+        if not merged:
+            return ""
+        more = f", … +{len(merged) - self.MAX_LISTED}" if len(merged) > self.MAX_LISTED else ""
+        return " ← " + ", ".join(map(str, merged[: self.MAX_LISTED])) + more
+
+    def _label(self, r: int) -> str:
+        merged = self._merged(r)
+        text = f"segment {r}" + (f" ({merged[1:]})" if merged else "")
+        return text + (f" · object {self.objects[r]}" if self.objects[r] >= 0 else "")
+
+    def merge(self, a: int, b: int, object_id: int = -1) -> None:
+        """Segment b (and all merged into it) joins a's merged segment."""
+        self._grow(max(a, b) + 1)
+        ra, rb = int(self.root[a]), int(self.root[b])
+        self.steps += 1
+        if ra == rb:
+            return
+        moved = [rb, *self.members.pop(rb, [])]
+        self.members[ra] = sorted(self.members.get(ra, []) + moved)
+        self.root[moved] = ra
+        if self.objects[ra] < 0:
+            self.objects[ra] = object_id
+        label = self._label(ra)
+        for s in [ra, *self.members[ra]]:
+            self.labels[s] = label
+
+    def context(
+        self, old_to_new: np.ndarray | None = None, new_object: np.ndarray | None = None
+    ) -> rr.AnnotationContext:
+        """Original id → its root's colour and label; with `old_to_new`, 'segment new (was a ← b, c)'."""
+        labels = self.labels
+        if old_to_new is not None:
+            names: dict[int, str] = {}
+            labels = []
+            for s, r in enumerate(self.root.tolist()):
+                new = int(old_to_new[s])
+                if new < 0:
+                    labels.append(self.labels[s])
+                    continue
+                if r not in names:
+                    obj = int(new_object[new]) if new_object is not None and new < len(new_object) else -1
+                    names[r] = f"segment {new} (was {r}{self._merged(r)})" + (
+                        f" · object {obj}" if obj >= 0 else ""
+                    )
+                labels.append(names[r])
+        return id_context(labels, self.colors[self.root])
+
+    def renumbering(self, segment_ids: np.ndarray) -> np.ndarray | None:
+        """old id → new id when per-vertex `segment_ids` group vertices exactly like the current roots, else None.
+
+        Ids without vertices map to -1.
+        """
+        new = np.asarray(segment_ids)
+        if new.shape != self.base.shape:
+            return None
+        keep = self.base != NONE_ID
+        if not np.array_equal(new < 0, ~keep):
+            return None
+        old = self.base[keep].astype(np.int64)
+        new = new[keep].astype(np.int64)
+        old_to_new = np.full(len(self.root), -1, np.int64)
+        old_to_new[old] = new  # one of the values per old id; checked next
+        if not np.array_equal(old_to_new[old], new):
+            return None
+        root_to_new = np.full(len(self.root), -1, np.int64)
+        present = old_to_new >= 0
+        root_to_new[self.root[present]] = old_to_new[present]
+        if not np.array_equal(root_to_new[self.root[present]], old_to_new[present]):
+            return None  # two vertices of one merged segment got different new ids
+        if len(np.unique(old_to_new[present])) != len(np.unique(self.root[present])):
+            return None  # two merged segments share a new id
+        return old_to_new
 
 
 def class_ids(ids: np.ndarray) -> np.ndarray:
@@ -669,6 +855,17 @@ def vertex_scores(result: Any, hierarchy: Hierarchy) -> np.ndarray:
     ok = (ids >= 0) & (ids < len(level))
     out[ok] = level[ids[ok]]
     return out
+
+
+def heatmap_legend(result: Any, scores: np.ndarray) -> str:
+    """Markdown: what `/queries/heatmap` shows for this query (level and the viridis score range)."""
+    finite = scores[np.isfinite(scores)]
+    if not finite.size:
+        return f"**{_md(result.query)}**: no scores (grey)"
+    return (
+        f"**{_md(result.query)}**: {result.target} scores on `/queries/heatmap`, viridis "
+        f"{finite.min():.3f} (dark) → {finite.max():.3f} (yellow); grey = unscored"
+    )
 
 
 def merge_text(step: int, r: Any) -> str:

@@ -24,7 +24,13 @@ from rerun.chunk import RrdReader  # noqa: E402
 from loaders import open_scan  # noqa: E402
 from recorders import NullRecorder, Recorder  # noqa: E402
 from recorders.colors import colormap, palette, pca_rgb, rgba32  # noqa: E402
-from recorders.rerun import RerunRecorder, id_boxes, merge_text, viewer_command  # noqa: E402
+from recorders.rerun import (  # noqa: E402
+    RerunRecorder,
+    id_boxes,
+    id_context,
+    merge_text,
+    viewer_command,
+)
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
 from search3d_rec.scan import Mesh  # noqa: E402
 
@@ -92,6 +98,15 @@ def _query(text: str, h: Hierarchy, rng: np.random.Generator) -> types.SimpleNam
     )
 
 
+def _renumbered(h: Hierarchy, ids: np.ndarray) -> Hierarchy:
+    """The merged hierarchy as merging returns it: surviving ids renumbered 0.. in ascending order."""
+    alive = np.unique(ids[ids >= 0])
+    old_to_new = np.full(h.num_segments, -1)
+    old_to_new[alive] = np.arange(len(alive))
+    new = np.where(ids >= 0, old_to_new[np.maximum(ids, 0)], -1).astype(np.int32)
+    return Hierarchy(h.object_ids, new, h.segment_object[alive], h.num_objects)
+
+
 def _record_all(out: Path) -> RerunRecorder:
     scan = open_scan("synthetic:small?seed=1")
     mesh, h = scan.mesh, _hierarchy(scan)
@@ -122,6 +137,7 @@ def _record_all(out: Path) -> RerunRecorder:
         a, b = 2 * step, 2 * step + 1
         ids[ids == b] = a
         rec.on_merge(step, _merge(step, h, a, b), mesh, ids)
+    rec.on_segments(mesh, _renumbered(h, ids), name="segments_merged")
     for n, text in enumerate(QUERIES):
         rec.on_query(n, _query(text, h, rng), mesh, h)
     rec.on_stage(6, "search", 0.2, {"queries": len(QUERIES)})
@@ -230,12 +246,59 @@ def test_merges_logged_once_with_text(recording):
     assert [len(r["LineStrips3D:strips"]) for r in lines] == [1, 2, 3]  # accumulated up to each step
 
 
-def test_segments_relogged_on_each_merge_step(recording):
+def _by_step(rows: list[dict]) -> list[dict]:
+    """Temporal rows ordered by merge step (rows without one last)."""
+    rows = [r for r in rows if r.get("stage") is not None]
+    return sorted(rows, key=lambda r: (r.get("merge_step") is None, r.get("merge_step") or 0))
+
+
+def _contexts(rows: list[dict]) -> list[dict[int, tuple[int, str]]]:
+    """Each row's AnnotationContext as {class id: (packed colour, label)}."""
+    out = []
+    for r in rows:
+        if r.get("AnnotationContext:context") is None:
+            continue
+        entries = r["AnnotationContext:context"][0]
+        out.append({e["class_id"]: (e["class_description"]["info"]["color"],
+                                    e["class_description"]["info"]["label"]) for e in entries})
+    return out
+
+
+def test_segment_class_ids_logged_once_and_one_context_per_merge(recording):
     _, _, chunks = recording
-    steps = sorted(
-        r["merge_step"] for r in _rows(chunks, "/world/segments") if r.get("merge_step") is not None
-    )
-    assert steps == [-1, *range(NUM_MERGES)]  # -1: the state before the first merge
+    rows = _rows(chunks, "/world/segments")
+    with_ids = [r for r in rows if r.get("Mesh3D:class_ids") is not None]
+    assert len(with_ids) == 1  # the per-vertex ids never change
+    assert (with_ids[0]["stage"], with_ids[0]["merge_step"]) == (3, -1)
+    steps = [r.get("merge_step") for r in rows if r.get("AnnotationContext:context") is not None]
+    # -1: the state before merging; one context per merge; None: the renumbered result on stage 5 only
+    assert sorted(steps, key=lambda x: (x is None, x)) == [-1, *range(NUM_MERGES), None]
+    assert "/world/segments_merged" not in chunks  # the merged result reuses /world/segments
+
+
+def test_last_merge_context_groups_like_the_final_segmentation(recording):
+    _, _, chunks = recording
+    scan = open_scan("synthetic:small?seed=1")
+    h = _hierarchy(scan)
+    final = h.segment_ids.copy()
+    for step in range(NUM_MERGES):
+        final[final == 2 * step + 1] = 2 * step
+    rows = _rows(chunks, "/world/segments")
+    base = np.asarray(next(r for r in rows if r.get("Mesh3D:class_ids") is not None)["Mesh3D:class_ids"])
+    np.testing.assert_array_equal(base, np.where(h.segment_ids < 0, 65535, h.segment_ids))
+    with_context = [r for r in rows if r.get("AnnotationContext:context") is not None]
+    by_step = {r.get("merge_step"): c for r, c in zip(with_context, _contexts(with_context), strict=True)}
+    last = by_step[NUM_MERGES - 1]
+    colors = np.array([last[int(c)][0] for c in base])
+    pairs = set(zip(colors.tolist(), final.tolist(), strict=True))
+    assert len(pairs) == len(set(colors.tolist())) == len(np.unique(final))  # same partition
+    assert last[0][1] == last[1][1] == f"segment 0 (← 1) · object {h.segment_object[0]}"
+    assert last[1][0] == last[0][0] == int(rgba32(palette(h.num_segments))[0])  # the survivor's colour
+    before = by_step[-1]
+    assert len({before[int(c)][0] for c in np.unique(base)}) == len(np.unique(base))  # all distinct
+    renumbered = by_step[None]
+    assert renumbered[1][1].startswith("segment 0 (was 0 ← 1) · object ")
+    assert renumbered[3][1].startswith("segment 1 (was 2 ← 3) · object ")
 
 
 def _grid_mesh(n: int = 6) -> Mesh:
@@ -264,11 +327,33 @@ def test_merge_every_and_reconstructed_mesh(tmp_path):
     for ch in RrdReader(str(out)).store().stream():
         chunks[ch.entity_path].append(ch)
     assert "/world/mesh" in chunks and "/world/geometry" not in chunks
-    steps = sorted(
-        r["merge_step"] for r in _rows(chunks, "/world/segments") if r.get("merge_step") is not None
-    )
-    assert steps == [-1, 0, 2]
+    rows = _by_step(_rows(chunks, "/world/segments"))
+    steps = [r["merge_step"] for r in rows if r.get("AnnotationContext:context") is not None]
+    assert steps == [-1, 0, 2, 3]  # every 2nd merge, and the last state when closing
     assert len(_rows(chunks, "/pipeline/merges")) == 4
+    last = _contexts(rows)[-1]
+    assert {last[s][0] for s in range(5)} == {last[0][0]} and last[5][0] != last[0][0]
+
+
+def test_merges_without_segments_event(tmp_path):
+    """Merges with no preceding on_segments: the first merge's ids become the logged base."""
+    mesh = _grid_mesh()
+    seg = (np.arange(mesh.num_vertices) // 6).astype(np.int32)
+    h = Hierarchy(np.zeros_like(seg), seg, np.zeros(6, np.int32), 1)
+    out = tmp_path / "nosegments.rrd"
+    rec = RerunRecorder(out)
+    ids = seg.copy()
+    for step in range(3):
+        ids[ids == step + 1] = 0
+        rec.on_merge(step, _merge(step, h, 0, step + 1), mesh, ids)
+    rec.close()
+    chunks = defaultdict(list)
+    for ch in RrdReader(str(out)).store().stream():
+        chunks[ch.entity_path].append(ch)
+    rows = _by_step(_rows(chunks, "/world/segments"))
+    assert [r["merge_step"] for r in rows if r.get("Mesh3D:class_ids") is not None] == [0]
+    last = _contexts(rows)[-1]
+    assert len({last[s][0] for s in (0, 2, 3)}) == 1 and len({last[s][0] for s in (0, 4, 5)}) == 3
 
 
 def test_merge_text_format():
@@ -379,6 +464,23 @@ def test_rgba32_matches_rerun_packing():
     rgb = palette(50)
     expected = rr.components.ColorBatch(rgb).as_arrow_array().to_numpy()
     np.testing.assert_array_equal(rgba32(rgb), expected)
+
+
+def test_id_context_matches_rerun_construction():
+    colors = palette(5)
+    ours = id_context([f"c{i}" for i in range(5)], rgba32(colors)).context.as_arrow_array()
+    classes = [(i, f"c{i}", tuple(int(c) for c in colors[i])) for i in range(5)] + [(65535, "none", (128,) * 3)]
+    theirs = rr.AnnotationContext(classes).context.as_arrow_array()
+    assert ours.equals(theirs)
+
+
+def test_heatmap_geometry_once_colours_per_query(recording):
+    _, _, chunks = recording
+    rows = _rows(chunks, "/queries/heatmap")
+    assert len([r for r in rows if r.get("Mesh3D:triangle_indices") is not None]) == 1
+    assert sorted(r["query"] for r in rows if r.get("Mesh3D:vertex_colors") is not None) == [0, 1]
+    legend = _rows(chunks, "/queries/0/heatmap")[0]["TextDocument:text"][0]
+    assert "/queries/heatmap" in legend and "viridis" in legend
 
 
 def test_id_boxes():
