@@ -49,16 +49,20 @@ def main() -> None:
     gt = scene.gt
     n_parts = len(np.unique(gt.part_instance[gt.part_instance >= 0]))
     n = len(scene)
-    print(f"room            {args.kind} seed={args.seed} {scene.room_size[0]:.2f} x {scene.room_size[1]:.2f} "
-          f"x {scene.room_size[2]:.2f} m, {args.width}x{args.height}")
+    print(
+        f"room            {args.kind} seed={args.seed} {scene.room_size[0]:.2f} x {scene.room_size[1]:.2f} "
+        f"x {scene.room_size[2]:.2f} m, {args.width}x{args.height}"
+    )
     print(f"vertices        {scene.mesh.num_vertices}")
     print(f"faces           {len(scene.mesh.faces)}")
     print(f"objects         {len(scene.objects)} ({', '.join(o.cls for o in scene.objects)})")
     print(f"parts           {n_parts}")
     print(f"frames          {n}")
     print(f"generate        {gen_wall:.2f} s wall, {gen_cpu:.2f} s cpu")
-    print(f"render          {render_wall:.2f} s wall for {n} frames ({render_wall / n * 1000:.0f} ms/frame, "
-          f"{render_cpu / n * 1000:.0f} ms cpu/frame), valid depth {valid / n:.1%}")
+    print(
+        f"render          {render_wall:.2f} s wall for {n} frames ({render_wall / n * 1000:.0f} ms/frame, "
+        f"{render_cpu / n * 1000:.0f} ms cpu/frame), valid depth {valid / n:.1%}"
+    )
     print(f"render_labels   {label_wall * 1000:.0f} ms/frame")
     print(f"total           {gen_wall + render_wall:.2f} s (generate + render {n} frames)")
 

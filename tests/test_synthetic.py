@@ -44,7 +44,11 @@ def test_ground_truth_is_complete_and_nested(small):
     structure = gt.object_instance < 0
     assert structure.any() and (~structure).any()
     assert (gt.part_instance[structure] == -1).all() and (gt.part_class[structure] == -1).all()
-    assert {gt.object_labels[c] for c in np.unique(gt.object_class[structure])} <= {"floor", "wall", "ceiling"}
+    assert {gt.object_labels[c] for c in np.unique(gt.object_class[structure])} <= {
+        "floor",
+        "wall",
+        "ceiling",
+    }
     assert (gt.part_instance[~structure] >= 0).all() and (gt.part_class[~structure] >= 0).all()
     # each part lies in exactly one object, and its part class belongs to that object's class
     for part in np.unique(gt.part_instance[~structure]):
@@ -63,8 +67,9 @@ def test_each_part_is_one_connected_piece(small):
     for part in np.unique(gt.part_instance[gt.part_instance >= 0])[:40]:
         keep = np.flatnonzero(gt.part_instance == part)
         faces = mesh.faces[np.isin(mesh.faces[:, 0], keep)]
-        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices.astype(np.float64)),
-                                      o3d.utility.Vector3iVector(faces))
+        m = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(mesh.vertices.astype(np.float64)), o3d.utility.Vector3iVector(faces)
+        )
         clusters = np.asarray(m.cluster_connected_triangles()[0])
         assert len(np.unique(clusters)) == 1
 
@@ -123,13 +128,15 @@ def test_objects_are_separated_from_each_other():
     # no vertex of one object within 1 cm of another object's vertices (monitors stand 1 cm above desks)
     for i, (_, p) in enumerate(boxes):
         tree = cKDTree(p)
-        for _, q in boxes[i + 1:]:
+        for _, q in boxes[i + 1 :]:
             assert tree.query(q, distance_upper_bound=0.009)[0].min() == np.inf
     # objects keep a gap to the walls, and everything but monitors stands on the floor
     sx, sy, sz = scene.room_size
     furniture = verts[gt.object_instance >= 0]
     assert furniture[:, 0].min() > 0.02 and furniture[:, 1].min() > 0.02
-    assert furniture[:, 0].max() < sx - 0.02 and furniture[:, 1].max() < sy - 0.02 and furniture[:, 2].max() < sz
+    assert (
+        furniture[:, 0].max() < sx - 0.02 and furniture[:, 1].max() < sy - 0.02 and furniture[:, 2].max() < sz
+    )
     for o in scene.objects:
         lowest = verts[gt.object_instance == o.instance][:, 2].min()
         assert (lowest > 0.005) if o.cls == "monitor" else (abs(lowest) < 1e-4), o.cls
@@ -153,8 +160,10 @@ def test_camera_is_smooth_and_at_human_height():
     assert (poses[:, 2, 3] > 1.3).all() and (poses[:, 2, 3] < 1.7).all()
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
     assert steps.max() < 0.12
-    angles = [np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)))
-              for a, b in zip(poses[:-1], poses[1:], strict=True)]
+    angles = [
+        np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)))
+        for a, b in zip(poses[:-1], poses[1:], strict=True)
+    ]
     assert max(angles) < 8.0
     K = scene.K
     assert 500 < K[0, 0] < 620 and abs(K[0, 2] - 319.5) < 1 and abs(K[1, 2] - 239.5) < 1
@@ -172,16 +181,32 @@ def test_scan_is_lazy_and_carries_metadata():
 
 def test_uri_parsing_and_options():
     assert parse_uri("synthetic") == {"kind": "living_room"}
-    assert parse_uri("synthetic:bedroom?seed=3&frames=60&width=320&height=240&objects=5&depth_noise=0.01") == {
-        "kind": "bedroom", "seed": 3, "frames": 60, "width": 320, "height": 240, "num_objects": 5,
-        "depth_noise": 0.01}
+    assert parse_uri(
+        "synthetic:bedroom?seed=3&frames=60&width=320&height=240&objects=5&depth_noise=0.01"
+    ) == {
+        "kind": "bedroom",
+        "seed": 3,
+        "frames": 60,
+        "width": 320,
+        "height": 240,
+        "num_objects": 5,
+        "depth_noise": 0.01,
+    }
     assert find_loader("synthetic:small").name == "synthetic"
     scan = open_scan("synthetic:small?frames=3", frames=2, seed=5)
     assert len(scan) == 2 and scan.metadata["seed"] == 5
 
 
-@pytest.mark.parametrize("uri", ["synthetic:castle", "synthetic:small?colour=red", "synthetic:small?seed=x",
-                                 "synthetic:small?seed", "synthetic:small?frames=0"])
+@pytest.mark.parametrize(
+    "uri",
+    [
+        "synthetic:castle",
+        "synthetic:small?colour=red",
+        "synthetic:small?seed=x",
+        "synthetic:small?seed",
+        "synthetic:small?frames=0",
+    ],
+)
 def test_bad_uris_raise_one_line_input_errors(uri):
     with pytest.raises(InputError) as err:
         open_scan(uri)

@@ -61,7 +61,7 @@ def parse_uri(uri: str) -> dict:
     uri = str(uri)
     if not is_synthetic_uri(uri):
         raise InputError(f"not a synthetic URI: {uri!r}; use e.g. 'synthetic:living_room?seed=3'")
-    rest = uri[len("synthetic"):]
+    rest = uri[len("synthetic") :]
     rest = rest[1:] if rest.startswith(":") else rest
     kind, _, query = rest.partition("?")
     kind = kind.strip("/") or DEFAULT_KIND
@@ -71,7 +71,9 @@ def parse_uri(uri: str) -> dict:
     try:
         pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
     except ValueError:
-        raise InputError(f"malformed synthetic query {query!r}; write key=value pairs joined by '&'") from None
+        raise InputError(
+            f"malformed synthetic query {query!r}; write key=value pairs joined by '&'"
+        ) from None
     for key, value in pairs:
         if key not in URI_KEYS:
             raise InputError(f"unknown synthetic option {key!r}; valid options: {', '.join(URI_KEYS)}")
@@ -82,20 +84,29 @@ def parse_uri(uri: str) -> dict:
 
 def _options_to_args(options: dict) -> dict:
     """Loader **options (URI key names, make_scene names, or 'kind') as make_scene arguments."""
-    valid = {**{k: v for k, v in URI_KEYS.items()}, **{n: (n, t) for n, t in URI_KEYS.values()},
-             "kind": ("kind", str)}
+    valid = {
+        **{k: v for k, v in URI_KEYS.items()},
+        **{n: (n, t) for n, t in URI_KEYS.values()},
+        "kind": ("kind", str),
+    }
     args = {}
     for key, value in options.items():
         if key not in valid:
-            raise InputError(f"unknown synthetic option {key!r}; valid options: {', '.join([*URI_KEYS, 'kind'])}")
+            raise InputError(
+                f"unknown synthetic option {key!r}; valid options: {', '.join([*URI_KEYS, 'kind'])}"
+            )
         name, kind_type = valid[key]
         args[name] = value if value is None else _convert(key, value, kind_type)
     return args
 
 
-@register("synthetic", detect=is_synthetic_uri, priority=100,
-          expects="'synthetic' or 'synthetic:<kind>?seed=0&frames=120&width=640&height=480&objects=N' "
-                  f"(kinds: {', '.join(ROOM_KINDS)})")
+@register(
+    "synthetic",
+    detect=is_synthetic_uri,
+    priority=100,
+    expects="'synthetic' or 'synthetic:<kind>?seed=0&frames=120&width=640&height=480&objects=N' "
+    f"(kinds: {', '.join(ROOM_KINDS)})",
+)
 def open_synthetic(uri: str = "synthetic", **options) -> Scan:
     """Open a synthetic room as a lazily rendered Scan; **options override the URI's query values."""
     args = parse_uri(uri)
@@ -104,7 +115,19 @@ def open_synthetic(uri: str = "synthetic", **options) -> Scan:
 
 
 __all__ = [
-    "COLORS", "MATERIALS", "MATERIAL_ADJECTIVES", "MATERIAL_COLORS", "OBJECT_PARTS", "ROOM_KINDS",
-    "STRUCTURE_CLASSES", "TRAIN_SEED_START", "ObjectInfo", "PartInfo", "SyntheticScene", "make_scene",
-    "open_synthetic", "parse_uri", "is_synthetic_uri",
+    "COLORS",
+    "MATERIALS",
+    "MATERIAL_ADJECTIVES",
+    "MATERIAL_COLORS",
+    "OBJECT_PARTS",
+    "ROOM_KINDS",
+    "STRUCTURE_CLASSES",
+    "TRAIN_SEED_START",
+    "ObjectInfo",
+    "PartInfo",
+    "SyntheticScene",
+    "make_scene",
+    "open_synthetic",
+    "parse_uri",
+    "is_synthetic_uri",
 ]

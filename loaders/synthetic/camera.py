@@ -1,9 +1,10 @@
 """Camera model and trajectory: a hand-held walk around the room at human height, looking across it.
 
-The camera walks one loop of an ellipse about 1 m inside the walls at 1.4–1.6 m height (coverage first:
-120 frames give steps under ~10 cm and ~6°, fewer frames proportionally larger ones), looking across the room at a smooth blend of the object
-centres on the far side, panning left and right, so every object is seen, free-standing ones from several
-sides. Poses are cam_to_world in OpenCV axes (x right, y down, z forward).
+The camera walks one loop of an ellipse about 1 m inside the walls at 1.4–1.6 m height, looking across
+the room at a blend of the object centres on the far side, panning left and right; the view direction is
+low-pass filtered along the loop. Every object is seen, free-standing ones from several sides. Coverage
+comes first: 120 frames give steps under ~11 cm and ~7°, fewer frames proportionally larger ones.
+Poses are cam_to_world in OpenCV axes (x right, y down, z forward), world z up.
 """
 
 from __future__ import annotations
@@ -40,8 +41,9 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = _WORLD_UP) -> 
     return pose
 
 
-def _object_targets(eye: np.ndarray, s_look: np.ndarray, centre: np.ndarray, objects: np.ndarray,
-                    fallback: np.ndarray) -> np.ndarray:
+def _object_targets(
+    eye: np.ndarray, s_look: np.ndarray, centre: np.ndarray, objects: np.ndarray, fallback: np.ndarray
+) -> np.ndarray:
     """Look-at points: a blend of object centres around the viewing direction, favouring objects at
     least ~1.5 m from the camera; the resulting view direction is then smoothed along the loop."""
     frames = len(s_look)
@@ -51,7 +53,9 @@ def _object_targets(eye: np.ndarray, s_look: np.ndarray, centre: np.ndarray, obj
         distance = np.linalg.norm(objects[None, :, :2] - eye[:, None, :2], axis=2)
         weight = weight / (1.0 + np.exp(-(distance - 1.5) / 0.25))
         weight = np.concatenate([weight, np.full((frames, 1), 0.5)], axis=1)
-        points = np.concatenate([np.broadcast_to(objects, (frames, *objects.shape)), fallback[:, None]], axis=1)
+        points = np.concatenate(
+            [np.broadcast_to(objects, (frames, *objects.shape)), fallback[:, None]], axis=1
+        )
         target = np.einsum("fo,foc->fc", weight, points) / weight.sum(1, keepdims=True)
     else:
         target = fallback
@@ -77,23 +81,46 @@ def _smooth_view(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return eye + MIN_TARGET_DISTANCE * direction
 
 
-def _loop(size, frames: int, centre: np.ndarray, radii: np.ndarray, phase: np.ndarray, direction: float,
-          objects: np.ndarray):
+def _loop(
+    size,
+    frames: int,
+    centre: np.ndarray,
+    radii: np.ndarray,
+    phase: np.ndarray,
+    direction: float,
+    objects: np.ndarray,
+):
     """Eye positions and look-at targets of one walk along an ellipse (arrays (frames, 3))."""
     sx, sy, _ = size
     s = phase[0] + direction * 2 * np.pi * np.arange(frames) / max(frames, 1)
-    eye = np.stack([centre[0] + radii[0] * np.cos(s), centre[1] + radii[1] * np.sin(s),
-                    1.5 + 0.08 * np.sin(2 * s + phase[1])], axis=1)
+    eye = np.stack(
+        [
+            centre[0] + radii[0] * np.cos(s),
+            centre[1] + radii[1] * np.sin(s),
+            1.5 + 0.08 * np.sin(2 * s + phase[1]),
+        ],
+        axis=1,
+    )
     look = s + np.pi + 0.4 * np.sin(2 * s + phase[2])
     reach = np.array([sx / 2 - 0.5, sy / 2 - 0.5])
-    far_point = np.stack([sx / 2 + reach[0] * np.cos(look), sy / 2 + reach[1] * np.sin(look),
-                          0.6 + 0.15 * np.sin(2 * s + phase[3])], axis=1)
+    far_point = np.stack(
+        [
+            sx / 2 + reach[0] * np.cos(look),
+            sy / 2 + reach[1] * np.sin(look),
+            0.6 + 0.15 * np.sin(2 * s + phase[3]),
+        ],
+        axis=1,
+    )
     return eye, _object_targets(eye, look, np.array([sx / 2, sy / 2]), objects, far_point)
 
 
-def look_at_trajectory(size: tuple[float, float, float], frames: int, rng: np.random.Generator,
-                       object_centres: np.ndarray,
-                       distance: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray]:
+def look_at_trajectory(
+    size: tuple[float, float, float],
+    frames: int,
+    rng: np.random.Generator,
+    object_centres: np.ndarray,
+    distance: Callable[[np.ndarray], np.ndarray],
+) -> list[np.ndarray]:
     """Camera poses for `frames` frames looking at the objects (centres (K, 3)); the loop shrinks until it
     keeps MIN_CLEARANCE from all surfaces."""
     sx, sy, _ = size

@@ -25,7 +25,17 @@ OBJECT_PARTS: dict[str, list[str]] = {
 # Structure classes: in GroundTruth.object_labels after the object classes, object_instance -1.
 STRUCTURE_CLASSES: list[str] = ["floor", "wall", "ceiling"]
 
-MATERIALS: list[str] = ["wood", "metal", "fabric", "leather", "plastic", "marble", "glass", "paper", "plaster"]
+MATERIALS: list[str] = [
+    "wood",
+    "metal",
+    "fabric",
+    "leather",
+    "plastic",
+    "marble",
+    "glass",
+    "paper",
+    "plaster",
+]
 
 MATERIAL_ADJECTIVES: dict[str, str] = {
     "wood": "wooden",
@@ -61,14 +71,37 @@ COLORS: dict[str, tuple[int, int, int]] = {
 MATERIAL_COLORS: dict[str, list[str]] = {
     "wood": ["brown", "beige", "orange", "black", "white"],
     "metal": ["silver", "gray", "black", "white"],
-    "fabric": ["red", "orange", "yellow", "green", "blue", "purple", "pink", "brown", "beige", "black",
-               "white", "gray"],
+    "fabric": [
+        "red",
+        "orange",
+        "yellow",
+        "green",
+        "blue",
+        "purple",
+        "pink",
+        "brown",
+        "beige",
+        "black",
+        "white",
+        "gray",
+    ],
     "leather": ["black", "brown", "red", "beige", "white", "gray", "blue", "green"],
     "plastic": ["red", "orange", "yellow", "green", "blue", "purple", "pink", "black", "white", "gray"],
     "marble": ["white", "gray", "black", "beige", "green"],
     "glass": ["black", "blue"],
-    "paper": ["red", "orange", "yellow", "green", "blue", "purple", "brown", "beige", "black", "white",
-              "gray"],
+    "paper": [
+        "red",
+        "orange",
+        "yellow",
+        "green",
+        "blue",
+        "purple",
+        "brown",
+        "beige",
+        "black",
+        "white",
+        "gray",
+    ],
     "plaster": ["white", "beige", "gray", "blue", "green", "yellow", "pink"],
 }
 

@@ -63,15 +63,25 @@ def _part(name: str, geometry: shapes.Geometry, style: Style) -> Part:
     return Part(name, geometry[0], geometry[1], style)
 
 
-def _leg(spacing: float, x: float, y: float, height: float, thickness: float, round_: bool,
-         z0: float = 0.0) -> shapes.Geometry:
+def _leg(
+    spacing: float, x: float, y: float, height: float, thickness: float, round_: bool, z0: float = 0.0
+) -> shapes.Geometry:
     if round_:
         return shapes.cylinder(thickness / 2, height, spacing, (x, y, z0))
     return shapes.box((thickness, thickness, height), spacing, (x, y, z0 + height / 2))
 
 
-def _four_legs(spacing: float, style: Style, w: float, d: float, height: float, thickness: float,
-               inset: float, z0: float = 0.0, round_: bool | None = None) -> list[Part]:
+def _four_legs(
+    spacing: float,
+    style: Style,
+    w: float,
+    d: float,
+    height: float,
+    thickness: float,
+    inset: float,
+    z0: float = 0.0,
+    round_: bool | None = None,
+) -> list[Part]:
     """Legs at the corners of a w × d rectangle; round (cylinders) for metal unless told otherwise."""
     round_ = style.material == "metal" if round_ is None else round_
     xs = (-w / 2 + inset, w / 2 - inset)
@@ -123,14 +133,33 @@ def armchair(rng: Rng, spacing: float) -> Furniture:
     legs = pick_style(rng, ["wood", "metal"])
     parts = _four_legs(spacing, legs, w, d, leg_h, 0.035, 0.06)
     inner_w = w - 2 * arm_w
-    parts.append(_part("seat", shapes.rounded_box((inner_w, d - back_t, seat_t), 0.04, spacing,
-                                                  (0.0, -back_t / 2, leg_h + seat_t / 2)), cushion))
-    parts.append(_part("backrest", shapes.rounded_box((w, back_t, back_h - leg_h), 0.05, spacing,
-                                                      (0.0, d / 2 - back_t / 2, (leg_h + back_h) / 2)), cover))
+    parts.append(
+        _part(
+            "seat",
+            shapes.rounded_box(
+                (inner_w, d - back_t, seat_t), 0.04, spacing, (0.0, -back_t / 2, leg_h + seat_t / 2)
+            ),
+            cushion,
+        )
+    )
+    parts.append(
+        _part(
+            "backrest",
+            shapes.rounded_box(
+                (w, back_t, back_h - leg_h), 0.05, spacing, (0.0, d / 2 - back_t / 2, (leg_h + back_h) / 2)
+            ),
+            cover,
+        )
+    )
     for sx in (-1, 1):
         centre = (sx * (w / 2 - arm_w / 2), -back_t / 2, (leg_h + arm_h) / 2)
-        parts.append(_part("armrest", shapes.rounded_box((arm_w, d - back_t, arm_h - leg_h), 0.04, spacing,
-                                                         centre), cover))
+        parts.append(
+            _part(
+                "armrest",
+                shapes.rounded_box((arm_w, d - back_t, arm_h - leg_h), 0.04, spacing, centre),
+                cover,
+            )
+        )
     return Furniture("armchair", parts, (w, d, back_h), "free")
 
 
@@ -145,19 +174,41 @@ def sofa(rng: Rng, spacing: float) -> Furniture:
     parts = _four_legs(spacing, legs, w, d, leg_h, 0.04, 0.08)
     inner_w = w - 2 * arm_w
     base_top = leg_h + base_t
-    parts.append(_part("base", shapes.rounded_box((inner_w, d, base_t), 0.02, spacing,
-                                                  (0.0, 0.0, leg_h + base_t / 2)), cover))
+    parts.append(
+        _part(
+            "base",
+            shapes.rounded_box((inner_w, d, base_t), 0.02, spacing, (0.0, 0.0, leg_h + base_t / 2)),
+            cover,
+        )
+    )
     for sx in (-1, 1):
         centre = (sx * (w / 2 - arm_w / 2), 0.0, (leg_h + arm_h) / 2)
-        parts.append(_part("armrest", shapes.rounded_box((arm_w, d, arm_h - leg_h), 0.05, spacing, centre), cover))
-    parts.append(_part("backrest", shapes.rounded_box((inner_w, back_t, back_h - base_top), 0.05, spacing,
-                                                      (0.0, d / 2 - back_t / 2, (base_top + back_h) / 2)), cover))
+        parts.append(
+            _part("armrest", shapes.rounded_box((arm_w, d, arm_h - leg_h), 0.05, spacing, centre), cover)
+        )
+    parts.append(
+        _part(
+            "backrest",
+            shapes.rounded_box(
+                (inner_w, back_t, back_h - base_top),
+                0.05,
+                spacing,
+                (0.0, d / 2 - back_t / 2, (base_top + back_h) / 2),
+            ),
+            cover,
+        )
+    )
     n_seats = 3 if inner_w > 1.5 else 2
     seat_w = inner_w / n_seats
     for i in range(n_seats):
         x = -inner_w / 2 + seat_w * (i + 0.5)
-        geometry = shapes.rounded_box((seat_w - 0.01, d - back_t, seat_t), 0.04, spacing,
-                                      (x, -back_t / 2, base_top + seat_t / 2), bulge=0.15)
+        geometry = shapes.rounded_box(
+            (seat_w - 0.01, d - back_t, seat_t),
+            0.04,
+            spacing,
+            (x, -back_t / 2, base_top + seat_t / 2),
+            bulge=0.15,
+        )
         parts.append(_part("seat", geometry, cushions))
     return Furniture("sofa", parts, (w, d, back_h), "wall")
 
@@ -167,12 +218,18 @@ def table(rng: Rng, spacing: float) -> Furniture:
     h = rng.uniform(0.4, 0.5) if coffee else rng.uniform(0.72, 0.77)
     t = rng.uniform(0.03, 0.05)
     top_style = pick_style(rng, ["wood", "wood", "marble", "plastic"])
-    leg_style = top_style if top_style.material == "wood" and rng.random() < 0.6 else pick_style(rng, ["wood", "metal"])
+    leg_style = (
+        top_style
+        if top_style.material == "wood" and rng.random() < 0.6
+        else pick_style(rng, ["wood", "metal"])
+    )
     if rng.random() < 0.25:  # round table on a pedestal
         r = rng.uniform(0.35, 0.55)
         top = shapes.cylinder(r, t, spacing, (0.0, 0.0, h - t))
         foot = min(0.25, r * 0.6)
-        pedestal = shapes.lathe([(0, 0), (foot, 0), (foot, 0.03), (0.04, 0.04), (0.04, h - t), (0, h - t)], spacing)
+        pedestal = shapes.lathe(
+            [(0, 0), (foot, 0), (foot, 0.03), (0.04, 0.04), (0.04, h - t), (0, h - t)], spacing
+        )
         parts = [_part("top", top, top_style), _part("leg", pedestal, leg_style)]
         return Furniture("table", parts, (2 * r, 2 * r, h), "free", top_height=h)
     w = rng.uniform(0.8, 1.2) if coffee else rng.uniform(0.9, 1.6)
@@ -184,7 +241,9 @@ def table(rng: Rng, spacing: float) -> Furniture:
 
 def desk(rng: Rng, spacing: float) -> Furniture:
     w, d, h, t = rng.uniform(1.1, 1.6), rng.uniform(0.6, 0.8), rng.uniform(0.72, 0.76), 0.03
-    top_style = pick_style(rng, ["wood", "wood", "plastic"], ["brown", "beige", "white", "black", "gray", "orange"])
+    top_style = pick_style(
+        rng, ["wood", "wood", "plastic"], ["brown", "beige", "white", "black", "gray", "orange"]
+    )
     leg_style = pick_style(rng, ["metal", "wood"])
     parts = [_part("top", shapes.box((w, d, t), spacing, (0.0, 0.0, h - t / 2)), top_style)]
     parts += _four_legs(spacing, leg_style, w, d, h - t, 0.04, 0.03)
@@ -192,9 +251,16 @@ def desk(rng: Rng, spacing: float) -> Furniture:
     handle_style = pick_style(rng, ["metal", "plastic"], ["silver", "black", "gray"])
     dw, dh = rng.uniform(0.35, 0.45), 0.14
     x0 = w / 2 - 0.06 - dw / 2
-    parts.append(_part("drawer", shapes.box((dw, d - 0.06, dh), spacing, (x0, -0.02, h - t - dh / 2)), drawer_style))
-    parts.append(_part("handle", shapes.box((0.12, 0.02, 0.02), spacing, (x0, -d / 2 + 0.01 - 0.01, h - t - dh / 2)),
-                       handle_style))
+    parts.append(
+        _part("drawer", shapes.box((dw, d - 0.06, dh), spacing, (x0, -0.02, h - t - dh / 2)), drawer_style)
+    )
+    parts.append(
+        _part(
+            "handle",
+            shapes.box((0.12, 0.02, 0.02), spacing, (x0, -d / 2 + 0.01 - 0.01, h - t - dh / 2)),
+            handle_style,
+        )
+    )
     return Furniture("desk", parts, (w, d, h), "wall", top_height=h)
 
 
@@ -215,36 +281,64 @@ def cabinet(rng: Rng, spacing: float) -> Furniture:
     for i in range(n_doors):
         x = -w / 2 + 0.01 + door_w * (i + 0.5) + gap * i
         door_h = door_top - plinth
-        parts.append(_part("door", shapes.box((door_w, front_t, door_h), spacing, (x, y_front, plinth + door_h / 2)),
-                           front_style))
+        parts.append(
+            _part(
+                "door",
+                shapes.box((door_w, front_t, door_h), spacing, (x, y_front, plinth + door_h / 2)),
+                front_style,
+            )
+        )
         hx = x + (door_w / 2 - 0.05) * (1 if (i == 0 and n_doors == 2) else -1 if n_doors == 2 else 1)
         hz = plinth + door_h * (0.5 if h < 1.2 else 0.45)
-        parts.append(_part("handle", shapes.box((0.016, 0.02, 0.12), spacing, (hx, y_front - front_t / 2 - 0.01, hz)),
-                           handle_style))
+        parts.append(
+            _part(
+                "handle",
+                shapes.box((0.016, 0.02, 0.12), spacing, (hx, y_front - front_t / 2 - 0.01, hz)),
+                handle_style,
+            )
+        )
     if drawer_h:
         n_drawers = 1 if w < 0.9 else 2
         dw = (w - 0.02 - gap * (n_drawers - 1)) / n_drawers
         z = h - 0.01 - drawer_h / 2
         for i in range(n_drawers):
             x = -w / 2 + 0.01 + dw * (i + 0.5) + gap * i
-            parts.append(_part("drawer", shapes.box((dw, front_t, drawer_h), spacing, (x, y_front, z)), front_style))
-            parts.append(_part("handle", shapes.box((0.12, 0.02, 0.016), spacing, (x, y_front - front_t / 2 - 0.01, z)),
-                               handle_style))
+            parts.append(
+                _part("drawer", shapes.box((dw, front_t, drawer_h), spacing, (x, y_front, z)), front_style)
+            )
+            parts.append(
+                _part(
+                    "handle",
+                    shapes.box((0.12, 0.02, 0.016), spacing, (x, y_front - front_t / 2 - 0.01, z)),
+                    handle_style,
+                )
+            )
     return Furniture("cabinet", parts, (w, d + 0.02, h), "wall")
 
 
 def bookshelf(rng: Rng, spacing: float) -> Furniture:
     w, d, h, t = rng.uniform(0.6, 1.2), rng.uniform(0.26, 0.38), rng.uniform(1.2, 2.0), 0.02
-    style = pick_style(rng, ["wood", "wood", "wood", "plastic", "metal"], ["brown", "beige", "white", "black", "orange"])
+    style = pick_style(
+        rng, ["wood", "wood", "wood", "plastic", "metal"], ["brown", "beige", "white", "black", "orange"]
+    )
     back_style = style if rng.random() < 0.7 else pick_style(rng, ["wood", "plastic"])
     back_t = 0.01
-    parts = [_part("side", shapes.box((t, d, h), spacing, (sx * (w / 2 - t / 2), 0.0, h / 2)), style) for sx in (-1, 1)]
+    parts = [
+        _part("side", shapes.box((t, d, h), spacing, (sx * (w / 2 - t / 2), 0.0, h / 2)), style)
+        for sx in (-1, 1)
+    ]
     inner_w = w - 2 * t
-    parts.append(_part("back", shapes.box((inner_w, back_t, h), spacing, (0.0, d / 2 - back_t / 2, h / 2)), back_style))
+    parts.append(
+        _part("back", shapes.box((inner_w, back_t, h), spacing, (0.0, d / 2 - back_t / 2, h / 2)), back_style)
+    )
     n_levels = max(3, int(h / 0.34))
     levels = np.linspace(0.04, h - t, n_levels)
     for z in levels:
-        parts.append(_part("shelf", shapes.box((inner_w, d - back_t, t), spacing, (0.0, -back_t / 2, z + t / 2)), style))
+        parts.append(
+            _part(
+                "shelf", shapes.box((inner_w, d - back_t, t), spacing, (0.0, -back_t / 2, z + t / 2)), style
+            )
+        )
     for z0, z1 in zip(levels[:-1], levels[1:], strict=True):
         parts += _books(rng, spacing, inner_w, d - back_t, z0 + t, z1 - z0 - t)
     return Furniture("bookshelf", parts, (w, d, h), "wall")
@@ -281,26 +375,44 @@ def bed(rng: Rng, spacing: float) -> Furniture:
     y_mid = -head_t / 2
     parts = [
         _part("frame", shapes.box((w, inner_l, frame_h), spacing, (0.0, y_mid, frame_h / 2)), frame_style),
-        _part("headboard", shapes.box((w + 0.04, head_t, head_h), spacing, (0.0, length / 2 - head_t / 2, head_h / 2)),
-              head_style),
+        _part(
+            "headboard",
+            shapes.box((w + 0.04, head_t, head_h), spacing, (0.0, length / 2 - head_t / 2, head_h / 2)),
+            head_style,
+        ),
     ]
     mattress_style = pick_style(rng, ["fabric"], ["white", "beige", "gray", "blue"])
     top = frame_h + mattress_t
-    parts.append(_part("mattress", shapes.rounded_box((w - 0.04, inner_l - 0.02, mattress_t), 0.05, spacing,
-                                                      (0.0, y_mid, frame_h + mattress_t / 2)), mattress_style))
+    parts.append(
+        _part(
+            "mattress",
+            shapes.rounded_box(
+                (w - 0.04, inner_l - 0.02, mattress_t), 0.05, spacing, (0.0, y_mid, frame_h + mattress_t / 2)
+            ),
+            mattress_style,
+        )
+    )
     pillow_style = pick_style(rng, ["fabric"])
     n_pillows = 1 if w < 1.2 else 2
     pw = min(0.6, (w - 0.1) / n_pillows - 0.04)
     for i in range(n_pillows):
         x = -w / 2 + 0.05 + (w - 0.1) / n_pillows * (i + 0.5)
         centre = (x, length / 2 - head_t - 0.24, top + 0.05)
-        parts.append(_part("pillow", shapes.rounded_box((pw, 0.36, 0.1), 0.045, spacing, centre, bulge=0.3),
-                           pillow_style))
+        parts.append(
+            _part(
+                "pillow", shapes.rounded_box((pw, 0.36, 0.1), 0.045, spacing, centre, bulge=0.3), pillow_style
+            )
+        )
     if rng.random() < 0.75:
         blanket_l = inner_l * rng.uniform(0.5, 0.65)
         centre = (0.0, -length / 2 + blanket_l / 2, top + 0.015)
-        parts.append(_part("blanket", shapes.rounded_box((w - 0.02, blanket_l, 0.03), 0.012, spacing, centre),
-                           pick_style(rng, ["fabric"])))
+        parts.append(
+            _part(
+                "blanket",
+                shapes.rounded_box((w - 0.02, blanket_l, 0.03), 0.012, spacing, centre),
+                pick_style(rng, ["fabric"]),
+            )
+        )
     return Furniture("bed", parts, (w + 0.04, length, head_h), "wall")
 
 
@@ -308,13 +420,21 @@ def lamp(rng: Rng, spacing: float) -> Furniture:
     base_r, pole_h = rng.uniform(0.12, 0.17), rng.uniform(1.3, 1.6)
     r_bottom, r_top, shade_h = rng.uniform(0.18, 0.24), rng.uniform(0.1, 0.15), rng.uniform(0.22, 0.3)
     metal = pick_style(rng, ["metal"], ["silver", "black", "gray"])
-    shade_style = pick_style(rng, ["fabric", "paper", "fabric"], ["white", "beige", "yellow", "gray", "black", "red",
-                                                                  "green", "blue", "orange"])
+    shade_style = pick_style(
+        rng,
+        ["fabric", "paper", "fabric"],
+        ["white", "beige", "yellow", "gray", "black", "red", "green", "blue", "orange"],
+    )
     parts = [
         _part("base", shapes.cylinder(base_r, 0.03, spacing), metal),
         _part("pole", shapes.cylinder(0.012, pole_h - 0.03, spacing, (0.0, 0.0, 0.03)), metal),
-        _part("shade", shapes.frustum(r_bottom, r_top, shade_h, spacing, (0.0, 0.0, pole_h - shade_h * 0.6),
-                                      closed=False), shade_style),
+        _part(
+            "shade",
+            shapes.frustum(
+                r_bottom, r_top, shade_h, spacing, (0.0, 0.0, pole_h - shade_h * 0.6), closed=False
+            ),
+            shade_style,
+        ),
     ]
     size = 2 * max(base_r, r_bottom)
     return Furniture("lamp", parts, (size, size, pole_h + shade_h * 0.4), "corner")
@@ -325,12 +445,19 @@ def monitor(rng: Rng, spacing: float) -> Furniture:
     neck_h, base_t = rng.uniform(0.08, 0.14), 0.015
     screen_style = pick_style(rng, ["glass"], ["black"])
     stand_style = pick_style(rng, ["plastic", "metal"], ["black", "silver", "gray", "white"])
-    base_style = stand_style if rng.random() < 0.8 else pick_style(rng, ["plastic", "metal"], ["black", "silver"])
+    base_style = (
+        stand_style if rng.random() < 0.8 else pick_style(rng, ["plastic", "metal"], ["black", "silver"])
+    )
     screen_z = base_t + neck_h + h / 2
     parts = [
         _part("screen", shapes.box((w, t, h), spacing, (0.0, 0.0, screen_z)), screen_style),
-        _part("stand", shapes.box((0.05, 0.025, neck_h + h / 2), spacing, (0.0, t / 2 + 0.0125, base_t + (neck_h + h / 2) / 2)),
-              stand_style),
+        _part(
+            "stand",
+            shapes.box(
+                (0.05, 0.025, neck_h + h / 2), spacing, (0.0, t / 2 + 0.0125, base_t + (neck_h + h / 2) / 2)
+            ),
+            stand_style,
+        ),
         _part("base", shapes.box((0.24, 0.18, base_t), spacing, (0.0, 0.03, base_t / 2)), base_style),
     ]
     return Furniture("monitor", parts, (w, 0.2, screen_z + h / 2), "on")

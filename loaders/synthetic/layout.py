@@ -34,20 +34,66 @@ class RoomKind:
 
 
 ROOM_SPECS: dict[str, RoomKind] = {
-    "living_room": RoomKind((5.0, 6.2), (4.2, 5.2), (2.5, 2.8), ("sofa", "table", "bookshelf", "lamp"),
-                            ("chair", "chair", "armchair", "cabinet", "trash can", "armchair", "lamp", "desk",
-                             "monitor", "bookshelf", "table"), 10, ("wood", "wood", "marble")),
-    "bedroom": RoomKind((4.2, 5.2), (3.8, 4.6), (2.4, 2.7), ("bed", "cabinet", "lamp"),
-                        ("desk", "monitor", "chair", "armchair", "bookshelf", "trash can", "cabinet", "lamp"),
-                        9, ("wood", "wood", "fabric")),
-    "office": RoomKind((5.0, 6.5), (4.2, 5.4), (2.6, 3.0), ("desk", "monitor", "chair", "desk", "monitor", "chair"),
-                       ("bookshelf", "cabinet", "trash can", "table", "chair", "lamp", "armchair", "cabinet"),
-                       11, ("wood", "marble", "fabric")),
-    "laundry": RoomKind((3.8, 4.6), (3.4, 4.2), (2.4, 2.6), ("washing machine", "cabinet", "trash can"),
-                        ("washing machine", "cabinet", "table", "chair", "bookshelf", "lamp"), 7, ("marble", "marble", "wood")),
-    "small": RoomKind((3.4, 3.8), (3.0, 3.4), (2.4, 2.5), ("table", "chair", "cabinet", "lamp"),
-                      ("trash can", "armchair", "bookshelf", "chair"), 4, ("wood", "marble"),
-                      frames=30, width=320, height_px=240),
+    "living_room": RoomKind(
+        (5.0, 6.2),
+        (4.2, 5.2),
+        (2.5, 2.8),
+        ("sofa", "table", "bookshelf", "lamp"),
+        (
+            "chair",
+            "chair",
+            "armchair",
+            "cabinet",
+            "trash can",
+            "armchair",
+            "lamp",
+            "desk",
+            "monitor",
+            "bookshelf",
+            "table",
+        ),
+        10,
+        ("wood", "wood", "marble"),
+    ),
+    "bedroom": RoomKind(
+        (4.2, 5.2),
+        (3.8, 4.6),
+        (2.4, 2.7),
+        ("bed", "cabinet", "lamp"),
+        ("desk", "monitor", "chair", "armchair", "bookshelf", "trash can", "cabinet", "lamp"),
+        9,
+        ("wood", "wood", "fabric"),
+    ),
+    "office": RoomKind(
+        (5.0, 6.5),
+        (4.2, 5.4),
+        (2.6, 3.0),
+        ("desk", "monitor", "chair", "desk", "monitor", "chair"),
+        ("bookshelf", "cabinet", "trash can", "table", "chair", "lamp", "armchair", "cabinet"),
+        11,
+        ("wood", "marble", "fabric"),
+    ),
+    "laundry": RoomKind(
+        (3.8, 4.6),
+        (3.4, 4.2),
+        (2.4, 2.6),
+        ("washing machine", "cabinet", "trash can"),
+        ("washing machine", "cabinet", "table", "chair", "bookshelf", "lamp"),
+        7,
+        ("marble", "marble", "wood"),
+    ),
+    "small": RoomKind(
+        (3.4, 3.8),
+        (3.0, 3.4),
+        (2.4, 2.5),
+        ("table", "chair", "cabinet", "lamp"),
+        ("trash can", "armchair", "bookshelf", "chair"),
+        4,
+        ("wood", "marble"),
+        frames=30,
+        width=320,
+        height_px=240,
+    ),
 }
 
 
@@ -107,8 +153,15 @@ class FloorPlan:
             return False
         return not any(_overlap(quad, other, OBJECT_GAP) for other in self.quads)
 
-    def _accept(self, f: Furniture, yaw: float, centre: np.ndarray, offset: np.ndarray, half: np.ndarray,
-                z: float = 0.0) -> Placement | None:
+    def _accept(
+        self,
+        f: Furniture,
+        yaw: float,
+        centre: np.ndarray,
+        offset: np.ndarray,
+        half: np.ndarray,
+        z: float = 0.0,
+    ) -> Placement | None:
         quad = _corners(centre, half + 1e-3, yaw)
         if not self._free(quad):
             return None
@@ -177,7 +230,9 @@ class FloorPlan:
         for _ in range(tries):
             side = int(self.rng.choice(sides))
             # side 0: in front (-y), 1: behind (+y), 2: left (-x), 3: right (+x), in host-local coordinates
-            dist = {0: h_half[1], 1: h_half[1], 2: h_half[0], 3: h_half[0]}[side] + half[1] + OBJECT_GAP + 0.02
+            dist = (
+                {0: h_half[1], 1: h_half[1], 2: h_half[0], 3: h_half[0]}[side] + half[1] + OBJECT_GAP + 0.02
+            )
             span = h_half[0] if side in (0, 1) else h_half[1]
             t = self.rng.uniform(-span * 0.6, span * 0.6)
             local = {0: (t, -dist), 1: (t, dist), 2: (-dist, t), 3: (dist, t)}[side]
@@ -189,5 +244,6 @@ class FloorPlan:
             if placed is not None:
                 return placed
         return None
+
 
 assert tuple(ROOM_SPECS) == ROOM_KINDS, "catalog.ROOM_KINDS and layout.ROOM_SPECS must list the same kinds"

@@ -27,8 +27,15 @@ PATTERN_PLAIN, PATTERN_PLANKS, PATTERN_TILES = 0, 1, 2
 
 # How glossy each material looks under the renderer's highlight (0 = matte).
 SPECULAR: dict[str, float] = {
-    "wood": 0.08, "metal": 0.45, "fabric": 0.0, "leather": 0.18, "plastic": 0.25, "marble": 0.3,
-    "glass": 0.6, "paper": 0.02, "plaster": 0.0,
+    "wood": 0.08,
+    "metal": 0.45,
+    "fabric": 0.0,
+    "leather": 0.18,
+    "plastic": 0.25,
+    "marble": 0.3,
+    "glass": 0.6,
+    "paper": 0.02,
+    "plaster": 0.0,
 }
 
 _jit = numba.njit(cache=True, fastmath=True)
@@ -115,10 +122,22 @@ def fabric(lat, x, y, z, fp):
     w = fade(period, fp)
     if w > 0.0:
         a = 2 * np.pi / period
-        weave = (np.sin(a * x) * np.sin(a * y + 1) + np.sin(a * y) * np.sin(a * z + 2)
-                 + np.sin(a * z) * np.sin(a * x + 3)) / 1.5 * w
+        weave = (
+            (
+                np.sin(a * x) * np.sin(a * y + 1)
+                + np.sin(a * y) * np.sin(a * z + 2)
+                + np.sin(a * z) * np.sin(a * x + 3)
+            )
+            / 1.5
+            * w
+        )
     mottle = fbm2(lat, 12 * x, 12 * y, 12 * z)
-    return 0.9 + 0.12 * weave + 0.16 * (mottle - 0.5) + 0.16 * detail(lat, x, y, z, fp, 90.0, 90.0, 90.0, 1 / 90.0)
+    return (
+        0.9
+        + 0.12 * weave
+        + 0.16 * (mottle - 0.5)
+        + 0.16 * detail(lat, x, y, z, fp, 90.0, 90.0, 90.0, 1 / 90.0)
+    )
 
 
 @_jit
@@ -132,14 +151,21 @@ def leather(lat, x, y, z, fp):
 @_jit
 def plastic(lat, x, y, z, fp):
     """Almost uniform, with faint moulding texture."""
-    return 0.97 + 0.03 * detail(lat, x, y, z, fp, 80.0, 80.0, 80.0, 1 / 80.0) + 0.04 * (noise(lat, 3 * x, 3 * y, 3 * z) - 0.5)
+    return (
+        0.97
+        + 0.03 * detail(lat, x, y, z, fp, 80.0, 80.0, 80.0, 1 / 80.0)
+        + 0.04 * (noise(lat, 3 * x, 3 * y, 3 * z) - 0.5)
+    )
 
 
 @_jit
 def marble(lat, x, y, z, fp):
     """Turbulent veins, as contrast (below 1 = vein) so that dark marble can get light veins."""
-    turbulence = (4 * noise(lat, 2.5 * x, 2.5 * y, 2.5 * z) + 2 * noise(lat, 5 * x + 7.3, 5 * y, 5 * z)
-                  + noise(lat, 10 * x, 10 * y + 3.7, 10 * z)) / 7.0
+    turbulence = (
+        4 * noise(lat, 2.5 * x, 2.5 * y, 2.5 * z)
+        + 2 * noise(lat, 5 * x + 7.3, 5 * y, 5 * z)
+        + noise(lat, 10 * x, 10 * y + 3.7, 10 * z)
+    ) / 7.0
     v = np.sin(6.0 * x + 3.5 * y + 2.0 * z + 9.0 * turbulence)
     veins = (1.0 - abs(v)) ** 10
     return 1.0 - 0.45 * veins * fade(0.01, fp) + 0.1 * (turbulence - 0.5)
@@ -148,19 +174,31 @@ def marble(lat, x, y, z, fp):
 @_jit
 def glass(lat, x, y, z, fp):
     """A dark pane with faint smudges and a broad reflection gradient."""
-    return 0.85 + 0.35 * (fbm2(lat, 1.2 * x, 1.2 * y, 1.2 * z) - 0.5) + 0.1 * detail(lat, x, y, z, fp, 40.0, 40.0, 40.0, 1 / 40.0)
+    return (
+        0.85
+        + 0.35 * (fbm2(lat, 1.2 * x, 1.2 * y, 1.2 * z) - 0.5)
+        + 0.1 * detail(lat, x, y, z, fp, 40.0, 40.0, 40.0, 1 / 40.0)
+    )
 
 
 @_jit
 def paper(lat, x, y, z, fp):
     """Matte board with a little fibre noise."""
-    return 0.95 + 0.16 * detail(lat, x, y, z, fp, 120.0, 120.0, 120.0, 1 / 120.0) + 0.06 * (noise(lat, 6 * x, 6 * y, 6 * z) - 0.5)
+    return (
+        0.95
+        + 0.16 * detail(lat, x, y, z, fp, 120.0, 120.0, 120.0, 1 / 120.0)
+        + 0.06 * (noise(lat, 6 * x, 6 * y, 6 * z) - 0.5)
+    )
 
 
 @_jit
 def plaster(lat, x, y, z, fp):
     """Painted wall: faint roller marks and fine grain."""
-    return 0.96 + 0.05 * (fbm2(lat, 3 * x, 3 * y, 3 * z) - 0.5) + 0.08 * detail(lat, x, y, z, fp, 150.0, 150.0, 150.0, 1 / 150.0)
+    return (
+        0.96
+        + 0.05 * (fbm2(lat, 3 * x, 3 * y, 3 * z) - 0.5)
+        + 0.08 * detail(lat, x, y, z, fp, 150.0, 150.0, 150.0, 1 / 150.0)
+    )
 
 
 @_jit
@@ -214,16 +252,32 @@ def albedo_sample(lat, material, pattern, r, g, b, x, y, z, fp):
 def _albedo_many(lat, material, base_rgb, q, pattern, footprint, out):
     for m in numba.prange(len(q)):
         out[m, 0], out[m, 1], out[m, 2] = albedo_sample(
-            lat, material[m], pattern[m], base_rgb[m, 0], base_rgb[m, 1], base_rgb[m, 2],
-            q[m, 0], q[m, 1], q[m, 2], footprint[m])
+            lat,
+            material[m],
+            pattern[m],
+            base_rgb[m, 0],
+            base_rgb[m, 1],
+            base_rgb[m, 2],
+            q[m, 0],
+            q[m, 1],
+            q[m, 2],
+            footprint[m],
+        )
 
 
-def albedo(material: np.ndarray, base_rgb: np.ndarray, q: np.ndarray, pattern: np.ndarray,
-           footprint: np.ndarray) -> np.ndarray:
+def albedo(
+    material: np.ndarray, base_rgb: np.ndarray, q: np.ndarray, pattern: np.ndarray, footprint: np.ndarray
+) -> np.ndarray:
     """RGB albedo (M, 3) float32 in [0, 1] of M samples: material codes, base colours (M, 3), texture
     coordinates (M, 3) in metres, pattern codes and footprints (M,)."""
     out = np.empty((len(q), 3), np.float32)
-    _albedo_many(LATTICE, np.ascontiguousarray(material, np.int64), np.ascontiguousarray(base_rgb, np.float32),
-                 np.ascontiguousarray(q, np.float32), np.ascontiguousarray(pattern, np.int64),
-                 np.ascontiguousarray(footprint, np.float32), out)
+    _albedo_many(
+        LATTICE,
+        np.ascontiguousarray(material, np.int64),
+        np.ascontiguousarray(base_rgb, np.float32),
+        np.ascontiguousarray(q, np.float32),
+        np.ascontiguousarray(pattern, np.int64),
+        np.ascontiguousarray(footprint, np.float32),
+        out,
+    )
     return out

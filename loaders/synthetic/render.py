@@ -34,11 +34,15 @@ class Lighting:
     def random(rng: np.random.Generator) -> Lighting:
         """Key light 50–80° above the horizon from any side, warm to cool tint, ±15 % exposure."""
         azimuth, elevation = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(50, 80))
-        direction = np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
-                              np.sin(elevation)], np.float32)
+        direction = np.array(
+            [np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation)],
+            np.float32,
+        )
         warmth = rng.uniform(-0.06, 0.08)
         tint = np.array([1 + warmth, 1.0, 1 - warmth], np.float32)
         return Lighting(direction, tint, float(rng.uniform(0.9, 1.15)))
+
+
 _SPECULAR = np.array([SPECULAR[m] for m in MATERIALS], np.float32)
 
 
@@ -77,13 +81,16 @@ def camera_directions(K: np.ndarray, width: int, height: int) -> np.ndarray:
     return d_cam.reshape(-1, 3).astype(np.float32)
 
 
-def pixel_rays(K: np.ndarray, cam_to_world: np.ndarray, width: int, height: int,
-               directions: np.ndarray | None = None) -> np.ndarray:
+def pixel_rays(
+    K: np.ndarray, cam_to_world: np.ndarray, width: int, height: int, directions: np.ndarray | None = None
+) -> np.ndarray:
     """(H*W, 6) float32 rays: camera centre and unnormalised world direction R·K⁻¹[u, v, 1]."""
     d_cam = camera_directions(K, width, height) if directions is None else directions
     rays = np.empty((len(d_cam), 6), np.float32)
     rays[:, :3] = cam_to_world[:3, 3]
-    rays[:, 3:] = np.einsum("ij,kj->ik", d_cam, cam_to_world[:3, :3].astype(np.float32))  # einsum: no BLAS threads
+    rays[:, 3:] = np.einsum(
+        "ij,kj->ik", d_cam, cam_to_world[:3, :3].astype(np.float32)
+    )  # einsum: no BLAS threads
     return rays
 
 
@@ -115,8 +122,28 @@ def smooth_on_mesh(values: np.ndarray, faces: np.ndarray, iterations: int) -> np
 
 
 @numba.njit(cache=True, fastmath=True, parallel=True)
-def _shade_pixels(lat, origin, directions, t, face, uv, normal, faces, face_surface, occlusion, material,
-                  base_rgb, linear, shift, pattern, gloss, fx, light, tint, out):
+def _shade_pixels(
+    lat,
+    origin,
+    directions,
+    t,
+    face,
+    uv,
+    normal,
+    faces,
+    face_surface,
+    occlusion,
+    material,
+    base_rgb,
+    linear,
+    shift,
+    pattern,
+    gloss,
+    fx,
+    light,
+    tint,
+    out,
+):
     """Texture and light every hit pixel (fused loop: no per-pixel temporaries)."""
     for p in numba.prange(len(t)):
         f = face[p]
@@ -135,8 +162,18 @@ def _shade_pixels(lat, origin, directions, t, face, uv, normal, faces, face_surf
         qx = shift[s, 0] + px * linear[s, 0, 0] + py * linear[s, 1, 0] + pz * linear[s, 2, 0]
         qy = shift[s, 1] + px * linear[s, 0, 1] + py * linear[s, 1, 1] + pz * linear[s, 2, 1]
         qz = shift[s, 2] + px * linear[s, 0, 2] + py * linear[s, 1, 2] + pz * linear[s, 2, 2]
-        r, g, b = albedo_sample(lat, material[s], pattern[s], base_rgb[s, 0], base_rgb[s, 1], base_rgb[s, 2],
-                                qx, qy, qz, footprint)
+        r, g, b = albedo_sample(
+            lat,
+            material[s],
+            pattern[s],
+            base_rgb[s, 0],
+            base_rgb[s, 1],
+            base_rgb[s, 2],
+            qx,
+            qy,
+            qz,
+            footprint,
+        )
         u, v = uv[p, 0], uv[p, 1]
         ao = occlusion[faces[f, 0]] * (1 - u - v) + occlusion[faces[f, 1]] * u + occlusion[faces[f, 2]] * v
         key = max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
@@ -154,14 +191,21 @@ def _shade_pixels(lat, origin, directions, t, face, uv, normal, faces, face_surf
 class Renderer:
     """Holds the ray-casting acceleration structure for one mesh."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, face_surface: np.ndarray,
-                 textures: TextureTable, lighting: Lighting | None = None) -> None:
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        face_surface: np.ndarray,
+        textures: TextureTable,
+        lighting: Lighting | None = None,
+    ) -> None:
         import open3d as o3d
 
         self._o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
-                                 o3d.core.Tensor(np.asarray(faces, np.uint32)))
+        self.scene.add_triangles(
+            o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32))
+        )
         self.faces = np.ascontiguousarray(faces, np.int64)
         self.face_surface = np.ascontiguousarray(face_surface, np.int64)
         self.textures = textures
@@ -197,16 +241,38 @@ class Renderer:
         shift = (tex.offset - np.einsum("si,sij->sj", tex.origin, tex.axes)).astype(np.float32)
         out = np.zeros((height * width, 3), np.uint8)
         rays = cast["rays"]
-        _shade_pixels(LATTICE, rays[0, :3].copy(), np.ascontiguousarray(rays[:, 3:]), cast["t"], cast["face"],
-                      cast["uv"], cast["normal"], self.faces, self.face_surface, self.occlusion,
-                      tex.material.astype(np.int64), tex.base_rgb.astype(np.float32), linear, shift,
-                      tex.pattern.astype(np.int64), _SPECULAR[tex.material], np.float32(fx),
-                      self.lighting.direction.astype(np.float32),
-                      (self.lighting.tint * self.lighting.exposure).astype(np.float32), out)
+        _shade_pixels(
+            LATTICE,
+            rays[0, :3].copy(),
+            np.ascontiguousarray(rays[:, 3:]),
+            cast["t"],
+            cast["face"],
+            cast["uv"],
+            cast["normal"],
+            self.faces,
+            self.face_surface,
+            self.occlusion,
+            tex.material.astype(np.int64),
+            tex.base_rgb.astype(np.float32),
+            linear,
+            shift,
+            tex.pattern.astype(np.int64),
+            _SPECULAR[tex.material],
+            np.float32(fx),
+            self.lighting.direction.astype(np.float32),
+            (self.lighting.tint * self.lighting.exposure).astype(np.float32),
+            out,
+        )
         return out.reshape(height, width, 3)
 
-    def bake_occlusion(self, vertices: np.ndarray, rng: np.random.Generator, rays_per_vertex: int = 5,
-                       radius: float = 0.5, smoothing: int = 4) -> np.ndarray:
+    def bake_occlusion(
+        self,
+        vertices: np.ndarray,
+        rng: np.random.Generator,
+        rays_per_vertex: int = 5,
+        radius: float = 0.5,
+        smoothing: int = 4,
+    ) -> np.ndarray:
         """Ambient occlusion per vertex in [0, 1] (1 = open): darkens contact areas, corners and undersides.
 
         Cosine-weighted rays (normal + random unit vector) from each vertex; a ray blocked within radius/2
@@ -219,7 +285,9 @@ class Renderer:
         directions = normals[:, None, :] + u
         directions /= np.maximum(np.linalg.norm(directions, axis=2, keepdims=True), 1e-6)
         origins = np.broadcast_to((vertices + 2e-3 * normals)[:, None, :], (n, k, 3))
-        rays = self._o3d.core.Tensor(np.concatenate([origins, directions], axis=2).reshape(-1, 6).astype(np.float32))
+        rays = self._o3d.core.Tensor(
+            np.concatenate([origins, directions], axis=2).reshape(-1, 6).astype(np.float32)
+        )
         # any-hit tests within two ranges approximate a falloff with distance and are much cheaper than
         # closest-hit queries
         occlusion = np.zeros(n, np.float32)

@@ -27,8 +27,20 @@ STRUCTURE_SPACING = 0.03  # ... on floor, walls and ceiling
 FPS = 30
 
 # Placement order: big wall pieces first, then free pieces, chairs next to their tables, monitors last.
-_PLACEMENT_ORDER = ["bed", "sofa", "desk", "bookshelf", "cabinet", "washing machine", "table", "armchair",
-                    "lamp", "trash can", "chair", "monitor"]
+_PLACEMENT_ORDER = [
+    "bed",
+    "sofa",
+    "desk",
+    "bookshelf",
+    "cabinet",
+    "washing machine",
+    "table",
+    "armchair",
+    "lamp",
+    "trash can",
+    "chair",
+    "monitor",
+]
 
 
 @dataclass
@@ -93,8 +105,9 @@ class SyntheticScene:
     @property
     def renderer(self) -> Renderer:
         if self._renderer is None:
-            self._renderer = Renderer(self.mesh.vertices, self.mesh.faces, self.face_surface, self.textures,
-                                      self.lighting)
+            self._renderer = Renderer(
+                self.mesh.vertices, self.mesh.faces, self.face_surface, self.textures, self.lighting
+            )
         return self._renderer
 
     def __len__(self) -> int:
@@ -148,24 +161,47 @@ class SyntheticScene:
     def _surface_labels(self) -> dict[str, np.ndarray]:
         """Ground-truth label of each surface (labels are constant over a surface)."""
         if self._labels_by_surface is None:
-            first_vertex = self.mesh.faces[np.searchsorted(self.face_surface, np.arange(self.face_surface.max() + 1)), 0]
+            first_vertex = self.mesh.faces[
+                np.searchsorted(self.face_surface, np.arange(self.face_surface.max() + 1)), 0
+            ]
             self._labels_by_surface = {
                 name: getattr(self.gt, name)[first_vertex].astype(np.int32)
-                for name in ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name")
+                for name in (
+                    "object_instance",
+                    "part_instance",
+                    "object_class",
+                    "part_class",
+                    "material",
+                    "color_name",
+                )
             }
         return self._labels_by_surface
 
     def scan(self, source: str = "") -> Scan:
         """The scene as a lazily rendered `Scan` (30 Hz timestamps, mesh and ground truth attached)."""
         infos = [
-            FrameInfo(index=i, timestamp=int(round(i * 1e9 / FPS)), K=self.K.copy(), cam_to_world=pose.copy(),
-                      width=self.width, height=self.height, name=f"frame_{i:05d}")
+            FrameInfo(
+                index=i,
+                timestamp=int(round(i * 1e9 / FPS)),
+                K=self.K.copy(),
+                cam_to_world=pose.copy(),
+                width=self.width,
+                height=self.height,
+                name=f"frame_{i:05d}",
+            )
             for i, pose in enumerate(self.reported_poses)
         ]
         metadata = {
-            "kind": self.kind, "seed": self.seed, "frames": len(self.poses), "width": self.width,
-            "height": self.height, "objects": len(self.objects), "depth_noise": self.depth_noise,
-            "pose_noise": self.pose_noise, "room_size": list(self.room_size), "fps": FPS,
+            "kind": self.kind,
+            "seed": self.seed,
+            "frames": len(self.poses),
+            "width": self.width,
+            "height": self.height,
+            "objects": len(self.objects),
+            "depth_noise": self.depth_noise,
+            "pose_noise": self.pose_noise,
+            "room_size": list(self.room_size),
+            "fps": FPS,
         }
         return Scan(
             name=f"synthetic-{self.kind}-seed{self.seed}",
@@ -180,8 +216,16 @@ class SyntheticScene:
         )
 
 
-def _check_args(kind: str, seed: int, frames: int, width: int, height: int, num_objects: int | None,
-                depth_noise: float, pose_noise: float) -> None:
+def _check_args(
+    kind: str,
+    seed: int,
+    frames: int,
+    width: int,
+    height: int,
+    num_objects: int | None,
+    depth_noise: float,
+    pose_noise: float,
+) -> None:
     if kind not in ROOM_SPECS:
         raise InputError(f"unknown synthetic room kind {kind!r}; choose one of: {', '.join(ROOM_KINDS)}")
     if not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -203,11 +247,16 @@ def _grain_axes(vertices: np.ndarray) -> np.ndarray:
     return np.eye(3)[:, order]
 
 
-def _structure(size: tuple[float, float, float], rng: np.random.Generator, floor_material: str) -> list[_Surface]:
+def _structure(
+    size: tuple[float, float, float], rng: np.random.Generator, floor_material: str
+) -> list[_Surface]:
     sx, sy, sz = size
     h = STRUCTURE_SPACING
-    floor_colors = {"wood": ["brown", "brown", "beige"], "marble": ["white", "gray", "beige", "black"],
-                    "fabric": ["gray", "beige", "blue", "green", "red", "brown"]}[floor_material]
+    floor_colors = {
+        "wood": ["brown", "brown", "beige"],
+        "marble": ["white", "gray", "beige", "black"],
+        "fabric": ["gray", "beige", "blue", "green", "red", "brown"],
+    }[floor_material]
     floor_style = pick_style(rng, [floor_material], floor_colors)
     wall_style = pick_style(rng, ["plaster"])
     if wall_style.color not in ("white", "beige", "gray"):  # paint is pastel: mix towards white
@@ -219,23 +268,37 @@ def _structure(size: tuple[float, float, float], rng: np.random.Generator, floor
     eye = np.eye(3)
     floor_cls, wall_cls, ceil_cls = (OBJECT_LABELS.index(n) for n in ("floor", "wall", "ceiling"))
     surfaces = [
-        _Surface(*shapes.plane((0, 0, 0), (sx, 0, 0), (0, sy, 0), h), floor_style, floor_axes, np.zeros(3),
-                 pattern, object_class=floor_cls),
-        _Surface(*shapes.plane((0, 0, sz), (0, sy, 0), (sx, 0, 0), h), ceiling_style, eye, np.zeros(3),
-                 object_class=ceil_cls),
+        _Surface(
+            *shapes.plane((0, 0, 0), (sx, 0, 0), (0, sy, 0), h),
+            floor_style,
+            floor_axes,
+            np.zeros(3),
+            pattern,
+            object_class=floor_cls,
+        ),
+        _Surface(
+            *shapes.plane((0, 0, sz), (0, sy, 0), (sx, 0, 0), h),
+            ceiling_style,
+            eye,
+            np.zeros(3),
+            object_class=ceil_cls,
+        ),
     ]
     corners = [(0, 0), (sx, 0), (sx, sy), (0, sy)]
     for k in range(4):
         a, b = np.array([*corners[k], 0.0]), np.array([*corners[(k + 1) % 4], 0.0])
         u, v = b - a, np.array([0.0, 0.0, sz])
         # normal u x v points into the room for counter-clockwise corners
-        axes = np.stack([u / np.linalg.norm(u), v / sz, np.cross(u, v) / np.linalg.norm(np.cross(u, v))], axis=1)
+        axes = np.stack(
+            [u / np.linalg.norm(u), v / sz, np.cross(u, v) / np.linalg.norm(np.cross(u, v))], axis=1
+        )
         surfaces.append(_Surface(*shapes.plane(a, u, v, h), wall_style, axes, a, object_class=wall_cls))
     return surfaces
 
 
-def _furnish(kind: str, size: tuple[float, float, float], rng: np.random.Generator,
-             num_objects: int | None) -> list[Placement]:
+def _furnish(
+    kind: str, size: tuple[float, float, float], rng: np.random.Generator, num_objects: int | None
+) -> list[Placement]:
     spec = ROOM_SPECS[kind]
     classes = choose_classes(spec, rng, num_objects)
     built = [build(c, rng, FURNITURE_SPACING) for c in classes]
@@ -246,7 +309,9 @@ def _furnish(kind: str, size: tuple[float, float, float], rng: np.random.Generat
     for f in built:
         placed = None
         if f.cls == "monitor":
-            hosts = [p for p in plan.placed if p.furniture.cls in ("desk", "table") and id(p) not in hosts_used]
+            hosts = [
+                p for p in plan.placed if p.furniture.cls in ("desk", "table") and id(p) not in hosts_used
+            ]
             hosts.sort(key=lambda p: p.furniture.cls != "desk")
             if hosts:
                 placed = plan.place_on(f, hosts[0])
@@ -280,18 +345,34 @@ def _object_surfaces(placements: list[Placement]) -> tuple[list[_Surface], list[
             world = shapes.transform(part.vertices, rotation, placement.position)
             axes = rotation @ _grain_axes(part.vertices)
             origin = shapes.transform(part.vertices.min(0, keepdims=True), rotation, placement.position)[0]
-            surfaces.append(_Surface(world, part.faces, part.style, axes, origin, object_instance=instance,
-                                     part_instance=part_id, object_class=cls, part_class=PART_LABELS.index(part.name)))
+            surfaces.append(
+                _Surface(
+                    world,
+                    part.faces,
+                    part.style,
+                    axes,
+                    origin,
+                    object_instance=instance,
+                    part_instance=part_id,
+                    object_class=cls,
+                    part_class=PART_LABELS.index(part.name),
+                )
+            )
             parts.append(PartInfo(part_id, part.name, part.style.material, part.style.color))
             sizes.append(len(part.vertices))
             part_id += 1
         main = parts[int(np.argmax(sizes))]
-        objects.append(ObjectInfo(instance, f.cls, parts, main.material, main.color, placement.yaw,
-                                  placement.position.copy()))
+        objects.append(
+            ObjectInfo(
+                instance, f.cls, parts, main.material, main.color, placement.yaw, placement.position.copy()
+            )
+        )
     return surfaces, objects
 
 
-def _assemble(surfaces: list[_Surface], rng: np.random.Generator) -> tuple[Mesh, GroundTruth, np.ndarray, TextureTable]:
+def _assemble(
+    surfaces: list[_Surface], rng: np.random.Generator
+) -> tuple[Mesh, GroundTruth, np.ndarray, TextureTable]:
     counts = np.array([len(s.vertices) for s in surfaces])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     vertices = np.concatenate([s.vertices for s in surfaces])
@@ -337,9 +418,16 @@ def _object_centres(mesh: Mesh, gt: GroundTruth) -> np.ndarray:
     return np.array(centres, dtype=np.float64).reshape(-1, 3)
 
 
-def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = None, width: int | None = None,
-               height: int | None = None, num_objects: int | None = None, depth_noise: float = 0.0,
-               pose_noise: float = 0.0) -> SyntheticScene:
+def make_scene(
+    kind: str = "living_room",
+    seed: int = 0,
+    frames: int | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    num_objects: int | None = None,
+    depth_noise: float = 0.0,
+    pose_noise: float = 0.0,
+) -> SyntheticScene:
     """Build one procedural room. None picks the kind's default (120 frames at 640×480 for every kind but
     "small", which is 30 frames at 320×240 with 4 objects). The same arguments give identical output."""
     spec = ROOM_SPECS.get(kind)
@@ -349,18 +437,40 @@ def make_scene(kind: str = "living_room", seed: int = 0, frames: int | None = No
     _check_args(kind, seed, frames, width, height, num_objects, depth_noise, pose_noise)
     streams = np.random.SeedSequence([int(seed), ROOM_KINDS.index(kind)]).spawn(5)
     layout_rng, style_rng, texture_rng, camera_rng, light_rng = (np.random.default_rng(s) for s in streams)
-    size = (layout_rng.uniform(*spec.size_x), layout_rng.uniform(*spec.size_y), layout_rng.uniform(*spec.height))
+    size = (
+        layout_rng.uniform(*spec.size_x),
+        layout_rng.uniform(*spec.size_y),
+        layout_rng.uniform(*spec.height),
+    )
     size = tuple(float(round(v, 2)) for v in size)
     floor_material = str(style_rng.choice(spec.floors))
     placements = _furnish(kind, size, layout_rng, num_objects)
     object_surfaces, objects = _object_surfaces(placements)
-    mesh, gt, face_surface, textures = _assemble(_structure(size, style_rng, floor_material) + object_surfaces,
-                                                 texture_rng)
+    mesh, gt, face_surface, textures = _assemble(
+        _structure(size, style_rng, floor_material) + object_surfaces, texture_rng
+    )
     K = intrinsics(width, height)
-    scene = SyntheticScene(kind, int(seed), mesh, gt, K, width, height, [], [], objects, size, float(depth_noise),
-                           float(pose_noise), face_surface, textures, Lighting.random(light_rng))
+    scene = SyntheticScene(
+        kind,
+        int(seed),
+        mesh,
+        gt,
+        K,
+        width,
+        height,
+        [],
+        [],
+        objects,
+        size,
+        float(depth_noise),
+        float(pose_noise),
+        face_surface,
+        textures,
+        Lighting.random(light_rng),
+    )
     scene.renderer.bake_occlusion(mesh.vertices, light_rng)
-    scene.poses = look_at_trajectory(size, frames, camera_rng, _object_centres(mesh, gt), scene.renderer.distance)
+    scene.poses = look_at_trajectory(
+        size, frames, camera_rng, _object_centres(mesh, gt), scene.renderer.distance
+    )
     scene.reported_poses = perturb_poses(scene.poses, pose_noise, np.random.default_rng([int(seed), 7]))
     return scene
-

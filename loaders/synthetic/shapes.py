@@ -65,8 +65,13 @@ def box(size: tuple[float, float, float], spacing: float, centre=(0.0, 0.0, 0.0)
     return V + np.asarray(centre, dtype=np.float64), F
 
 
-def rounded_box(size: tuple[float, float, float], radius: float, spacing: float, centre=(0.0, 0.0, 0.0),
-                bulge: float = 0.0) -> Geometry:
+def rounded_box(
+    size: tuple[float, float, float],
+    radius: float,
+    spacing: float,
+    centre=(0.0, 0.0, 0.0),
+    bulge: float = 0.0,
+) -> Geometry:
     """Box with edges and corners rounded by `radius` (cushions, mattresses); `bulge` puffs the top/bottom."""
     size = np.asarray(size, dtype=np.float64)
     radius = float(min(radius, size.min() / 2 * 0.999))
@@ -116,8 +121,9 @@ def cylinder(radius: float, height: float, spacing: float, centre=(0.0, 0.0, 0.0
     return lathe([(0, 0), (radius, 0), (radius, height), (0, height)], spacing, centre)
 
 
-def frustum(r_bottom: float, r_top: float, height: float, spacing: float, centre=(0.0, 0.0, 0.0),
-            closed: bool = True) -> Geometry:
+def frustum(
+    r_bottom: float, r_top: float, height: float, spacing: float, centre=(0.0, 0.0, 0.0), closed: bool = True
+) -> Geometry:
     """Truncated cone along z; `closed=False` leaves both ends open (a lamp shade)."""
     profile = [(r_bottom, 0), (r_top, height)]
     if closed:
