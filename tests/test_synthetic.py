@@ -130,7 +130,7 @@ def test_objects_are_separated_from_each_other():
         tree = cKDTree(p)
         for _, q in boxes[i + 1 :]:
             assert tree.query(q, distance_upper_bound=0.009)[0].min() == np.inf
-    # objects keep a gap to the walls, and everything but monitors stands on the floor
+    # objects keep a gap to the walls; what stands on furniture floats 1 cm above it, the rest is on the floor
     sx, sy, sz = scene.room_size
     furniture = verts[gt.object_instance >= 0]
     assert furniture[:, 0].min() > 0.02 and furniture[:, 1].min() > 0.02
@@ -139,7 +139,7 @@ def test_objects_are_separated_from_each_other():
     )
     for o in scene.objects:
         lowest = verts[gt.object_instance == o.instance][:, 2].min()
-        assert (lowest > 0.005) if o.cls == "monitor" else (abs(lowest) < 1e-4), o.cls
+        assert (lowest > 0.005) if o.standing_on >= 0 else (abs(lowest) < 1e-4), o.cls
 
 
 def test_classes_and_materials_over_a_few_seeds():

@@ -313,7 +313,7 @@ def cabinet(rng: Rng, spacing: float) -> Furniture:
                     handle_style,
                 )
             )
-    return Furniture("cabinet", parts, (w, d + 0.02, h), "wall")
+    return Furniture("cabinet", parts, (w, d + 0.02, h), "wall", top_height=h)
 
 
 def bookshelf(rng: Rng, spacing: float) -> Furniture:
@@ -416,28 +416,37 @@ def bed(rng: Rng, spacing: float) -> Furniture:
     return Furniture("bed", parts, (w + 0.04, length, head_h), "wall")
 
 
-def lamp(rng: Rng, spacing: float) -> Furniture:
-    base_r, pole_h = rng.uniform(0.12, 0.17), rng.uniform(1.3, 1.6)
-    r_bottom, r_top, shade_h = rng.uniform(0.18, 0.24), rng.uniform(0.1, 0.15), rng.uniform(0.22, 0.3)
-    metal = pick_style(rng, ["metal"], ["silver", "black", "gray"])
+def lamp(rng: Rng, spacing: float, variant: str | None = None) -> Furniture:
+    """A floor lamp (in a corner) or, 40 % of the time or when `variant="table"`, a table lamp that stands
+    on a cabinet, table or desk."""
+    variant = variant or ("table" if rng.random() < 0.4 else "floor")
+    if variant == "table":
+        base_r, pole_h, pole_r = rng.uniform(0.06, 0.09), rng.uniform(0.3, 0.45), 0.008
+        r_bottom, r_top, shade_h = rng.uniform(0.11, 0.15), rng.uniform(0.07, 0.1), rng.uniform(0.14, 0.2)
+    else:
+        base_r, pole_h, pole_r = rng.uniform(0.12, 0.17), rng.uniform(1.3, 1.6), 0.012
+        r_bottom, r_top, shade_h = rng.uniform(0.18, 0.24), rng.uniform(0.1, 0.15), rng.uniform(0.22, 0.3)
+    metal = pick_style(rng, ["metal", "metal", "plastic", "marble"], ["silver", "black", "gray", "white"])
+    pole_style = metal if metal.material != "marble" else pick_style(rng, ["metal"], ["silver", "black"])
     shade_style = pick_style(
         rng,
         ["fabric", "paper", "fabric"],
         ["white", "beige", "yellow", "gray", "black", "red", "green", "blue", "orange"],
     )
+    base_t = 0.025 if variant == "table" else 0.03
+    shade_z = pole_h - shade_h * 0.6
     parts = [
-        _part("base", shapes.cylinder(base_r, 0.03, spacing), metal),
-        _part("pole", shapes.cylinder(0.012, pole_h - 0.03, spacing, (0.0, 0.0, 0.03)), metal),
+        _part("base", shapes.cylinder(base_r, base_t, spacing), metal),
+        _part("pole", shapes.cylinder(pole_r, pole_h - base_t, spacing, (0.0, 0.0, base_t)), pole_style),
         _part(
             "shade",
-            shapes.frustum(
-                r_bottom, r_top, shade_h, spacing, (0.0, 0.0, pole_h - shade_h * 0.6), closed=False
-            ),
+            shapes.frustum(r_bottom, r_top, shade_h, spacing, (0.0, 0.0, shade_z), closed=False),
             shade_style,
         ),
     ]
     size = 2 * max(base_r, r_bottom)
-    return Furniture("lamp", parts, (size, size, pole_h + shade_h * 0.4), "corner")
+    placement = "on" if variant == "table" else "corner"
+    return Furniture("lamp", parts, (size, size, pole_h + shade_h * 0.4), placement)
 
 
 def monitor(rng: Rng, spacing: float) -> Furniture:

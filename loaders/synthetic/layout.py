@@ -102,6 +102,7 @@ class Placement:
     furniture: Furniture
     yaw: float  # rotation about z of the local frame
     position: np.ndarray  # (3,) world position of the local origin
+    host: Placement | None = None  # what it stands on (None: the floor)
 
 
 def choose_classes(kind: RoomKind, rng: np.random.Generator, num_objects: int | None) -> list[str]:
@@ -216,7 +217,7 @@ class FloorPlan:
         local = h_offset + np.array([self.rng.uniform(-slack[0], slack[0]) * 0.6, slack[1] * 0.5])
         centre = host.position[:2] + room_to_host @ local
         origin = centre - room_to_host @ offset
-        placement = Placement(f, yaw, np.array([origin[0], origin[1], host.furniture.top_height + gap]))
+        placement = Placement(f, yaw, np.array([origin[0], origin[1], host.furniture.top_height + gap]), host)
         self.placed.append(placement)
         return placement
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from loaders.synthetic import shapes
+from loaders.synthetic import furniture, shapes
 from loaders.synthetic.camera import intrinsics, look_at_trajectory, perturb_poses
 from loaders.synthetic.catalog import (
     COLOR_LABELS,
@@ -43,6 +43,10 @@ _PLACEMENT_ORDER = [
 ]
 
 
+# What an object that stands on furniture may stand on, in order of preference.
+_HOSTS: dict[str, tuple[str, ...]] = {"monitor": ("desk", "table"), "lamp": ("cabinet", "table", "desk")}
+
+
 @dataclass
 class PartInfo:
     instance: int  # GroundTruth.part_instance id
@@ -59,7 +63,8 @@ class ObjectInfo:
     material: str  # of the object's largest part (what a caption like "a wooden chair" names)
     color: str
     yaw: float
-    position: np.ndarray  # (3,) world position of the object's local origin (floor centre of its footprint)
+    position: np.ndarray  # (3,) world position of the object's local origin (bottom centre of its footprint)
+    standing_on: int = -1  # instance of the furniture it stands on (a monitor on a desk); -1: the floor
 
 
 @dataclass
@@ -302,20 +307,26 @@ def _furnish(
     spec = ROOM_SPECS[kind]
     classes = choose_classes(spec, rng, num_objects)
     built = [build(c, rng, FURNITURE_SPACING) for c in classes]
-    built.sort(key=lambda f: _PLACEMENT_ORDER.index(f.cls))
+    # things that stand on others go last, monitors before table lamps
+    built.sort(key=lambda f: (f.placement == "on", f.cls != "monitor", _PLACEMENT_ORDER.index(f.cls)))
     plan = FloorPlan(size[:2], rng)
     hosts_used: set[int] = set()
     chaired: dict[int, int] = {}
     for f in built:
         placed = None
-        if f.cls == "monitor":
+        if f.placement == "on":
+            allowed = _HOSTS[f.cls]
             hosts = [
-                p for p in plan.placed if p.furniture.cls in ("desk", "table") and id(p) not in hosts_used
+                p
+                for p in plan.placed
+                if p.furniture.cls in allowed and 0 < p.furniture.top_height < 1.2 and id(p) not in hosts_used
             ]
-            hosts.sort(key=lambda p: p.furniture.cls != "desk")
+            hosts.sort(key=lambda p: allowed.index(p.furniture.cls))
             if hosts:
                 placed = plan.place_on(f, hosts[0])
                 hosts_used.add(id(hosts[0]))
+            elif f.cls == "lamp":  # no furniture to stand on: a floor lamp instead
+                plan.place(furniture.lamp(rng, FURNITURE_SPACING, variant="floor"))
         elif f.cls == "chair":
             hosts = [p for p in plan.placed if p.furniture.cls in ("desk", "table")]
             hosts.sort(key=lambda p: (chaired.get(id(p), 0), p.furniture.cls != "desk"))
@@ -336,6 +347,7 @@ def _furnish(
 def _object_surfaces(placements: list[Placement]) -> tuple[list[_Surface], list[ObjectInfo]]:
     surfaces, objects = [], []
     part_id = 0
+    instance_of = {id(p): i for i, p in enumerate(placements)}
     for instance, placement in enumerate(placements):
         f: Furniture = placement.furniture
         rotation = shapes.rotation_z(placement.yaw)
@@ -364,7 +376,14 @@ def _object_surfaces(placements: list[Placement]) -> tuple[list[_Surface], list[
         main = parts[int(np.argmax(sizes))]
         objects.append(
             ObjectInfo(
-                instance, f.cls, parts, main.material, main.color, placement.yaw, placement.position.copy()
+                instance,
+                f.cls,
+                parts,
+                main.material,
+                main.color,
+                placement.yaw,
+                placement.position.copy(),
+                standing_on=-1 if placement.host is None else instance_of[id(placement.host)],
             )
         )
     return surfaces, objects
