@@ -84,11 +84,7 @@ def parse_uri(uri: str) -> dict:
 
 def _options_to_args(options: dict) -> dict:
     """Loader **options (URI key names, make_scene names, or 'kind') as make_scene arguments."""
-    valid = {
-        **{k: v for k, v in URI_KEYS.items()},
-        **{n: (n, t) for n, t in URI_KEYS.values()},
-        "kind": ("kind", str),
-    }
+    valid = {**URI_KEYS, **{name: (name, type_) for name, type_ in URI_KEYS.values()}, "kind": ("kind", str)}
     args = {}
     for key, value in options.items():
         if key not in valid:
