@@ -248,9 +248,9 @@ def albedo_sample(lat, material, pattern, r, g, b, x, y, z, fp):
     return min(max(r * t, 0.0), 1.0), min(max(g * t, 0.0), 1.0), min(max(b * t, 0.0), 1.0)
 
 
-@numba.njit(cache=True, fastmath=True, parallel=True)
+@numba.njit(cache=True, fastmath=True)  # once per scene (vertex colours): serial compiles faster
 def _albedo_many(lat, material, base_rgb, q, pattern, footprint, out):
-    for m in numba.prange(len(q)):
+    for m in range(len(q)):
         out[m, 0], out[m, 1], out[m, 2] = albedo_sample(
             lat,
             material[m],
