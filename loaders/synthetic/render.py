@@ -16,8 +16,10 @@ import numpy as np
 from loaders.synthetic.catalog import MATERIALS
 from loaders.synthetic.materials import LATTICE, SPECULAR, albedo, albedo_sample
 
-# numba notes an old TBB and falls back to another threading layer by itself; that note is noise here
-warnings.filterwarnings("ignore", message="The TBB threading layer requires", category=numba.NumbaWarning)
+# numba notes an old TBB when it first starts its threads, then uses another threading layer by itself;
+# that note is noise here, so the first parallel launch happens with it silenced
+_TBB_NOTE = "The TBB threading layer requires"
+_threads_started = False
 
 _KEY_LIGHT = (np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])).astype(np.float32)
 
@@ -235,11 +237,23 @@ class Renderer:
 
     def shade(self, cast: dict[str, np.ndarray], fx: float) -> np.ndarray:
         """(H, W, 3) uint8 colour of the hits in `cast`."""
+        global _threads_started
         height, width = cast["shape"]
+        out = np.zeros((height * width, 3), np.uint8)
+        if _threads_started:
+            self._launch_shade(cast, fx, out)
+        else:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=_TBB_NOTE, category=numba.NumbaWarning)
+                self._launch_shade(cast, fx, out)
+            _threads_started = True
+        return out.reshape(height, width, 3)
+
+    def _launch_shade(self, cast: dict[str, np.ndarray], fx: float, out: np.ndarray) -> None:
+        """Run the fused texture-and-light kernel over all pixels of `cast` into `out` (H*W, 3)."""
         tex = self.textures
         linear = tex.axes.astype(np.float32)
         shift = (tex.offset - np.einsum("si,sij->sj", tex.origin, tex.axes)).astype(np.float32)
-        out = np.zeros((height * width, 3), np.uint8)
         rays = cast["rays"]
         _shade_pixels(
             LATTICE,
@@ -263,7 +277,6 @@ class Renderer:
             (self.lighting.tint * self.lighting.exposure).astype(np.float32),
             out,
         )
-        return out.reshape(height, width, 3)
 
     def bake_occlusion(
         self,
