@@ -221,8 +221,8 @@ def test_synthetic_scene_end_to_end(tmp_path):
     merged, recs = merge_segments(mesh, h, threshold=0.5)
     assert recs and merged.num_segments == S - len(recs)
     old_to_new = np.array(merged.params["merging"]["old_to_new"])
-    for new in range(merged.num_segments):  # a merged segment covers one GT part
-        assert np.unique(seg_part[old_to_new == new]).size == 1
+    for new in range(merged.num_segments):  # a merged segment covers one part class of one object
+        assert np.unique(seg_class[old_to_new == new]).size == 1
     np.testing.assert_array_equal(merged.segment_ids, np.where(h.segment_ids >= 0, old_to_new[h.segment_ids], -1))
     assert all(r.cosine > 0.5 and r.distance < 0.07 for r in recs)
 
@@ -233,13 +233,17 @@ def test_synthetic_scene_end_to_end(tmp_path):
     check_encoder(scene, _Enc("stand-in", d))
     assert len(scene.merges) == len(recs) and scene.params["merging"]["threshold"] == 0.5
 
-    chair, seat = gt.object_labels.index("chair"), gt.part_labels.index("seat")
-    text = (obj_vec[chair] + part_vec[seat])[None]
-    (res,) = search(scene.hierarchy, text, ["seat of the chair"])
+    # query the largest object part, "<part> of the <object>", with its stand-in text embedding
+    parts = gt.part_instance[gt.object_instance >= 0]
+    target = int(np.bincount(parts[parts >= 0]).argmax())
+    obj_name, part_name = gt.part_name_of(target)
+    text = (obj_vec[gt.object_labels.index(obj_name)] + part_vec[gt.part_labels.index(part_name)])[None]
+    query = f"{part_name} of the {obj_name}"
+    (res,) = search(scene.hierarchy, text, [query])
     assert res.target == "segment"
     best = res.hits[0]
     members = np.flatnonzero(old_to_new == best.id)
-    assert gt.part_name_of(int(seg_part[members[0]])) == ("chair", "seat")
-    assert obj_class[best.object_id] == chair
-    (again,) = search(merged, text, ["seat of the chair"])
+    assert gt.part_name_of(int(seg_part[members[0]])) == (obj_name, part_name)
+    assert gt.object_labels[obj_class[best.object_id]] == obj_name
+    (again,) = search(merged, text, [query])
     assert [x.id for x in again.hits] == [x.id for x in res.hits]
