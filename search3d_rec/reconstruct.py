@@ -59,7 +59,26 @@ def _grid_to_mesh(vbg, weight_threshold: float) -> Mesh:
     if "colors" in tmesh.vertex:
         c = tmesh.vertex.colors.numpy().astype(np.float32)
         colors = np.clip(np.rint(c * 255.0), 0, 255).astype(np.uint8)
-    return Mesh(verts, faces, colors)
+    return canonical_order(Mesh(verts, faces, colors))
+
+
+def canonical_order(mesh: Mesh) -> Mesh:
+    """The same mesh with vertices sorted by position and faces sorted by their vertex ids.
+
+    VoxelBlockGrid's hash map emits blocks in a run-dependent order, so the same frames gave the same
+    surface with different vertex numbering; everything downstream (object and segment ids, scene files)
+    must not depend on that.
+    """
+    order = np.lexsort(mesh.vertices.T[::-1])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    faces = rank[mesh.faces]
+    # Rotate each face so its smallest id comes first (winding kept), then sort the faces.
+    first = np.argmin(faces, axis=1)
+    faces = np.stack([faces[np.arange(len(faces)), (first + k) % 3] for k in range(3)], axis=1)
+    faces = faces[np.lexsort(faces.T[::-1])]
+    colors = None if mesh.colors is None else mesh.colors[order]
+    return Mesh(mesh.vertices[order], faces, colors)
 
 
 def fuse_tsdf_with_stats(
