@@ -250,7 +250,8 @@ def find_structure_planes(
     """Planes found by iterative Open3D RANSAC, each judged as structure or not.
 
     Points are surface samples (uniform by area). A plane is structure when it (1) spans at least
-    `min_extent` metres in both in-plane directions, (2) hides nothing: the surface found more than
+    `min_extent` metres one way and half that the other (a scan often sees only the lower metre of a
+    wall), (2) hides nothing: the surface found more than
     2·`distance` behind it, where the plane itself has surface, is under `hidden_fraction` of the plane's
     own samples — and (3) when `up` is given, is horizontal or vertical within `max_angle_deg`. Test (2)
     keeps table tops and shelves (the floor and legs lie under them) while accepting a wall with a window
@@ -279,7 +280,7 @@ def find_structure_planes(
         hidden = hidden_behind(points, on_plane, dist < -2 * distance, normal)
         extent = _plane_extent(points[inl], normal) if inl.size >= 3 else (0.0, 0.0)
         reason = ""
-        if min(extent) < min_extent:
+        if max(extent) < min_extent or min(extent) < min_extent / 2:
             reason = f"small ({extent[0]:.2f}×{extent[1]:.2f} m)"
         elif hidden > hidden_fraction * np.count_nonzero(on_plane):
             reason = f"inside the scene (hides {hidden / np.count_nonzero(on_plane):.0%} of its area)"
@@ -362,6 +363,13 @@ def cluster_vertices(
         masks.append(idx[group])  # already sorted: `order` is stable over ascending local ids
     masks.sort(key=lambda m: int(m[0]))
     return masks
+
+
+def hugs_structure(vertices: np.ndarray, planes: list[Plane], distance: float) -> bool:
+    """True when all points lie within `distance` of one structural plane: a noisy patch of wall or floor
+    that plane fitting left behind, not an object."""
+    v = vertices.astype(np.float64)
+    return any(p.structural and np.abs(v @ p.normal + p.offset).max() <= distance for p in planes)
 
 
 def floor_height(planes: list[Plane], up: np.ndarray, max_angle_deg: float = 15.0) -> float | None:
@@ -508,6 +516,10 @@ def split_resting(
     taken = np.zeros(mask.size, bool)
     for piece in resting:
         taken[piece] = True
+    # a piece not standing on the surface (a lamp shade above its pole) joins its nearest piece
+    floating = [bool(height[p].min() > level + 3 * band) for p in resting]
+    if not all(floating):
+        resting = merge_floating(pts, resting, floating, max_gap=np.inf)
     return [mask[~taken]] + [mask[np.sort(p)] for p in resting]
 
 
@@ -541,6 +553,7 @@ def geometric_objects(
         log.debug("plane n=%s d=%.3f: %s", np.round(p.normal, 3), p.offset, p.reason)
     structure = structure_vertices(mesh, planes, plane_distance)
     masks = cluster_vertices(mesh, ~structure, radius, min_vertices, min_extent)
+    masks = [m for m in masks if not hugs_structure(mesh.vertices[m], planes, 3 * plane_distance)]
     up_axis = None if up is None else np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     floating = floating_components(mesh.vertices, masks, planes, structure, up_axis, radius, plane_distance)
     masks = merge_floating(mesh.vertices, masks, floating, max_gap)
