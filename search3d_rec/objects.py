@@ -1,7 +1,8 @@
 """Class-agnostic object proposals (paper step 2): non-overlapping vertex masks from one of three backends.
 
 * ``geometric`` (default, no weights): remove the structural planes that bound the scene (floor, walls,
-  ceiling), then split what is left into instances by connectivity (mesh edges plus a small radius).
+  ceiling), split what is left into instances by connectivity (mesh edges plus a small radius), join
+  floating pieces to their nearest neighbour and split objects standing on another's top surface.
 * ``masks:PATH``: precomputed masks in the Mask3D / OpenMask3D / Search3D convention, a boolean
   (N_vertices, M) array in a ``.pt``, ``.npy`` or ``.npz`` file, optionally with scores.
 * ``gt``: the scan's ground-truth object instances (oracle experiments, tests).
@@ -537,7 +538,8 @@ def geometric_objects(
     samples: int = 20000,
     seed: int = 0,
 ) -> ObjectProposals:
-    """Weight-free objects: structure planes removed, the rest split by connectivity (see module doc)."""
+    """Weight-free objects (see module doc). `up` is the world's up axis (z-up by default); where no floor
+    faces that way (another convention, or None), the floor-based steps fall back to contact tests."""
     if mesh.num_vertices == 0:
         return ObjectProposals([], None, "geometric")
     pts = sample_surface(mesh, samples, seed)
