@@ -47,7 +47,8 @@ def check_images(images: Sequence[np.ndarray]) -> None:
 class Encoder(ABC):
     """Base class: batching, normalisation, the text cache and query checks.
 
-    Subclasses set `name` and `dim` and implement `_embed_images` / `_embed_texts` (raw, unnormalised
+    Subclasses set `name` (a spec `get_encoder` accepts, so a scene file can rebuild its encoder) and
+    `dim`, and implement `_embed_images` / `_embed_texts` (raw, unnormalised
     embeddings of one batch). `merge_threshold` is the cosine above which two neighbouring segments are
     merged (paper: 0.13 for SigLIP); `reason` says why `get_encoder` picked this encoder.
     """

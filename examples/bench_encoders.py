@@ -1,0 +1,71 @@
+"""Zero-shot benchmark of an encoder on procedural rooms it never saw (seeds < TRAIN_SEED_START).
+
+    python examples/bench_encoders.py --encoder demo --seeds 0 1 2 3 4
+
+Prints top-1 accuracy of object class (object crops, among all classes), material and colour (object
+crops and part crops), part name (part crops, among all part names and among that object's parts), and the
+encoder's image throughput in crops/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from search3d_rec.encoders import get_encoder
+from search3d_rec.encoders.synthetic_crops import CropSet, World, render_crops_parallel
+from search3d_rec.encoders.train_demo import zero_shot
+from search3d_rec.errors import InputError
+
+
+def crops(seeds: list[int], frames: int, width: int, height: int, cache: Path | None) -> CropSet:
+    """Raw (unresized) labelled crops of the rooms, as the pipeline would cut them."""
+    if cache and cache.exists():
+        z = np.load(cache, allow_pickle=True)
+        return CropSet(z["images"], z["labels"], z["instance"])
+    data = render_crops_parallel(seeds, frames=frames, width=width, height=height, size=None, seed=0, workers=2)
+    if cache:
+        np.savez(cache, images=data.images, labels=data.labels, instance=data.instance)
+    return data
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--encoder", default="demo", help="auto | demo | siglip[:ID] | openclip:MODEL[:PRETRAINED]")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--cache", type=Path, default=None, help="npz of rendered crops (reused when present)")
+    args = ap.parse_args()
+    from loaders.synthetic import TRAIN_SEED_START
+
+    if any(s >= TRAIN_SEED_START for s in args.seeds):
+        raise SystemExit(f"benchmark seeds must be < {TRAIN_SEED_START} (those are the encoder's training rooms)")
+    data = crops(args.seeds, args.frames, args.width, args.height, args.cache)
+    enc = get_encoder(args.encoder, device=args.device)
+    t0 = time.perf_counter()
+    res = zero_shot(enc, data, World.load())
+    dt = time.perf_counter() - t0
+    print(f"encoder {enc.name} on {enc.device.type}; rooms {args.seeds} at {args.width}x{args.height}")
+    print(f"  {res['n_object_crops']} object crops, {res['n_part_crops']} part crops")
+    for key in ("object", "material_object", "material_part", "color_object", "color_part", "part_all",
+                "part_in_object"):
+        print(f"  {key:<16} {100 * res[key]:5.1f} %")
+    n = len(data)
+    t1 = time.perf_counter()
+    enc.encode_images(list(data.images))
+    print(f"  throughput       {n / (time.perf_counter() - t1):.0f} crops/s (zero-shot pass {dt:.1f} s)")
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None

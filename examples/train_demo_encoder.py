@@ -1,0 +1,63 @@
+"""Train the offline demo encoder on procedural rooms and write its weights (+ a JSON beside them).
+
+    python examples/train_demo_encoder.py --seed 0 --out search3d_rec/encoders/weights/demo_encoder.pt
+
+Renders crops of rooms with seeds >= TRAIN_SEED_START only, trains both towers contrastively, calibrates
+the merge threshold on held-out rooms and saves. `--cache FILE.npz` keeps the rendered crops for reruns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from search3d_rec.encoders.demo import TowerConfig
+from search3d_rec.encoders.synthetic_crops import CropSet
+from search3d_rec.encoders.train_demo import TrainConfig, build, training_crops
+from search3d_rec.errors import InputError
+
+
+def load_or_render(cache: Path | None, tcfg: TrainConfig, size: int) -> CropSet:
+    if cache and cache.exists():
+        z = np.load(cache)
+        return CropSet(z["images"], z["labels"], z["instance"])
+    data = training_crops(tcfg, size)
+    if cache:
+        np.savez(cache, images=data.images, labels=data.labels, instance=data.instance)
+    return data
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("search3d_rec/encoders/weights/demo_encoder.pt"))
+    ap.add_argument("--cache", type=Path, default=None, help="npz of rendered crops (reused when present)")
+    ap.add_argument("--render-only", action="store_true", help="only render (and cache) the training crops")
+    for f in fields(TrainConfig):
+        ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+    ap.add_argument("--image-size", type=int, default=TowerConfig.image_size)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    tcfg = TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
+    mcfg = TowerConfig(image_size=args.image_size)
+    t0 = time.time()
+    data = load_or_render(args.cache, tcfg, mcfg.image_size)
+    print(f"{len(data)} training crops ({time.time() - t0:.0f} s)")
+    if args.render_only:
+        return
+    meta = build(tcfg, mcfg, args.out, data, render_s=time.time() - t0)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) in {time.time() - t0:.0f} s; "
+          f"merge_threshold {meta['merge_threshold']}")
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -1,0 +1,209 @@
+"""The offline demo encoder: a small CNN image tower and a word-embedding text tower, trained
+contrastively on crops of the procedural rooms (`loaders.synthetic`) and shipped with the package.
+
+It knows only the closed vocabulary of those rooms (object classes, part names, materials and their
+adjectives, colours, a few function words, simple plurals). A query with any other word is refused with
+one InputError line — words are never silently dropped. For open vocabulary use SigLIP.
+
+Inference is deterministic: eval mode, crops resized to the input size with cv2.INTER_AREA, scaled to
+[-1, 1]. `train_demo.py` reproduces the shipped weights from a seed.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from search3d_rec.encoders.base import Encoder
+from search3d_rec.errors import InputError
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "demo_encoder.pt"
+RETRAIN_HINT = "python examples/train_demo_encoder.py --seed 0 --out search3d_rec/encoders/weights/demo_encoder.pt"
+_PUNCT = re.compile(r"[^a-z0-9]+")
+
+
+def words_of(text: str) -> list[str]:
+    """Lower-case, punctuation stripped (hyphens and apostrophes become spaces), split on whitespace."""
+    return _PUNCT.sub(" ", text.lower()).split()
+
+
+@dataclass
+class Vocabulary:
+    """Closed word list; `aliases` maps other surface forms (plurals, adjectives) onto listed words."""
+
+    words: list[str]
+    aliases: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.index = {w: i + 1 for i, w in enumerate(self.words)}  # 0 = padding
+
+    def __len__(self) -> int:
+        return len(self.words) + 1
+
+    def unknown(self, text: str) -> list[str]:
+        """Words of `text` outside the vocabulary, in order of appearance, without repeats."""
+        return list(dict.fromkeys(w for w in words_of(text) if self.aliases.get(w, w) not in self.index))
+
+    def ids(self, text: str) -> list[int]:
+        """Token ids of `text`; InputError naming the unknown words, if any."""
+        self.check(text)
+        return [self.index[self.aliases.get(w, w)] for w in words_of(text)]
+
+    def check(self, text: str) -> None:
+        if not words_of(text):
+            raise InputError(f"query {text!r} has no words; the demo encoder needs e.g. 'seat of the chair'")
+        bad = self.unknown(text)
+        if bad:
+            raise InputError(
+                f"the demo encoder does not know {', '.join(repr(w) for w in bad)} (closed vocabulary of the "
+                "synthetic rooms); open-vocabulary queries need SigLIP (`--encoder siglip`)"
+            )
+
+    def to_json(self) -> dict:
+        return {"words": self.words, "aliases": self.aliases}
+
+
+@dataclass(frozen=True)
+class TowerConfig:
+    """Sizes of both towers; stored in the weights' JSON so that a checkpoint rebuilds its own network."""
+
+    image_size: int = 48
+    channels: tuple[int, ...] = (24, 48, 96, 192)
+    word_dim: int = 128
+    embed_dim: int = 256
+
+    @classmethod
+    def from_json(cls, d: dict) -> TowerConfig:
+        return cls(d["image_size"], tuple(d["channels"]), d["word_dim"], d["embed_dim"])
+
+    def to_json(self) -> dict:
+        return {"image_size": self.image_size, "channels": list(self.channels), "word_dim": self.word_dim,
+                "embed_dim": self.embed_dim}
+
+
+def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+        nn.MaxPool2d(2),
+    )
+
+
+class ImageTower(nn.Module):
+    """Conv blocks (each halves the resolution) → 2×2 average pool (keeps coarse layout) → MLP."""
+
+    def __init__(self, cfg: TowerConfig) -> None:
+        super().__init__()
+        chans = (3, *cfg.channels)
+        self.features = nn.Sequential(*[_conv_block(a, b) for a, b in zip(chans[:-1], chans[1:], strict=True)])
+        self.pool = nn.AdaptiveAvgPool2d(2)
+        self.head = nn.Sequential(
+            nn.Flatten(), nn.Linear(4 * chans[-1], 2 * cfg.embed_dim), nn.ReLU(inplace=True),
+            nn.Linear(2 * cfg.embed_dim, cfg.embed_dim),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.pool(self.features(x)))
+
+
+class TextTower(nn.Module):
+    """Weighted mean of word embeddings (a learned salience per word, so 'the'/'of' weigh little while
+    every content word keeps its identity), then a residual MLP and a projection."""
+
+    def __init__(self, vocab_size: int, cfg: TowerConfig) -> None:
+        super().__init__()
+        self.embed = nn.Embedding(vocab_size, cfg.word_dim, padding_idx=0)
+        self.salience = nn.Embedding(vocab_size, 1)
+        nn.init.zeros_(self.salience.weight)
+        self.mlp = nn.Sequential(
+            nn.Linear(cfg.word_dim, 2 * cfg.word_dim), nn.ReLU(inplace=True), nn.Linear(2 * cfg.word_dim, cfg.word_dim)
+        )
+        self.proj = nn.Linear(cfg.word_dim, cfg.embed_dim)
+
+    def forward(self, ids: torch.Tensor) -> torch.Tensor:
+        w = nn.functional.softplus(self.salience(ids)).squeeze(-1) * (ids > 0)
+        pooled = (w.unsqueeze(-1) * self.embed(ids)).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-6)
+        return self.proj(pooled + self.mlp(pooled))
+
+
+class DemoModel(nn.Module):
+    """Both towers and the learned temperature (logit scale, in log space as in CLIP)."""
+
+    def __init__(self, vocab_size: int, cfg: TowerConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.image = ImageTower(cfg)
+        self.text = TextTower(vocab_size, cfg)
+        self.logit_scale = nn.Parameter(torch.tensor(float(np.log(10.0))))
+
+
+def preprocess(images: list[np.ndarray], size: int) -> torch.Tensor:
+    """(n, 3, size, size) float32 in [-1, 1]: square INTER_AREA resize, mean/std 0.5 (fixed, deterministic)."""
+    batch = np.stack([cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA) for img in images])
+    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float()
+    return x / 127.5 - 1.0
+
+
+def pad_ids(rows: list[list[int]]) -> torch.Tensor:
+    """Right-pad token id lists with 0 into one (n, max_len) int64 tensor."""
+    out = torch.zeros((len(rows), max(1, max(map(len, rows), default=1))), dtype=torch.long)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = torch.tensor(r, dtype=torch.long)
+    return out
+
+
+def load_checkpoint(path: Path) -> tuple[DemoModel, Vocabulary, dict]:
+    """(model in eval mode, vocabulary, metadata) from `<name>.pt` + `<name>.json`."""
+    meta_path = path.with_suffix(".json")
+    if not path.is_file() or not meta_path.is_file():
+        raise InputError(f"demo encoder weights not found at {path} (+ .json); rebuild them with `{RETRAIN_HINT}`")
+    meta = json.loads(meta_path.read_text())
+    vocab = Vocabulary(meta["vocabulary"]["words"], meta["vocabulary"]["aliases"])
+    model = DemoModel(len(vocab), TowerConfig.from_json(meta["config"]))
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    model.load_state_dict({k: v.float() for k, v in state.items()})
+    return model.eval(), vocab, meta
+
+
+class DemoEncoder(Encoder):
+    """The shipped offline encoder (256-d), closed vocabulary; see the module docstring."""
+
+    def __init__(self, weights: str | Path | None = None, *, device: str = "auto", batch_size: int = 32) -> None:
+        super().__init__(device=device, batch_size=batch_size)
+        self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
+        self._setup(*load_checkpoint(self.weights))
+
+    @classmethod
+    def from_model(cls, model: DemoModel, vocab: Vocabulary, meta: dict | None = None, *, device: str = "cpu",
+                   batch_size: int = 256) -> DemoEncoder:
+        """Wrap an in-memory model (training, benchmarks) without a checkpoint on disk."""
+        enc = cls.__new__(cls)
+        Encoder.__init__(enc, device=device, batch_size=batch_size)
+        enc.weights = None
+        enc._setup(model.eval(), vocab, meta or {})
+        return enc
+
+    def _setup(self, model: DemoModel, vocab: Vocabulary, meta: dict) -> None:
+        self.model, self.vocab, self.meta = model.to(self.device), vocab, meta
+        self.dim = model.cfg.embed_dim
+        self.name = "demo"
+        # Calibrated on held-out rooms (cosines of neighbouring same-part vs different-part crops); see
+        # train_demo.calibrate_merge_threshold and the "merge_calibration" entry of the weights' JSON.
+        self.merge_threshold = float(meta.get("merge_threshold", 0.5))
+
+    def check_query(self, text: str) -> None:
+        super().check_query(text)
+        self.vocab.check(text)
+
+    def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:
+        return self.model.image(preprocess(images, self.model.cfg.image_size).to(self.device))
+
+    def _embed_texts(self, texts: list[str]) -> torch.Tensor:
+        return self.model.text(pad_ids([self.vocab.ids(t) for t in texts]).to(self.device))

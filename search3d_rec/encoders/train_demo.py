@@ -1,0 +1,270 @@
+"""Training, zero-shot benchmark and merge-threshold calibration of the demo encoder.
+
+Contrastive training (symmetric InfoNCE with a learned temperature) on crops of procedural rooms with
+seeds ≥ TRAIN_SEED_START. A batch holds many captions that describe several of its crops ("wooden",
+"chair"), so the targets are label-aware: caption j is a target of crop i whenever every attribute it
+mentions matches crop i (a bare object word matches that object's part crops with a small weight, so parts
+learn their object's context modestly). Both directions use the row/column-normalised target matrix.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from search3d_rec.encoders.demo import DemoEncoder, DemoModel, TowerConfig, Vocabulary, pad_ids
+from search3d_rec.encoders.synthetic_crops import (
+    KIND_OBJECT,
+    KIND_PART,
+    KIND_SUBPART,
+    CropSet,
+    World,
+    article,
+    build_vocabulary,
+    caption,
+    render_crops_parallel,
+)
+
+log = logging.getLogger("search3d_rec")
+
+
+@dataclass
+class TrainConfig:
+    """Everything that decides the shipped weights (stored in their JSON)."""
+
+    seed: int = 0
+    scenes: int = 40  # rooms at width x height, seeds TRAIN_SEED_START + k
+    frames: int = 16
+    width: int = 320
+    height: int = 240
+    hires_scenes: int = 6  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
+    hires_frames: int = 4
+    epochs: int = 4
+    batch_size: int = 256
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    context_weight: float = 0.25  # target weight of a bare object word for that object's part crops
+    workers: int = 2  # rendering processes
+
+
+# -- loss -------------------------------------------------------------------------------------------------
+def target_matrix(labels: torch.Tensor, attrs: torch.Tensor, context_weight: float) -> torch.Tensor:
+    """(B, B) weights: crop i (labels: kind, obj, part, mat, col) vs caption j (attrs: obj, part, mat, col)."""
+    kind, obj, part, mat, col = (labels[:, k : k + 1] for k in range(5))
+    a_obj, a_part, a_mat, a_col = (attrs[None, :, k] for k in range(4))
+    is_part = (kind == KIND_PART) | (kind == KIND_SUBPART)
+    w = torch.ones(len(labels), len(attrs))
+    w = w * torch.where(a_part >= 0, (part == a_part).float(), 1.0)
+    obj_ok = (obj == a_obj).float()
+    obj_w = torch.where(a_part >= 0, obj_ok, obj_ok * torch.where(is_part, context_weight, 1.0))
+    w = w * torch.where(a_obj >= 0, obj_w, 1.0)
+    w = w * torch.where(a_mat >= 0, (mat == a_mat).float(), 1.0)
+    return w * torch.where(a_col >= 0, (col == a_col).float(), 1.0)
+
+
+def contrastive_loss(img: torch.Tensor, txt: torch.Tensor, scale: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """Symmetric InfoNCE with soft, label-aware targets (rows for crop→text, columns for text→crop)."""
+    logits = scale * nn.functional.normalize(img, dim=-1) @ nn.functional.normalize(txt, dim=-1).T
+    t_rows = targets / targets.sum(1, keepdim=True)
+    t_cols = targets / targets.sum(0, keepdim=True)
+    loss_i = -(t_rows * logits.log_softmax(1)).sum(1).mean()
+    loss_t = -(t_cols * logits.log_softmax(0)).sum(0).mean()
+    return 0.5 * (loss_i + loss_t)
+
+
+# -- training ---------------------------------------------------------------------------------------------
+def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Flips, brightness and slight white-balance changes, and lower effective resolution for some crops
+    (renderer and camera changes should not move the embedding; no hue jitter, colour names must hold)."""
+    n, _, size, _ = x.shape
+    flip = torch.rand(n, generator=gen) < 0.5
+    x = torch.where(flip[:, None, None, None], x.flip(3), x)
+    gain = 1.0 + 0.2 * (2 * torch.rand(n, 1, 1, 1, generator=gen) - 1)
+    balance = 1.0 + 0.04 * (2 * torch.rand(n, 3, 1, 1, generator=gen) - 1)
+    x = ((x + 1) * gain * balance - 1).clamp(-1, 1)
+    low = torch.rand(n, generator=gen) < 0.3
+    if low.any():
+        small = int(size * (0.5 + 0.35 * float(torch.rand(1, generator=gen))))
+        blurred = nn.functional.interpolate(x[low], size=small, mode="area")
+        x[low] = nn.functional.interpolate(blurred, size=size, mode="bilinear", align_corners=False)
+    return x
+
+
+def fit_size(images: np.ndarray, size: int) -> np.ndarray:
+    """Crops at the network's input size (cached crops may have been stored larger)."""
+    if images.shape[1] == size:
+        return images
+    return np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA) for im in images])
+
+
+def to_tensor(images: np.ndarray) -> torch.Tensor:
+    """uint8 (n, S, S, 3) → float (n, 3, S, S) in [-1, 1], the same scaling as `demo.preprocess`."""
+    return torch.from_numpy(images).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+
+
+def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcfg: TowerConfig) -> DemoModel:
+    """Train both towers on `data` (captions drawn afresh for every crop in every epoch)."""
+    torch.manual_seed(tcfg.seed)
+    gen = torch.Generator().manual_seed(tcfg.seed)
+    rng = np.random.default_rng(tcfg.seed)
+    images = fit_size(data.images, mcfg.image_size)
+    model = DemoModel(len(vocab), mcfg).to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    steps_per_epoch = len(data) // tcfg.batch_size
+    total = steps_per_epoch * tcfg.epochs
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _warmup_cosine(s, total))
+    labels_all = torch.from_numpy(data.labels).long()
+    step, t0 = 0, time.time()
+    for epoch in range(tcfg.epochs):
+        model.train()
+        order = rng.permutation(len(data))
+        for b in range(steps_per_epoch):
+            idx = np.sort(order[b * tcfg.batch_size : (b + 1) * tcfg.batch_size])
+            caps = [caption(rng, world, *data.labels[i]) for i in idx]
+            ids = pad_ids([vocab.ids(c) for c, _ in caps])
+            attrs = torch.tensor([a for _, a in caps], dtype=torch.long)
+            x = augment(to_tensor(images[idx]), gen).contiguous(memory_format=torch.channels_last)
+            img = model.image(x)
+            txt = model.text(ids)
+            scale = model.logit_scale.clamp(max=math.log(100.0)).exp()
+            loss = contrastive_loss(img, txt, scale, target_matrix(labels_all[idx], attrs, tcfg.context_weight))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            step += 1
+            if step % 50 == 0:
+                log.info("epoch %d step %d/%d loss %.3f scale %.1f (%.0f s)", epoch, step, total, loss.item(),
+                         scale.item(), time.time() - t0)
+    return model.to(memory_format=torch.contiguous_format).eval()
+
+
+def _warmup_cosine(step: int, total: int, warmup: int = 100) -> float:
+    return min(1.0, (step + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
+
+
+# -- zero-shot benchmark ----------------------------------------------------------------------------------
+def zero_shot(encoder, data: CropSet, world: World) -> dict[str, float]:
+    """Top-1 accuracies: object class of object crops (all classes), material and colour of object and
+    part crops, part name of part crops among all parts and among that object's parts."""
+    emb = encoder.encode_images(list(data.images))
+    lab = data.labels
+    obj_m = lab[:, 0] == KIND_OBJECT
+    part_m = lab[:, 0] == KIND_PART
+    res: dict[str, float] = {}
+
+    def top1(mask: np.ndarray, prompts: list[str], truth: np.ndarray) -> float:
+        t = encoder.encode_texts(prompts)
+        return float((np.argmax(emb[mask] @ t.T, 1) == truth[mask]).mean()) if mask.any() else float("nan")
+
+    res["object"] = top1(obj_m, [f"{article(c)} {c}" for c in world.objects], lab[:, 1])
+    adjectives = [world.adjectives.get(m, m) for m in world.materials]
+    res["material_object"] = top1(obj_m, adjectives, lab[:, 3])
+    res["material_part"] = top1(part_m, adjectives, lab[:, 3])
+    res["color_object"] = top1(obj_m, world.colors, lab[:, 4])
+    res["color_part"] = top1(part_m, world.colors, lab[:, 4])
+    res["part_all"] = top1(part_m, [f"the {p}" for p in world.parts], lab[:, 2])
+    res["part_in_object"] = _part_in_object(encoder, emb, lab, part_m, world)
+    res["n_object_crops"], res["n_part_crops"] = int(obj_m.sum()), int(part_m.sum())
+    return res
+
+
+def _part_in_object(encoder, emb: np.ndarray, lab: np.ndarray, mask: np.ndarray, world: World) -> float:
+    """Part name among the parts its object class can have ('the seat of the chair', ...)."""
+    hits = []
+    for ci, cname in enumerate(world.objects):
+        sel = mask & (lab[:, 1] == ci)
+        if not sel.any() or cname not in world.object_parts:
+            continue
+        names = world.object_parts[cname]
+        t = encoder.encode_texts([f"the {p} of the {cname}" for p in names])
+        pred = np.array([world.parts.index(names[k]) for k in np.argmax(emb[sel] @ t.T, 1)])
+        hits.append(pred == lab[sel, 2])
+    return float(np.concatenate(hits).mean()) if hits else float("nan")
+
+
+# -- merge threshold --------------------------------------------------------------------------------------
+def calibrate_merge_threshold(encoder, data: CropSet) -> dict[str, float]:
+    """Cosine between crops of the same part (part vs sub-part crops, the same part in other frames) and
+    between neighbouring different parts (two parts of one object); the threshold maximising
+    TPR − FPR (Youden's J) separates them."""
+    emb = encoder.encode_images(list(data.images))
+    keep = np.isin(data.labels[:, 0], (KIND_PART, KIND_SUBPART))
+    idx = np.flatnonzero(keep)
+    scene, obj, part = data.instance[idx, 0], data.instance[idx, 1], data.instance[idx, 2]
+    cos = emb[idx] @ emb[idx].T
+    same_obj = (scene[:, None] == scene[None]) & (obj[:, None] == obj[None]) & (obj[:, None] >= 0)
+    upper = np.triu(np.ones_like(cos, dtype=bool), 1)
+    same = cos[same_obj & (part[:, None] == part[None]) & upper]
+    diff = cos[same_obj & (part[:, None] != part[None]) & upper]
+    grid = np.linspace(-1, 1, 401)
+    j = [(same > g).mean() - (diff > g).mean() for g in grid]
+    best = float(grid[int(np.argmax(j))])
+    return {"threshold": round(best, 3), "youden_j": float(max(j)), "same_part_median": float(np.median(same)),
+            "different_part_median": float(np.median(diff)), "same_part_pairs": int(len(same)),
+            "different_part_pairs": int(len(diff))}
+
+
+# -- saving -----------------------------------------------------------------------------------------------
+def save(model: DemoModel, vocab: Vocabulary, out: Path, meta: dict) -> None:
+    """Weights as a float32 state dict (`out`) and vocabulary/config/metrics as JSON beside it."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(model.state_dict(), out)
+    meta = {"vocabulary": vocab.to_json(), "config": model.cfg.to_json(), **meta}
+    out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+# -- the whole recipe -------------------------------------------------------------------------------------
+def training_seeds(tcfg: TrainConfig) -> tuple[list[int], list[int]]:
+    """Room seeds for the low- and high-resolution parts of the training set (all ≥ TRAIN_SEED_START)."""
+    from loaders.synthetic import TRAIN_SEED_START
+
+    low = [TRAIN_SEED_START + k for k in range(tcfg.scenes)]
+    high = [TRAIN_SEED_START + tcfg.scenes + k for k in range(tcfg.hires_scenes)]
+    return low, high
+
+
+def training_crops(tcfg: TrainConfig, size: int) -> CropSet:
+    """Render the training crops (deterministic for a config and input size)."""
+    low, high = training_seeds(tcfg)
+    kw = dict(size=size, seed=tcfg.seed, workers=tcfg.workers)
+    parts = [render_crops_parallel(low, frames=tcfg.frames, width=tcfg.width, height=tcfg.height, **kw)]
+    if high:
+        parts.append(render_crops_parallel(high, frames=tcfg.hires_frames, width=640, height=480, **kw))
+    return CropSet.concat(parts)
+
+
+CALIBRATION_SEEDS = [500, 501, 502, 503]  # held out (< TRAIN_SEED_START), distinct from the benchmark's 0-4
+
+
+def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None = None, render_s: float = 0.0
+          ) -> dict:
+    """Render (unless `data` is given), train, calibrate the merge threshold, save `out` (+ .json)."""
+    torch.set_num_threads(max(1, min(torch.get_num_threads(), 2 * tcfg.workers)))
+    world = World.load()
+    vocab = build_vocabulary(world)
+    t0 = time.time()
+    data = data if data is not None else training_crops(tcfg, mcfg.image_size)
+    t_data = time.time() - t0 + render_s
+    log.info("training crops: %d (%.0f s)", len(data), t_data)
+    model = train(data, world, vocab, tcfg, mcfg)
+    t_train = time.time() - t0 - (t_data - render_s)
+    calib = render_crops_parallel(CALIBRATION_SEEDS, frames=8, width=640, height=480, size=None, seed=tcfg.seed,
+                                  workers=tcfg.workers)
+    merge = calibrate_merge_threshold(DemoEncoder.from_model(model, vocab), calib)
+    meta = {
+        "merge_threshold": merge["threshold"], "merge_calibration": {**merge, "seeds": CALIBRATION_SEEDS},
+        "training": {**asdict(tcfg), "crops": len(data), "render_s": round(t_data), "train_s": round(t_train)},
+        "mean": 0.5, "std": 0.5, "resize": "cv2.INTER_AREA square",
+    }
+    save(model, vocab, out, meta)
+    return meta
