@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
     logging.basicConfig(level=logging.INFO if debug else logging.WARNING, format="%(levelname)s: %(message)s")
-    logging.getLogger("search3d_rec").setLevel(logging.INFO)
+    logging.getLogger("search3d_rec").setLevel(logging.WARNING if "--quiet" in argv else logging.INFO)
     try:
         args = build_parser().parse_args(argv)
         return _dispatch(args)

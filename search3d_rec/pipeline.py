@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import re
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -269,12 +270,38 @@ def write_scene(result: PipelineResult, path: str, encoder, config: PipelineConf
                params=result.hierarchy.params, provenance=provenance, merges=result.merges)
 
 
+# Attribute words (materials, finishes, colours): such queries describe parts as much as objects, so
+# `--level auto` answers them with segments, like part queries ("seat of the chair").
+ATTRIBUTE_WORDS = frozenset(
+    "wooden wood metal metallic steel iron aluminium aluminum chrome brass leather fabric cloth cotton wool "
+    "woolen velvet linen plastic glass marble stone ceramic porcelain concrete paper cardboard rubber "
+    "wicker rattan plaster painted shiny glossy matte red orange yellow green blue purple violet pink "
+    "brown beige black white gray grey silver gold golden dark light".split()
+)
+
+
+def query_level(query: str, encoder=None) -> str:
+    """Level for `--level auto`: the encoder's own rule when it has one, else part/attribute → segment."""
+    from search3d_rec.search import part_query_rule
+
+    own = getattr(encoder, "query_level", None)
+    if own is not None:
+        level = own(query)
+        if level in ("object", "segment"):
+            return level
+    words = set(re.findall(r"[a-z]+", query.lower()))
+    if words & ATTRIBUTE_WORDS:
+        return "segment"
+    return part_query_rule(query)
+
+
 def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: str = "auto",
                    mode: str = "avg", top: int = 10, mesh: Mesh | None = None, recorder=None) -> list:
     """Encode the queries and run the hierarchical search; each result is also sent to the recorder."""
-    from search3d_rec.search import search_texts
+    from search3d_rec.search import Searcher
 
-    results = search_texts(hierarchy, encoder, queries, target=level, mode=mode, top=top)
+    searcher = Searcher(hierarchy, encoder, mode=mode, top=top)
+    results = searcher.search(queries, target=level, classify=lambda q: query_level(q, encoder))
     if recorder is not None and mesh is not None:
         for i, r in enumerate(results):
             recorder.on_query(i, r, mesh, hierarchy)
