@@ -7,12 +7,18 @@ project's research notes): deskew off (depth cameras have no per-point times), m
 usual advice, clips the far walls of a living room and left too few structural points on our synthetic
 rooms: 30–60 cm drift against 1 cm at 6 m), voxel 0.04 m — set explicitly, because KISS-ICP derives it from max_range only inside `load_config` — and a
 lower adaptive threshold (initial 0.3 m, min motion 0.02 m) instead of the LiDAR defaults.
+
+MCAP logs that carry a `sensor_msgs/PointCloud2` LiDAR topic are posed from the LiDAR instead
+(`lidar_poses_for_scan`, which `estimate_poses` prefers for such scans): KISS-ICP runs on the scans with
+`LIDAR_SETTINGS` (max range 25 m, voxel 0.1 m set explicitly, deskew only when the cloud has per-point
+times), and each camera pose is the LiDAR pose interpolated at the camera stamp (lerp + slerp, never
+extrapolated) composed with the LiDAR → camera transform from TF.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -32,6 +38,15 @@ class KissIcpSettings:
     min_motion_th: float = 0.02
     max_points_per_voxel: int = 20
     stride: int = 2
+    deskew: bool = False  # used only when the points carry per-point times (LiDAR)
+    max_num_threads: int = 0  # 0: all cores
+
+
+# LiDAR: longer range, coarser voxels (set explicitly: KISS-ICP derives them only in load_config), an
+# adaptive threshold a little looser than depth's (a spinning LiDAR sees the whole room at once).
+LIDAR_SETTINGS = KissIcpSettings(
+    max_range=25.0, min_range=0.3, voxel_size=0.1, initial_threshold=0.5, min_motion_th=0.02, stride=1
+)
 
 
 def backproject(depth: np.ndarray, K: np.ndarray, stride: int = 2) -> np.ndarray:
@@ -50,13 +65,14 @@ def _make_odometry(settings: KissIcpSettings):
     from kiss_icp.kiss_icp import KissICP
 
     config = load_config(None)
-    config.data.deskew = False
+    config.data.deskew = settings.deskew
     config.data.max_range = settings.max_range
     config.data.min_range = settings.min_range
     config.mapping.voxel_size = settings.voxel_size  # not derived from max_range after load_config
     config.mapping.max_points_per_voxel = settings.max_points_per_voxel
     config.adaptive_threshold.initial_threshold = settings.initial_threshold
     config.adaptive_threshold.min_motion_th = settings.min_motion_th
+    config.registration.max_num_threads = settings.max_num_threads
     return KissICP(config)
 
 
@@ -65,11 +81,21 @@ def estimate_poses(
     settings: KissIcpSettings | None = None,
     initial_pose: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
+    lidar_settings: KissIcpSettings | None = None,
 ) -> Scan:
-    """The scan with KISS-ICP poses; frames with too few depth points are skipped and counted."""
-    settings = settings or KissIcpSettings()
+    """The scan with KISS-ICP poses; frames with too few depth points are skipped and counted.
+
+    MCAP scans with a PointCloud2 LiDAR topic (`scan.metadata["lidar_topics"]`) are posed from the LiDAR
+    (`lidar_poses_for_scan`); all others from their depth images."""
     if len(scan) == 0:
         raise InputError(f"{scan.source}: no frames to estimate poses from")
+    if scan.loader == "mcap" and scan.metadata.get("lidar_topics"):
+        if scan.pose_source.startswith(LIDAR_POSE_SOURCE):
+            return scan  # the loader already posed it from the LiDAR
+        return lidar_poses_for_scan(
+            scan.source, scan, scan.metadata.get("lidar_topic"), lidar_settings, initial_pose
+        )
+    settings = settings or KissIcpSettings()
     if initial_pose is None:
         first = scan.infos[0].cam_to_world
         initial_pose = np.eye(4) if first is None else np.asarray(first, dtype=np.float64)
@@ -96,6 +122,59 @@ def estimate_poses(
         raise InputError(f"{scan.source}: no frame has enough valid depth for KISS-ICP")
     posed = scan.with_infos(infos, pose_source="kiss-icp")
     posed.metadata = {**scan.metadata, "kiss_icp": settings.__dict__ | {"skipped": len(skipped)}}
+    return posed
+
+
+LIDAR_POSE_SOURCE = "kiss-icp lidar"
+
+
+def lidar_odometry(
+    scans: Iterable[tuple[int, np.ndarray, np.ndarray | None]],
+    settings: KissIcpSettings = LIDAR_SETTINGS,
+) -> tuple[list[int], list[np.ndarray], list[str]]:
+    """KISS-ICP over (stamp, (N, 3) points in the LiDAR frame, per-point times or None) scans in time
+    order: (stamps, LiDAR poses in the first registered scan's frame, reasons for skipped scans)."""
+    odometry = _make_odometry(settings)
+    stamps: list[int] = []
+    poses: list[np.ndarray] = []
+    skipped: list[str] = []
+    for stamp, points, times in scans:
+        norms = np.linalg.norm(points, axis=1)
+        keep = (norms > settings.min_range) & (norms < settings.max_range)
+        if keep.sum() < 100:
+            skipped.append(f"{stamp}: under 100 points in range")
+            continue
+        use_times = settings.deskew and times is not None and np.ptp(times[keep]) > 0
+        if use_times:
+            t = times[keep]
+            t = (t - t.min()) / np.ptp(t)  # normalised to [0, 1] over the sweep
+        odometry.register_frame(points[keep].astype(np.float64), t if use_times else np.array([]))
+        stamps.append(int(stamp))
+        poses.append(np.asarray(odometry.last_pose, dtype=np.float64).copy())
+    return stamps, poses, skipped
+
+
+def lidar_poses_for_scan(
+    mcap_path: str,
+    scan: Scan,
+    lidar_topic: str | None = None,
+    settings: KissIcpSettings | None = None,
+    initial_pose: np.ndarray | None = None,
+) -> Scan:
+    """`scan` (opened from the MCAP log at `mcap_path`) with camera poses from KISS-ICP LiDAR odometry on
+    its PointCloud2 topic (`lidar_topic`, or the log's LiDAR topic): in the first LiDAR scan's frame, or
+    left-multiplied by `initial_pose`. Frames outside the LiDAR's time range are skipped and counted."""
+    from loaders import mcap
+
+    index = mcap.index_for(mcap_path)
+    camera = scan.metadata.get("camera_frame") or mcap.make_plan(index, {}).color.frame_id
+    topic = mcap.pick_lidar_topic(index, lidar_topic, camera)
+    infos, skipped = mcap.lidar_camera_poses(index, topic, camera, scan.infos, settings or LIDAR_SETTINGS)
+    if initial_pose is not None:
+        infos = [replace(i, cam_to_world=np.asarray(initial_pose) @ i.cam_to_world) for i in infos]
+    posed = scan.with_infos(infos, pose_source=f"{LIDAR_POSE_SOURCE} ({topic.topic})")
+    posed.metadata = {**scan.metadata, "lidar_topic": topic.topic, "lidar_frame": topic.frame_id}
+    posed.metadata["skipped"] = {**scan.metadata.get("skipped", {}), **skipped}
     return posed
 
 

@@ -19,7 +19,11 @@ Choices, in the order they are made:
   counted. Transforms on a `*tf_static` topic hold at all times, and so does a Foxglove transform sent
   only once (Foxglove keeps a transform until it is replaced). Without TF, a PoseStamped/Odometry topic
   (`pose_topic`; used by itself when it is the only one) gives the pose of the camera rig's root frame
-  (Odometry: of its child_frame_id), composed with any static TF down to the camera.
+  (Odometry: of its child_frame_id), composed with any static TF down to the camera. Without either, or
+  when `lidar_topic` is given, a sensor_msgs/PointCloud2 LiDAR topic whose frame TF connects to the
+  camera gives the poses: KISS-ICP LiDAR odometry, interpolated at the colour stamps and composed with
+  the LiDAR → camera transform (`loaders.kiss_icp.lidar_poses_for_scan`); the poses are then in the
+  first LiDAR scan's frame.
 * damage — a truncated file is read up to the cut, chunks failing their CRC are skipped; both are
   reported in one warning line and in `scan.metadata["damage"]`.
 * pixels — colour RGB at the depth image's resolution (K scaled accordingly), undistorted with the
@@ -37,12 +41,13 @@ import struct
 import threading
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from loaders.kiss_icp import LIDAR_POSE_SOURCE, LIDAR_SETTINGS, KissIcpSettings, lidar_odometry
 from loaders.mcap_decode import (
     DEPTH_ENCODINGS,
     CameraModel,
@@ -50,6 +55,7 @@ from loaders.mcap_decode import (
     cdr_header,
     decode_image,
     frame_id_of,
+    pointcloud2_points,
     pose_of,
     register_depth,
     remap,
@@ -74,6 +80,7 @@ OPTIONS = (
     "world_frame",
     "pose_topic",
     "sync_tolerance",
+    "lidar_topic",
 )
 KINDS = {  # schema name with "/msg/" removed → what the loader does with it
     "sensor_msgs/Image": "image",
@@ -93,6 +100,7 @@ KINDS = {  # schema name with "/msg/" removed → what the loader does with it
     "geometry_msgs/PoseStamped": "pose",
     "geometry_msgs/PoseWithCovarianceStamped": "pose",
     "nav_msgs/Odometry": "pose",
+    "sensor_msgs/PointCloud2": "pointcloud",
 }
 IMAGE_KINDS = ("image", "compressed")
 
@@ -142,7 +150,7 @@ class TopicInfo:
     count: int = 0
     first_log: int = 0
     last_log: int = 0
-    refs: list[MsgRef] = field(default_factory=list)  # image topics only
+    refs: list[MsgRef] = field(default_factory=list)  # image and point-cloud topics only
     encoding: str = ""  # image encoding or compressed format of the first message
     frame_id: str = ""
     size: tuple[int, int] | None = None  # (W, H) of the first image
@@ -313,6 +321,12 @@ def _index_message(
     if info.kind is None:
         return
     try:
+        if info.kind == "pointcloud":  # stamp and frame from the CDR header; points read when used
+            stamp, frame = cdr_header(data)
+            if not info.refs:
+                info.frame_id = clean_frame(frame)
+            info.refs.append(ref._replace(stamp=stamp))
+            return
         if info.kind in IMAGE_KINDS:
             if encoding == "cdr" and info.refs:  # stamp without decoding the pixels
                 stamp, _ = cdr_header(data)
@@ -498,6 +512,7 @@ class Plan:
     infos: list[FrameInfo]
     frames: dict[int, FramePlan]
     skipped: Counter
+    lidar: TopicInfo | None = None  # poses come from LiDAR odometry on this topic
 
 
 def _pose_tree(index: LogIndex, camera: str, options: dict) -> tuple[TfBuffer, str | None, str]:
@@ -575,7 +590,11 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
             raise InputError(
                 f"{topic} is uncalibrated (K[0] = 0); calibrate the camera or pass camera_info_topic=…"
             )
-    tf, world, pose_source = _pose_tree(index, color.frame_id, options)
+    lidar = _lidar_route(index, color.frame_id, options)
+    if lidar is None:
+        tf, world, pose_source = _pose_tree(index, color.frame_id, options)
+    else:
+        tf, world, pose_source = index.tf, None, f"{LIDAR_POSE_SOURCE} ({lidar.topic})"
     tolerance = int(round(float(options.get("sync_tolerance", 0.02)) * 1e9))
     pairs = associate(
         np.array([r.stamp for r in color.refs]), np.array([r.stamp for r in depth.refs]), tolerance
@@ -624,8 +643,120 @@ def make_plan(index: LogIndex, options: dict) -> Plan:
             "check /tf or pass pose_topic=…"
         )
     return Plan(
-        color, depth, color_info, depth_info, aligned, world, pose_source, target, infos, frames, +skipped
+        color, depth, color_info, depth_info, aligned, world, pose_source, target, infos, frames, +skipped, lidar
     )
+
+
+# --- LiDAR odometry poses ----------------------------------------------------------------------
+
+ODOMETRY_FRAME = "kiss_icp_odom"
+
+
+def lidar_topics(index: LogIndex) -> list[TopicInfo]:
+    return [t for t in index.topics.values() if t.kind == "pointcloud" and t.refs]
+
+
+def _connected(tf: TfBuffer, a: str, b: str) -> bool:
+    return a == b or (a in tf and b in tf and tf.root_of(a) == tf.root_of(b))
+
+
+def _lidar_route(index: LogIndex, camera: str, options: dict) -> TopicInfo | None:
+    """The LiDAR topic to pose the camera from: `lidar_topic`, or — when neither TF nor a pose topic
+    reaches the camera — the PointCloud2 topic (most scans first) whose frame TF connects to it."""
+    if options.get("lidar_topic"):
+        return pick_lidar_topic(index, options["lidar_topic"], camera)
+    if options.get("pose_topic") or options.get("world_frame") or index.poses:
+        return None
+    if camera in index.tf and index.tf.is_dynamic_path(camera):
+        return None
+    usable = [t for t in lidar_topics(index) if _connected(index.tf, t.frame_id, camera)]
+    return max(usable, key=lambda t: (len(t.refs), t.topic)) if usable else None
+
+
+def pick_lidar_topic(index: LogIndex, topic: str | None, camera: str) -> TopicInfo:
+    """The named PointCloud2 topic, or the log's (most scans first); InputError when there is none or its
+    frame is not connected to the camera in TF."""
+    clouds = lidar_topics(index)
+    if not clouds:
+        raise InputError(
+            f"{index.name} has no sensor_msgs/PointCloud2 LiDAR topic to estimate camera poses from "
+            f"(topics: {_topic_list(index)}); use `--poses kiss-icp` (depth odometry) or record a pose "
+            "topic (pose_topic=…)"
+        )
+    if topic:
+        chosen = next((t for t in clouds if t.topic == topic), None)
+        if chosen is None:
+            raise InputError(
+                f"lidar_topic {topic!r} is not a PointCloud2 topic of {index.name}; PointCloud2 topics: "
+                f"{', '.join(t.topic for t in clouds)}"
+            )
+    else:
+        usable = [t for t in clouds if _connected(index.tf, t.frame_id, camera)] or clouds
+        chosen = max(usable, key=lambda t: (len(t.refs), t.topic))
+    if not _connected(index.tf, chosen.frame_id, camera):
+        raise InputError(
+            f"the LiDAR frame {chosen.frame_id!r} of {chosen.topic} is not connected to the camera frame "
+            f"{camera!r} in TF; record the sensor mounts on /tf_static (e.g. base_link → {chosen.frame_id})"
+        )
+    return chosen
+
+
+def _lidar_scans(index: LogIndex, topic: TopicInfo, bad: Counter) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
+    """(stamp, points, per-point times) of each scan of a PointCloud2 topic; unreadable ones counted."""
+    reader = MessageReader(index)
+    try:
+        for ref in topic.refs:
+            try:
+                points, times = pointcloud2_points(reader.decode(ref))
+            except Exception as err:  # a malformed cloud: count it, keep going
+                bad[f"unreadable PointCloud2 ({err})"] += 1
+                continue
+            yield ref.stamp, points, times
+    finally:
+        reader.close()
+
+
+def lidar_camera_poses(
+    index: LogIndex,
+    topic: TopicInfo,
+    camera: str,
+    infos: list[FrameInfo],
+    settings: KissIcpSettings = LIDAR_SETTINGS,
+) -> tuple[list[FrameInfo], dict[str, int]]:
+    """`infos` with cam_to_world = LiDAR odometry pose at the frame stamp (interpolated, never
+    extrapolated) ∘ T_lidar_camera from TF, and the counts of frames left out (by reason)."""
+    bad: Counter = Counter()
+    stamps, poses, skipped_scans = lidar_odometry(_lidar_scans(index, topic, bad), settings)
+    dropped = sum(bad.values()) + len(skipped_scans)
+    if dropped:
+        reasons = [*(f"{n} {why}" for why, n in bad.items()), *skipped_scans[:5]]
+        log.warning("%s: LiDAR odometry skipped %d of %d scan(s): %s", topic.topic, dropped, len(topic.refs), "; ".join(reasons))
+    if not stamps:
+        raise InputError(f"{topic.topic}: no LiDAR scan could be registered; check the PointCloud2 messages")
+    odometry = TfBuffer()
+    lidar = topic.frame_id or ODOMETRY_FRAME + "_lidar"
+    for stamp, T in zip(stamps, poses, strict=True):
+        odometry.add_matrix(ODOMETRY_FRAME, lidar, stamp, T)
+    out, skipped = [], Counter()
+    for info in infos:
+        try:
+            T_odom_lidar = odometry.lookup(ODOMETRY_FRAME, lidar, info.timestamp)
+        except TfLookupError:
+            skipped["outside the LiDAR odometry's time range"] += 1
+            continue
+        try:
+            T_lidar_camera = np.eye(4) if lidar == camera else index.tf.lookup(lidar, camera, info.timestamp)
+        except TfLookupError:
+            skipped["no TF from the LiDAR to the camera"] += 1
+            continue
+        out.append(replace(info, cam_to_world=T_odom_lidar @ T_lidar_camera))
+    if not out:
+        raise InputError(
+            f"LiDAR odometry on {topic.topic} covers none of the {len(infos)} frames "
+            f"({', '.join(f'{n} {why}' for why, n in skipped.items())}; scans {stamps[0] / 1e9:.3f}–"
+            f"{stamps[-1] / 1e9:.3f} s); check the LiDAR stamps and its TF"
+        )
+    return out, dict(skipped)
 
 
 def _span(refs: list[MsgRef]) -> str:
@@ -768,7 +899,8 @@ class PixelReader:
 # --- public entry points -----------------------------------------------------------------------
 
 
-def _index_for(path: str | os.PathLike) -> LogIndex:
+def index_for(path: str | os.PathLike) -> LogIndex:
+    """The log's index (one pass over its records); damage is logged in one warning line."""
     files = log_files(path)
     if not files:
         raise InputError(f"{path} holds no .mcap files; expected a .mcap log or a rosbag2 folder")
@@ -783,19 +915,35 @@ def _index_for(path: str | os.PathLike) -> LogIndex:
     return index
 
 
+def _pose_from_lidar(index: LogIndex, plan: Plan, options: dict) -> None:
+    """Fill the plan's poses from LiDAR odometry; frames it cannot pose are dropped and counted."""
+    why = "lidar_topic given" if options.get("lidar_topic") else f"no TF reaches {plan.color.frame_id!r}"
+    log.warning(
+        "%s: %s; camera poses from KISS-ICP LiDAR odometry on %s (%d scans, frame %s)",
+        index.name, why, plan.lidar.topic, len(plan.lidar.refs), plan.lidar.frame_id,
+    )
+    infos, skipped = lidar_camera_poses(index, plan.lidar, plan.color.frame_id, plan.infos)
+    plan.frames = {k: plan.frames[info.index] for k, info in enumerate(infos)}
+    plan.infos = [replace(info, index=k) for k, info in enumerate(infos)]
+    plan.skipped.update(skipped)
+    plan.world = ODOMETRY_FRAME
+
+
 @register(
     "mcap", detect, "a ROS 2 / Foxglove .mcap log or a rosbag2 folder (metadata.yaml + *.mcap)", priority=10
 )
 def open_mcap(path: str, **options) -> Scan:
     """Open an MCAP log as a Scan; options: rgb_topic, depth_topic, camera_info_topic, depth_info_topic,
-    world_frame, pose_topic, sync_tolerance (s)."""
+    world_frame, pose_topic, sync_tolerance (s), lidar_topic."""
     unknown = sorted(set(options) - set(OPTIONS))
     if unknown:
         raise InputError(
             f"unknown option(s) for the mcap loader: {', '.join(unknown)}; known: {', '.join(OPTIONS)}"
         )
-    index = _index_for(path)
+    index = index_for(path)
     plan = make_plan(index, options)
+    if plan.lidar is not None:
+        _pose_from_lidar(index, plan, options)
     if plan.skipped:
         log.warning(
             "%s: skipped %d colour frame(s): %s",
@@ -803,8 +951,12 @@ def open_mcap(path: str, **options) -> Scan:
             sum(plan.skipped.values()),
             ", ".join(f"{n} {why}" for why, n in plan.skipped.items()),
         )
-    if plan.world is None:
-        log.warning("%s: no TF and no pose topic, frames have no poses", index.name)
+    if plan.world is None and plan.lidar is None:
+        log.warning(
+            "%s: no TF, pose topic or PointCloud2 LiDAR topic reaches the camera, frames have no poses; "
+            "use --poses kiss-icp (depth odometry) or record a pose topic (pose_topic=…)",
+            index.name,
+        )
     metadata = {
         "rgb_topic": plan.color.topic,
         "depth_topic": plan.depth.topic,
@@ -813,6 +965,9 @@ def open_mcap(path: str, **options) -> Scan:
         "depth_aligned": plan.aligned,
         "world_frame": plan.world,
         "camera_frame": plan.color.frame_id,
+        "lidar_topics": [t.topic for t in lidar_topics(index)],
+        "lidar_topic": plan.lidar.topic if plan.lidar else None,
+        "lidar_frame": plan.lidar.frame_id if plan.lidar else None,
         "skipped": dict(plan.skipped),
         "damage": index.damage.summary(),
         "files": [str(f) for f in index.files],
@@ -831,7 +986,7 @@ def open_mcap(path: str, **options) -> Scan:
 
 def describe_mcap(path: str | os.PathLike, **options) -> dict:
     """Topics (type, count, rate, encoding, frame), TF frames, damage, and what auto-detection chose."""
-    index = _index_for(path)
+    index = index_for(path)
     topics = []
     for t in sorted(index.topics.values(), key=lambda t: t.topic):
         span = (t.last_log - t.first_log) / 1e9
@@ -875,6 +1030,7 @@ def describe_mcap(path: str | os.PathLike, **options) -> dict:
         "camera_frame": plan.color.frame_id,
         "world_frame": plan.world,
         "pose_source": plan.pose_source,
+        "lidar_topic": plan.lidar.topic if plan.lidar else None,
         "frames": len(plan.infos),
         "resolution": list(plan.target_size),
         "skipped": dict(plan.skipped),

@@ -4,7 +4,9 @@ The ROS 2 profile mimics a RealSense driver: colour on /camera/color/image_raw (
 aligned to colour on /camera/aligned_depth_to_color/image_raw (or …/compressedDepth, PNG or RVL), a
 CameraInfo per image, and a TF tree map → odom → base_link → camera_link → camera_color_optical_frame
 whose dynamic part (map→odom drift, odom→base_link) composes with static mounting edges to the camera
-pose. Every message gets an explicit log_time (header stamp + a fixed latency), so files are
+pose. With `lidar=True` a simulated spinning LiDAR (rigidly mounted on base_link, ray-cast against the
+scan's mesh) publishes sensor_msgs/PointCloud2 on /lidar/points; `camera_tf=False` leaves out the dynamic
+TF, so the log has to be posed from LiDAR odometry. Every message gets an explicit log_time (header stamp + a fixed latency), so files are
 deterministic; the file is written under a temporary name and renamed.
 """
 
@@ -42,6 +44,11 @@ _BLOCKS = {
     "geometry_msgs/PoseWithCovariance": "Pose pose\nfloat64[36] covariance",
     "geometry_msgs/Twist": "Vector3  linear\nVector3  angular",
     "geometry_msgs/TwistWithCovariance": "Twist twist\nfloat64[36] covariance",
+    "sensor_msgs/PointField": (
+        "uint8 INT8    = 1\nuint8 UINT8   = 2\nuint8 INT16   = 3\nuint8 UINT16  = 4\nuint8 INT32   = 5\n"
+        "uint8 UINT32  = 6\nuint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\n"
+        "string name\nuint32 offset\nuint8  datatype\nuint32 count"
+    ),
     "sensor_msgs/RegionOfInterest": "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify",
 }
 _TOP = {
@@ -58,6 +65,11 @@ _TOP = {
         "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n"
         "float64[9]  k\nfloat64[9]  r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nRegionOfInterest roi",
         ["std_msgs/Header", "sensor_msgs/RegionOfInterest", "builtin_interfaces/Time"],
+    ),
+    "sensor_msgs/msg/PointCloud2": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\nbool is_bigendian\n"
+        "uint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense",
+        ["std_msgs/Header", "sensor_msgs/PointField", "builtin_interfaces/Time"],
     ),
     "tf2_msgs/msg/TFMessage": (
         "geometry_msgs/TransformStamped[] transforms",
@@ -128,6 +140,28 @@ def ros_image(stamp_ns: int, frame_id: str, pixels: np.ndarray, encoding: str) -
         "is_bigendian": 0,
         "step": len(data) // h,
         "data": data,
+    }
+
+
+def ros_pointcloud2(stamp_ns: int, frame_id: str, fields: dict[str, np.ndarray]) -> dict:
+    """sensor_msgs/PointCloud2 of float32 fields (each (H, W); H > 1 for an organised cloud), little-endian;
+    NaN x marks a missing return (is_dense false)."""
+    names = list(fields)
+    first = np.asarray(fields[names[0]])
+    h, w = (1, first.size) if first.ndim == 1 else first.shape
+    points = np.empty((h, w), dtype=[(n, "<f4") for n in names])
+    for n in names:
+        points[n] = np.asarray(fields[n], np.float32).reshape(h, w)
+    return {
+        "header": ros_header(stamp_ns, frame_id),
+        "height": h,
+        "width": w,
+        "fields": [{"name": n, "offset": 4 * k, "datatype": 7, "count": 1} for k, n in enumerate(names)],
+        "is_bigendian": False,
+        "point_step": 4 * len(names),
+        "row_step": 4 * len(names) * w,
+        "data": points.tobytes(),
+        "is_dense": bool(np.isfinite(points["x"]).all()) if "x" in names else True,
     }
 
 
@@ -328,6 +362,79 @@ def camera_tf_edges(
 
 STATIC_EDGES = [(BASE, CAMERA_LINK, BASE_TO_CAMERA_LINK), (CAMERA_LINK, OPTICAL, CAMERA_LINK_TO_OPTICAL)]
 
+# --- a simulated spinning LiDAR ----------------------------------------------------------------
+
+LIDAR, LIDAR_TOPIC = "lidar_link", "/lidar/points"
+# LiDAR on a mast 1.3 m up, 5 cm behind the camera, turned 90° (its x axis to the robot's left)
+BASE_TO_LIDAR = _rigid([0.0, 0.0, np.pi / 2], [-0.05, 0.0, 1.3])
+
+
+@dataclass(frozen=True)
+class LidarSpec:
+    """A spinning multi-beam LiDAR: `beams` rings over `fov_deg` (elevation), `columns` azimuth steps."""
+
+    beams: int = 16
+    columns: int = 1024
+    fov_deg: tuple[float, float] = (-15.0, 15.0)
+    max_range: float = 30.0
+    noise: float = 0.0  # range noise σ (m)
+    every: int = 1  # one sweep every `every` frames
+
+
+def lidar_directions(spec: LidarSpec) -> np.ndarray:
+    """(beams, columns, 3) unit ray directions in the LiDAR frame (x forward, z up, counter-clockwise)."""
+    elevation = np.deg2rad(np.linspace(spec.fov_deg[0], spec.fov_deg[1], spec.beams))[:, None]
+    azimuth = 2 * np.pi * np.arange(spec.columns) / spec.columns
+    return np.stack(
+        np.broadcast_arrays(
+            np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)
+        ),
+        axis=-1,
+    )
+
+
+class LidarSimulator:
+    """Ray-casts one LiDAR sweep (instantaneous, no motion distortion) against a mesh."""
+
+    def __init__(self, mesh, spec: LidarSpec) -> None:
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(
+            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+            o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
+        )
+        self.spec = spec
+        self.directions = lidar_directions(spec)
+
+    def sweep(self, lidar_to_world: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
+        """x, y, z (LiDAR frame, NaN where nothing is hit in range) and intensity (|cos incidence|), (beams, columns)."""
+        R, origin = lidar_to_world[:3, :3], lidar_to_world[:3, 3]
+        d = self.directions.reshape(-1, 3)
+        rays = np.hstack([np.broadcast_to(origin, d.shape), d @ R.T]).astype(np.float32)
+        hits = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+        r = hits["t_hit"].numpy().astype(np.float64)
+        if self.spec.noise > 0:
+            r = r + np.random.default_rng([int(seed), 11]).normal(0.0, self.spec.noise, r.shape)
+        r[~(np.isfinite(r) & (r <= self.spec.max_range))] = np.nan
+        normals = hits["primitive_normals"].numpy()
+        intensity = np.where(np.isfinite(r), np.abs(np.sum(normals * (d @ R.T), axis=1)), 0.0)
+        xyz = d * r[:, None]
+        shape = self.directions.shape[:2]
+        return {
+            "x": xyz[:, 0].reshape(shape),
+            "y": xyz[:, 1].reshape(shape),
+            "z": xyz[:, 2].reshape(shape),
+            "intensity": intensity.reshape(shape),
+        }
+
+
+def lidar_to_world(cam_to_world: np.ndarray) -> np.ndarray:
+    """The LiDAR's pose for a camera pose: both hang rigidly off base_link."""
+    T_base_opt = BASE_TO_CAMERA_LINK @ CAMERA_LINK_TO_OPTICAL
+    return cam_to_world @ np.linalg.inv(T_base_opt) @ BASE_TO_LIDAR
+
 
 # --- writers -----------------------------------------------------------------------------------
 
@@ -393,13 +500,17 @@ def export_mcap(
     start_ns: int = 1_700_000_000 * 1_000_000_000,
     fps: float = 30.0,
     latency_ns: int = 3_000_000,
+    lidar: bool | LidarSpec = False,
+    camera_tf: bool = True,
 ) -> Path:
     """Write `scan` as an MCAP log and return the path.
 
     profile "ros2" (CDR, RealSense-style topics) or "foxglove" (protobuf foxglove.* schemas);
     compressed: JPEG colour; compressed_depth: None (raw `depth_encoding`, 16UC1 mm or 32FC1 m), "png"
     or "rvl" (ROS 2 only); depth_delay_ns stamps depth later than colour; frames without a pose get no
-    /tf sample.
+    /tf sample. lidar (True or a `LidarSpec`; ROS 2 only, needs `scan.mesh`): a simulated LiDAR sweep
+    on /lidar/points at the frame stamps and a static base_link → lidar_link edge; camera_tf=False writes
+    no dynamic TF (only the static mounts).
     """
     if profile not in ("ros2", "foxglove"):
         raise InputError(f"profile must be 'ros2' or 'foxglove', not {profile!r}")
@@ -411,6 +522,14 @@ def export_mcap(
         raise InputError(
             "RVL depth exists only in the ROS 2 profile; use compressed_depth='png' for Foxglove"
         )
+    if lidar and profile != "ros2":
+        raise InputError("the simulated LiDAR exists only in the ROS 2 profile; use profile='ros2'")
+    if lidar and scan.mesh is None:
+        raise InputError(
+            f"{scan.source}: lidar=True ray-casts against the scan's mesh, and this scan has none; "
+            "use a scan with a mesh (e.g. synthetic) or lidar=False"
+        )
+    spec = (lidar if isinstance(lidar, LidarSpec) else LidarSpec()) if lidar else None
     stamps = frame_stamps(scan, start_ns, fps)
     options = _Options(
         compressed,
@@ -422,6 +541,8 @@ def export_mcap(
         drift,
         depth_delay_ns,
         latency_ns,
+        camera_tf,
+        spec,
     )
     write = _write_ros2 if profile == "ros2" else _write_foxglove
     with atomic_output(path) as f:
@@ -440,6 +561,8 @@ class _Options:
     drift: bool
     depth_delay_ns: int
     latency_ns: int
+    camera_tf: bool = True
+    lidar: LidarSpec | None = None
 
 
 def _depth_payload(depth: np.ndarray, o: _Options) -> tuple[str, object, str]:
@@ -458,16 +581,18 @@ def _write_ros2(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options) ->
     depth_base = "/camera/aligned_depth_to_color"
     depth_topic = depth_base + "/image_raw" + ("/compressedDepth" if o.compressed_depth else "")
     t0 = min(stamps.values(), default=0)
+    static = STATIC_EDGES + ([(BASE, LIDAR, BASE_TO_LIDAR)] if o.lidar else [])
     log.write(
-        "/tf_static",
-        "tf2_msgs/msg/TFMessage",
-        ros_tf([ros_transform(t0, p, c, T) for p, c, T in STATIC_EDGES]),
-        t0,
+        "/tf_static", "tf2_msgs/msg/TFMessage", ros_tf([ros_transform(t0, p, c, T) for p, c, T in static]), t0
     )
-    for frame in scan.iter_frames():
+    simulator = LidarSimulator(scan.mesh, o.lidar) if o.lidar else None
+    for position, frame in enumerate(scan.iter_frames()):
         stamp = stamps[frame.index]
         log_time = stamp + o.latency_ns
-        if frame.cam_to_world is not None:
+        if simulator is not None and frame.cam_to_world is not None and position % o.lidar.every == 0:
+            sweep = simulator.sweep(lidar_to_world(frame.cam_to_world), seed=frame.index)
+            log.write(LIDAR_TOPIC, "sensor_msgs/msg/PointCloud2", ros_pointcloud2(stamp, LIDAR, sweep), log_time)
+        if frame.cam_to_world is not None and o.camera_tf:
             edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, o.drift)
             log.write(
                 "/tf",
@@ -555,7 +680,7 @@ def _write_foxglove(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options
     for frame in scan.iter_frames():
         stamp = stamps[frame.index]
         log_time = stamp + o.latency_ns
-        if frame.cam_to_world is not None:
+        if frame.cam_to_world is not None and o.camera_tf:
             edges = camera_tf_edges(frame.cam_to_world, (stamp - t0) / 1e9, o.drift)
             writer.write_message("/tf", transforms(stamp, edges), log_time=log_time, publish_time=log_time)
         h, w = frame.depth.shape
