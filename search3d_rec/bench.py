@@ -88,6 +88,7 @@ def bench_loaders(scan, tmp: Path) -> dict:
     from loaders.mcap_export import export_mcap
 
     n = min(len(scan), LOADER_FRAMES)
+    scan.read_pixels(scan.infos[0])  # the renderer's first call builds its caches
     render_s, mem = in_memory(scan, n)
     folder, export_s = _timed(lambda: export_scan_folder(mem, tmp / "folder", overwrite=True))
     read_n, read_s = _timed(lambda: _read_all(open_scan(str(folder))))
@@ -208,10 +209,11 @@ def bench_encoder(encoder, quick: bool) -> dict:
             "ms per text query": 1000 * text_s / len(texts)}
 
 
-def _median_ms(repeats: int, fn) -> float:
+def _median_best_ms(repeats: int, fn) -> tuple[float, float]:
+    """(median, best) ms of `repeats` calls after one warm-up call."""
     fn()
     times = [_timed(fn)[1] for _ in range(repeats)]
-    return 1000 * float(np.median(times))
+    return 1000 * float(np.median(times)), 1000 * float(np.min(times))
 
 
 def bench_search(dims: list[int], sizes: tuple[int, ...], repeats: int) -> list[dict]:
@@ -228,11 +230,10 @@ def bench_search(dims: list[int], sizes: tuple[int, ...], repeats: int) -> list[
             index = SearchIndex.from_hierarchy(bench_search_mod.random_hierarchy(rng, n, dim))
             text = bench_search_mod.unit_rows(rng, 1, dim)
             reps = max(3, repeats if n <= 10_000 else repeats // 4)
-            rows.append({
-                "segments": n, "dim": dim,
-                "segment-level ms": _median_ms(reps, lambda i=index, t=text: i.search(t, QUERIES[:1], target="segment")),
-                "object-level ms": _median_ms(reps, lambda i=index, t=text: i.search(t, ["chair"], target="object")),
-            })
+            seg = _median_best_ms(reps, lambda i=index, t=text: i.search(t, QUERIES[:1], target="segment"))
+            obj = _median_best_ms(reps, lambda i=index, t=text: i.search(t, ["chair"], target="object"))
+            rows.append({"segments": n, "dim": dim, "segment-level ms": seg[0], "segment-level best ms": seg[1],
+                         "object-level ms": obj[0], "object-level best ms": obj[1]})
     return rows
 
 
@@ -276,6 +277,12 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     else:
         print(format_report(report))
     return 0
+
+
+def _blas_threads() -> str:
+    import os
+
+    return os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS") or "default"
 
 
 def _fmt(value) -> str:
@@ -323,9 +330,10 @@ def format_report(report: dict) -> str:
     parts.append(_table(f"encoder {enc['encoder']} (dim {enc['dim']})", ["metric", "value"],
                         [["crops/s", enc["crops/s"]], ["ms per text query", enc["ms per text query"]]]))
     if report["search"]:
-        parts.append(_table("search latency per query (median ms, text embedding excluded)",
-                            ["segments", "dim", "segment-level ms", "object-level ms"],
-                            [[r["segments"], r["dim"], r["segment-level ms"], r["object-level ms"]]
-                             for r in report["search"]]))
+        columns = ["segments", "dim", "segment-level ms", "segment-level best ms", "object-level ms",
+                   "object-level best ms"]
+        parts.append(_table(f"search latency per query (median and best ms of repeats, text embedding excluded; "
+                            f"BLAS threads: {_blas_threads()})", columns,
+                            [[r[c] for c in columns] for r in report["search"]]))
     return "\n".join(parts)
 
