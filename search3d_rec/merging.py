@@ -13,7 +13,8 @@ apart (0.07 m). Neighbouring segments whose features have a cosine above `thresh
     (the paper's "average of all contributing features"; independent of the merge order);
   - "vertex_weighted": the vertex-count-weighted sum of the two merged features, re-normalised.
 
-Merging stops when no neighbouring pair has a cosine above the threshold. During merging segment ids are
+Merging stops when no neighbouring pair has a cosine above the threshold. A zero feature (a segment never
+seen in any frame) has cosine 0 with everything, so it is merged only under a negative threshold. During merging segment ids are
 the original ids (what `on_merge` sees). At the end the surviving ids are renumbered contiguously in
 ascending order of their original id (a merged segment keeps its smallest member's id, so segments stay
 numbered object by object and, within an object, by smallest vertex index); the mapping
