@@ -2,10 +2,16 @@
 
     python examples/bench_recorder.py
     python examples/bench_recorder.py --scene "synthetic:office?seed=2&frames=40" --depth raw
+    python examples/bench_recorder.py --pipeline --scene synthetic
 
-Frames are rendered before timing starts, so only the recorder's cost is measured. Objects and parts
-come from the room's ground truth; features, merges and query results are random stand-ins with the
-shapes the pipeline produces (the recorder only reads their attributes).
+Default mode: frames are rendered before timing starts, so only the recorder's cost is measured. Objects
+and parts come from the room's ground truth; features, merges and query results are random stand-ins with
+the shapes the pipeline produces (the recorder only reads their attributes).
+
+`--pipeline`: the whole pipeline on the scene, back to back with a NullRecorder and with a RerunRecorder
+(alternating, `--repeats` pairs): the overhead is the difference of the wall times and of the process CPU
+times (all threads, so Rerun's background encoding and writing count; on a loaded machine the CPU ratio
+is the steadier of the two).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import tempfile
 import time
 import types
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,8 +31,13 @@ os.environ.setdefault("RERUN_LOG_TIME", "0")
 import rerun as rr  # noqa: E402
 
 from loaders import open_scan  # noqa: E402
+from recorders import NullRecorder  # noqa: E402
 from recorders.rerun import RerunRecorder, encode_depth_png, encode_jpeg  # noqa: E402
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
+from search3d_rec.pipeline import PipelineConfig, run_pipeline  # noqa: E402
+
+PIPELINE_QUERIES = ("chair", "seat of the chair", "wooden table")
+DEFAULT_SCENE = "synthetic:living_room?seed=1&frames=60&width=640&height=480"
 
 
 def hierarchy_from_gt(scan, dim: int, rng: np.random.Generator) -> Hierarchy:
@@ -170,18 +182,100 @@ def run(scene: str, depth: str, merges: int, queries: int, out: Path) -> None:
     )
 
 
+def pipeline_overhead(
+    scene: str,
+    out: Path,
+    *,
+    encoder: Any = None,
+    config: PipelineConfig | None = None,
+    queries: tuple[str, ...] = PIPELINE_QUERIES,
+    repeats: int = 1,
+    depth: str = "png",
+) -> dict[str, Any]:
+    """Wall time of the whole pipeline with a NullRecorder and with a RerunRecorder (incl. `close()`).
+
+    Runs alternate (null, rerun, rerun, null, …) so a drifting machine load hits both sides alike.
+    `encoder` is passed to `run_pipeline` (None: the one `config.encoder` names). Returns medians in
+    seconds, the overhead in %, the .rrd size, and the last RerunRecorder's per-event timings.
+    """
+    config = config or PipelineConfig()
+    scan = open_scan(scene)
+    walls: dict[str, list[float]] = {"null": [], "rerun": []}
+    cpus: dict[str, list[float]] = {"null": [], "rerun": []}  # all threads, incl. Rerun's encoder/writer
+    last: RerunRecorder | None = None
+    for i in range(repeats):
+        for kind in ("null", "rerun") if i % 2 == 0 else ("rerun", "null"):
+            recorder = RerunRecorder(out, depth=depth) if kind == "rerun" else NullRecorder()
+            t0, c0 = time.perf_counter(), time.process_time()
+            result = run_pipeline(scan, config, recorder=recorder, queries=list(queries), encoder=encoder)
+            recorder.close()
+            walls[kind].append(time.perf_counter() - t0)
+            cpus[kind].append(time.process_time() - c0)
+            if kind == "rerun":
+                last = recorder
+            print(
+                f"  run {i}: {kind:5s} {walls[kind][-1]:7.2f} s wall, {cpus[kind][-1]:7.2f} s CPU "
+                f"({len(result.merges)} merges, "
+                f"{result.hierarchy.num_segments} segments after merging)",
+                flush=True,
+            )
+    null, rerun = float(np.median(walls["null"])), float(np.median(walls["rerun"]))
+    null_cpu, rerun_cpu = float(np.median(cpus["null"])), float(np.median(cpus["rerun"]))
+    assert last is not None
+    return {
+        "null_s": null,
+        "rerun_s": rerun,
+        "overhead_pct": 100.0 * (rerun - null) / null,
+        "null_cpu_s": null_cpu,
+        "rerun_cpu_s": rerun_cpu,
+        "cpu_overhead_pct": 100.0 * (rerun_cpu - null_cpu) / null_cpu,
+        "recorder_events_s": sum(secs for _, secs in last.timings.values()),
+        "rrd_bytes": out.stat().st_size,
+        "timings": dict(last.timings),
+        "walls": walls,
+        "cpus": cpus,
+    }
+
+
+def print_pipeline(scene: str, res: dict[str, Any]) -> None:
+    print(f"\npipeline on {scene}: NullRecorder {res['null_s']:.2f} s, RerunRecorder {res['rerun_s']:.2f} s")
+    print(
+        f"CPU time (all threads): NullRecorder {res['null_cpu_s']:.2f} s, RerunRecorder {res['rerun_cpu_s']:.2f} s "
+        f"→ {res['cpu_overhead_pct']:+.1f} % (robust to other load on the machine)"
+    )
+    print(
+        f"recorder overhead: {res['overhead_pct']:+.1f} % of the pipeline's wall time "
+        f"(time inside recorder events: {res['recorder_events_s']:.2f} s = "
+        f"{100 * res['recorder_events_s'] / res['null_s']:.1f} %)"
+    )
+    print(f"\n{'event':18s} {'calls':>5s} {'ms/call':>8s} {'ms total':>9s}")
+    for event, (calls, secs) in sorted(res["timings"].items()):
+        print(f"{event:18s} {int(calls):5d} {secs * 1e3 / calls:8.2f} {secs * 1e3:9.1f}")
+    print(f".rrd: {res['rrd_bytes'] / 1e6:.1f} MB")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scene", default="synthetic:living_room?seed=1&frames=60&width=640&height=480")
+    parser.add_argument("--scene", default=DEFAULT_SCENE, help="(--pipeline: default the default room)")
     parser.add_argument("--depth", default="png", choices=("png", "raw", "none"))
     parser.add_argument("--merges", type=int, default=50)
     parser.add_argument("--queries", type=int, default=3)
     parser.add_argument(
         "--out", type=Path, default=None, help="the .rrd to write (default: a temporary file)"
     )
+    parser.add_argument("--pipeline", action="store_true", help="time the whole pipeline, null vs rerun")
+    parser.add_argument("--repeats", type=int, default=1, help="--pipeline: pairs of runs (medians)")
+    parser.add_argument("--encoder", default=None, help="--pipeline: encoder name (default: the config's)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        run(args.scene, args.depth, args.merges, args.queries, args.out or Path(tmp) / "bench.rrd")
+        out = args.out or Path(tmp) / "bench.rrd"
+        if args.pipeline:
+            scene = args.scene if args.scene != DEFAULT_SCENE else "synthetic"
+            config = PipelineConfig(encoder=args.encoder) if args.encoder else PipelineConfig()
+            res = pipeline_overhead(scene, out, config=config, repeats=args.repeats, depth=args.depth)
+            print_pipeline(scene, res)
+        else:
+            run(args.scene, args.depth, args.merges, args.queries, out)
 
 
 if __name__ == "__main__":

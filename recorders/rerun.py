@@ -7,7 +7,7 @@ Timelines
 | `frame`       | sequence  | input frame index (frames, 2D segments, crop boxes)          |
 | `sensor_time` | timestamp | the frame's timestamp (ns), next to `frame`                  |
 | `stage`       | sequence  | pipeline step 1 geometry … 6 search                           |
-| `merge_step`  | sequence  | one step per semantic merge (first step − 1 = before merging) |
+| `merge_step`  | sequence  | one step per semantic merge (−1 = before merging)             |
 | `query`       | sequence  | query index                                                   |
 | `object`      | sequence  | object id, for flipping through the crop mosaics             |
 
@@ -31,9 +31,12 @@ Entities
 | `/world/camera/image/crops`          | Boxes2D of the crops taken from this frame  | frame           |
 | `/world/objects`                     | Mesh3D class_ids = object id     | stage 2                    |
 | `/world/objects/boxes`               | Boxes3D (axis-aligned), labels   | stage 2                    |
-| `/world/segments`                    | Mesh3D class_ids = segment id + AnnotationContext | stage 3; merge_step (every `merge_every`-th) |
+| `/world/segments`                    | Mesh3D class_ids = pre-merge segment id, logged once | stage 3 + merge_step −1 |
+| `/world/segments`                    | AnnotationContext: pre-merge id → merged segment's colour, label | stage 3 + merge_step −1; stage 5 + each merge_step (every `merge_every`-th, and the last); stage 5 alone: renumbered labels |
+| `/world/segments_merged`             | Mesh3D class_ids + AnnotationContext | stage 5, only if the merged result does not coarsen `/world/segments` |
 | `/world/merges`                      | LineStrips3D centroid a–b, all merges so far | stage 5, merge_step |
-| `/world/features/objects`, `…/segments` | Mesh3D, PCA-RGB vertex colours | stage 4 / 5              |
+| `/world/features/objects`            | Mesh3D, PCA-RGB vertex colours   | stage 4                    |
+| `/world/features/segments`           | Mesh3D, PCA-RGB vertex colours   | stage 5 + merge_step −1 (before merging) / last step (after) |
 | `/pipeline/input`                    | TextDocument about the scan      | static                     |
 | `/pipeline/views/counts`             | Tensor (F_used, M) visible pixels | stage 4                   |
 | `/pipeline/views/visible`            | BarChart: visible pixels per object | stage 4                 |
@@ -44,7 +47,8 @@ Entities
 | `/pipeline/summary`                  | TextDocument: stage timings, counts, recorder cost | stage; static at close |
 | `/pipeline/stats/<name>`             | Scalars (stage seconds, numeric counts) | stage              |
 | `/queries`                           | ViewCoordinates (Z up)           | static                     |
-| `/queries/<n>/heatmap`               | Mesh3D coloured by score (viridis; unscored grey) | query     |
+| `/queries/heatmap`                   | Mesh3D coloured by the current query's scores (viridis; unscored grey) | query |
+| `/queries/<n>/heatmap`               | TextDocument: level and score range of the heatmap | query      |
 | `/queries/<n>/results`               | Boxes3D of the top hits, `hit.label` | query                  |
 | `/queries/<n>/results_vertices`      | Points3D of the top hits' vertices | query                    |
 | `/queries/<n>/ranking`               | TextDocument (markdown table)    | query                      |
@@ -52,10 +56,17 @@ Entities
 | `/queries/<n>/text`                  | TextDocument: the query string   | query                      |
 
 Choices: class ids equal object/segment ids (65535 = none, grey), colours come from a deterministic
-palette. Meshes that are re-coloured (objects, segments, features) carry their geometry as static data and
-only their `class_ids` / `vertex_colors` on the timelines, so a merge step costs N×2 bytes, not a mesh.
-Crops are one entity whose mosaic changes along the `object` timeline (bounded entity count). Query `n`
-clears `/queries/<n-1>`, so the query view shows one answer at a time while scrubbing `query`.
+palette. Every mesh layer carries its geometry once, as static data, and only its `class_ids` /
+`vertex_colors` on the timelines (one layer per entity: geometry cannot be shared between entities, so it
+is the bulk of the file). Merges are replayed without per-vertex data: `/world/segments` keeps the
+pre-merge ids, and each merge step re-logs only its AnnotationContext (S entries), in which every
+pre-merge id takes the colour of the segment it was merged into and a label such as
+"segment 41 (← 44, 57) · object 3"; Rerun resolves class colours through that context, so scrubbing
+`merge_step` recolours the mesh. The renumbered result after merging ("segments_merged") is one more
+context on stage 5 ("segment 12 (was 41 ← 44, 57)"), not a second mesh. Contexts are built as Arrow arrays
+directly (one Python `ClassDescription` per id would cost ~50 µs). Crops are one entity whose mosaic
+changes along the `object` timeline (bounded entity count). The query heatmap is one mesh whose colours
+change along `query`; query `n` clears `/queries/<n-1>`, so the query view shows one answer at a time.
 The file is written to a temporary name next to `out` and renamed on `close()`.
 """
 
