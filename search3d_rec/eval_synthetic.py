@@ -10,7 +10,8 @@ A miniature of the paper's evaluation (Takmaz et al., RA-L 2025), run on rooms o
   ``joint_id * 1000 + k`` with ``joint_id = (object_class + 1) * 1000 + part_class + 1``; min region 10.
 * **Oracle**: the same, with the GT parts as segments (and GT objects as their parents), our features.
 * **Ablation**: segments only (no merging, segment cosine alone) → + merging → + hierarchy (max) →
-  + hierarchy (avg). Features are computed once per room; only merging and scoring change.
+  + hierarchy (avg), and (not in the paper) hierarchy (avg) without merging. Features are computed once
+  per room; only merging and scoring change.
 * **Object AP**: every predicted object takes the argmax object class ("chair", "table", …) of its feature;
   GT ``(object_class + 1) * 1000 + instance + 1``; min region 100.
 * **Material mIoU / mAcc**: every vertex of a segment takes the argmax material query ("wooden", "metal",
@@ -47,6 +48,7 @@ PART_MIN_REGION = 10  # MultiScan parts and OV parts
 OBJECT_MIN_REGION = 100
 TOP = 10  # results looked at per retrieval query
 VARIANTS = ("segments", "+ merging", "+ hierarchy (max)", "+ hierarchy (avg)")
+EXTRA_VARIANTS = ("hierarchy (avg), no merging",)  # not in the paper: isolates what merging adds
 
 # The paper's numbers (percent), on real scans with SigLIP: another dataset and another model.
 PAPER_SOURCE = "paper, MultiScan/3RScan, SigLIP — another dataset and model"
@@ -360,7 +362,8 @@ def room_predictions(scan: Scan, encoder, config: PipelineConfig) -> RoomEval:
 
     part_gt = part_gt_ids(gt)
     variants = {"segments": (raw, "segment"), "+ merging": (merged, "segment"),
-                "+ hierarchy (max)": (merged, "max"), "+ hierarchy (avg)": (merged, "avg")}
+                "+ hierarchy (max)": (merged, "max"), "+ hierarchy (avg)": (merged, "avg"),
+                "hierarchy (avg), no merging": (raw, "avg")}
     part_preds = {name: labelled_predictions(h.segment_masks(), class_scores(h, part_text, level), pq.class_ids)
                   for name, (h, level) in variants.items()}
     avg_scores = class_scores(merged, part_text, "avg")
@@ -433,7 +436,7 @@ def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
         "part": part_ap(lambda r: r.part_preds["+ hierarchy (avg)"]),
         "part_all_ones": part_ap(lambda r: r.part_preds_ones, order="input"),
         "oracle": part_ap(lambda r: r.oracle_preds),
-        "ablation": {name: part_ap(lambda r, name=name: r.part_preds[name]) for name in VARIANTS},
+        "ablation": {name: part_ap(lambda r, name=name: r.part_preds[name]) for name in VARIANTS + EXTRA_VARIANTS},
         "object": object_ap(lambda r: r.object_preds),
         "object_all_ones": object_ap(lambda r: r.object_preds_ones, order="input"),
         "material": {"miou": material["miou"], "macc": material["macc"],
@@ -538,9 +541,9 @@ def table_rows(s: dict) -> list[tuple[str, str, str, str]]:
         ("parts (joint queries)", "oracle: GT part segments, AP / AP50 / AP25", _triple(s["oracle"]),
          f"{paper['oracle']['ap']:.1f}"),
     ]
-    for name in VARIANTS:
+    for name in VARIANTS + EXTRA_VARIANTS:
         rows.append(("ablation (part AP / AP50 / AP25)", name, _triple(s["ablation"][name]),
-                     _triple(paper["ablation"][name], False)))
+                     _triple(paper["ablation"][name], False) if name in paper["ablation"] else ""))
     rows += [
         ("objects", "AP / AP50 / AP25, score conf.", _triple(s["object"]), _triple(paper["object"], False)),
         ("objects", "AP / AP50 / AP25, confidence 1.0", _triple(s["object_all_ones"]), ""),
