@@ -43,9 +43,16 @@ class KissIcpSettings:
 
 
 # LiDAR: longer range, coarser voxels (set explicitly: KISS-ICP derives them only in load_config), an
-# adaptive threshold a little looser than depth's (a spinning LiDAR sees the whole room at once).
+# adaptive threshold a little looser than depth's (a spinning LiDAR sees the whole room at once), one
+# thread.
 LIDAR_SETTINGS = KissIcpSettings(
-    max_range=25.0, min_range=0.3, voxel_size=0.1, initial_threshold=0.5, min_motion_th=0.02, stride=1
+    max_range=25.0,
+    min_range=0.3,
+    voxel_size=0.1,
+    initial_threshold=0.5,
+    min_motion_th=0.02,
+    stride=1,
+    max_num_threads=1,  # bit-identical runs (parallel reductions sum in varying order); sweeps are small
 )
 
 

@@ -144,9 +144,9 @@ def _truth(room, scan) -> list[np.ndarray]:
 
 
 def test_lidar_only_log_is_posed_by_lidar_odometry(room, tmp_path, caplog):
-    # a sweep every 2nd frame: odd frames are interpolated, the last frame (after the last sweep) is not
-    # extrapolated
-    path = export_mcap(room, tmp_path / "lidar.mcap", lidar=LidarSpec(every=2), camera_tf=False)
+    # a sweep every 2nd frame with 1 cm range noise: odd frames are interpolated, the last frame (after
+    # the last sweep) is not extrapolated
+    path = export_mcap(room, tmp_path / "lidar.mcap", lidar=LidarSpec(every=2, noise=0.01), camera_tf=False)
     with caplog.at_level(logging.WARNING, logger="search3d_rec"):
         scan = open_mcap(str(path))
     said = [r.message for r in caplog.records if "LiDAR odometry on /lidar/points" in r.message]
@@ -176,6 +176,8 @@ def test_estimate_poses_prefers_the_lidar_of_a_tf_posed_log(room, tmp_path):
     # an explicit lidar_topic overrides TF in the loader as well
     forced = open_mcap(str(tmp_path / "both.mcap"), lidar_topic="/lidar/points")
     assert forced.pose_source == posed.pose_source
+    for a, b in zip(forced.infos, posed.infos, strict=True):  # deterministic: the same odometry bit for bit
+        assert np.array_equal(a.cam_to_world, b.cam_to_world)
 
 
 def _tiny_log(path, cloud_frame: str | None) -> str:
