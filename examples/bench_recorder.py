@@ -202,13 +202,17 @@ def pipeline_overhead(
     scan = open_scan(scene)
     walls: dict[str, list[float]] = {"null": [], "rerun": []}
     cpus: dict[str, list[float]] = {"null": [], "rerun": []}  # all threads, incl. Rerun's encoder/writer
+    closes: list[float] = []  # RerunRecorder.close(): flush, footer, rename
     last: RerunRecorder | None = None
     for i in range(repeats):
         for kind in ("null", "rerun") if i % 2 == 0 else ("rerun", "null"):
             recorder = RerunRecorder(out, depth=depth) if kind == "rerun" else NullRecorder()
             t0, c0 = time.perf_counter(), time.process_time()
             result = run_pipeline(scan, config, recorder=recorder, queries=list(queries), encoder=encoder)
+            t_close = time.perf_counter()
             recorder.close()
+            if kind == "rerun":
+                closes.append(time.perf_counter() - t_close)
             walls[kind].append(time.perf_counter() - t0)
             cpus[kind].append(time.process_time() - c0)
             if kind == "rerun":
@@ -230,6 +234,7 @@ def pipeline_overhead(
         "rerun_cpu_s": rerun_cpu,
         "cpu_overhead_pct": 100.0 * (rerun_cpu - null_cpu) / null_cpu,
         "recorder_events_s": sum(secs for _, secs in last.timings.values()),
+        "close_s": float(np.median(closes)),
         "rrd_bytes": out.stat().st_size,
         "timings": dict(last.timings),
         "walls": walls,
@@ -246,7 +251,7 @@ def print_pipeline(scene: str, res: dict[str, Any]) -> None:
     print(
         f"recorder overhead: {res['overhead_pct']:+.1f} % of the pipeline's wall time "
         f"(time inside recorder events: {res['recorder_events_s']:.2f} s = "
-        f"{100 * res['recorder_events_s'] / res['null_s']:.1f} %)"
+        f"{100 * res['recorder_events_s'] / res['null_s']:.1f} %; close: {res['close_s']:.2f} s)"
     )
     print(f"\n{'event':18s} {'calls':>5s} {'ms/call':>8s} {'ms total':>9s}")
     for event, (calls, secs) in sorted(res["timings"].items()):
