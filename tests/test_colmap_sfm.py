@@ -1,6 +1,6 @@
 """Structure from motion with pycolmap on CPU on synthetic renders, then the COLMAP loader's metric scale.
 
-Slow (about a minute on two cores): run with `pytest -m slow tests/test_colmap_sfm.py`.
+Slow (about 15 s on two cores): run with `pytest -m slow tests/test_colmap_sfm.py`.
 """
 
 from __future__ import annotations
@@ -29,29 +29,31 @@ def _example():
 
 
 def _translation_walk(scene, frames: int) -> list[np.ndarray]:
-    """A sideways walk along the room's long axis looking across it (translation-dominant, wide
-    baseline, slightly curved so the camera centres are not collinear)."""
+    """A sideways walk along the room's long axis, on the side away from the furniture, all views facing
+    it (translation-dominant, wide baseline; slightly curved so the camera centres are not collinear)."""
     from loaders.synthetic.camera import look_at
 
-    sx, sy, _ = scene.room_size
+    size = np.array(scene.room_size[:2])
+    furniture = scene.mesh.vertices[scene.gt.object_instance >= 0].mean(axis=0)
+    long_axis = int(np.argmax(size))
+    across_axis = 1 - long_axis
+    far_side = 0.25 if furniture[across_axis] > size[across_axis] / 2 else 0.75
     s = np.linspace(0.0, 1.0, frames)
-    long_x = sx >= sy
-    along = (sx if long_x else sy) * (0.3 + 0.4 * s)
-    across = (sy if long_x else sx) * 0.3 + 0.15 * np.sin(np.pi * s)
-    height = 1.45 + 0.12 * np.cos(np.pi * s)
-    poses = []
-    for a, c, h, u in zip(along, across, height, s, strict=True):
-        eye = np.array([a, c, h]) if long_x else np.array([c, a, h])
-        forward = np.array([0.15 * (u - 0.5), 1.0, -0.35]) if long_x else np.array([1.0, 0.15 * (u - 0.5), -0.35])
-        poses.append(look_at(eye, eye + forward))
-    return poses
+    eyes = np.zeros((frames, 3))
+    eyes[:, long_axis] = size[long_axis] * (0.3 + 0.4 * s)
+    eyes[:, across_axis] = size[across_axis] * far_side + 0.15 * np.sin(np.pi * s)
+    eyes[:, 2] = 1.45 + 0.12 * np.cos(np.pi * s)
+    forward = furniture - eyes.mean(axis=0)
+    forward[2] = 0.0
+    forward = forward / np.linalg.norm(forward) + np.array([0.0, 0.0, -0.35])
+    return [look_at(eye, eye + forward) for eye in eyes]
 
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     from loaders.synthetic import make_scene
 
-    scene = make_scene("living_room", seed=7, frames=2, width=640, height=480)
+    scene = make_scene("living_room", seed=3, frames=2, width=640, height=480)
     scene.poses = scene.reported_poses = _translation_walk(scene, FRAMES)
     root = tmp_path_factory.mktemp("sfm")
     (root / "images").mkdir()
@@ -77,7 +79,7 @@ def test_sfm_camera_centres_within_5_cm(workspace):
     assert model.num_reg_images() == FRAMES
     rmse = example.camera_centre_rmse(model, truth)
     print(f"SfM: {FRAMES} images, {model.num_points3D()} points, {seconds:.1f} s, centre RMSE {rmse * 100:.2f} cm")
-    assert rmse < 0.05
+    assert rmse < 0.02  # about 0.5 cm measured
 
 
 def test_colmap_loader_recovers_metric_scale(workspace):
