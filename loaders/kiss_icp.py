@@ -52,7 +52,9 @@ LIDAR_SETTINGS = KissIcpSettings(
     initial_threshold=0.5,
     min_motion_th=0.02,
     stride=1,
-    max_num_threads=1,  # bit-identical runs (parallel reductions sum in varying order); sweeps are small
+    # bit-identical runs (parallel sums vary in order); KISS-ICP fixes its TBB thread limit process-wide
+    # at its first instance, so this holds when that instance is a LiDAR one. Sweeps are small.
+    max_num_threads=1,
 )
 
 
@@ -177,6 +179,11 @@ def lidar_poses_for_scan(
     camera = scan.metadata.get("camera_frame") or mcap.make_plan(index, {}).color.frame_id
     topic = mcap.pick_lidar_topic(index, lidar_topic, camera)
     infos, skipped = mcap.lidar_camera_poses(index, topic, camera, scan.infos, settings or LIDAR_SETTINGS)
+    if skipped:
+        log.warning(
+            "%s: LiDAR poses for %d of %d frame(s); left out: %s",
+            scan.name, len(infos), len(scan.infos), ", ".join(f"{n} {why}" for why, n in skipped.items()),
+        )
     if initial_pose is not None:
         infos = [replace(i, cam_to_world=np.asarray(initial_pose) @ i.cam_to_world) for i in infos]
     posed = scan.with_infos(infos, pose_source=f"{LIDAR_POSE_SOURCE} ({topic.topic})")

@@ -1028,7 +1028,7 @@ def describe_mcap(path: str | os.PathLike, **options) -> dict:
         "depth_info_topic": plan.depth_info,
         "depth_aligned": plan.aligned,
         "camera_frame": plan.color.frame_id,
-        "world_frame": plan.world,
+        "world_frame": ODOMETRY_FRAME if plan.lidar else plan.world,
         "pose_source": plan.pose_source,
         "lidar_topic": plan.lidar.topic if plan.lidar else None,
         "frames": len(plan.infos),

@@ -176,8 +176,9 @@ def test_estimate_poses_prefers_the_lidar_of_a_tf_posed_log(room, tmp_path):
     # an explicit lidar_topic overrides TF in the loader as well
     forced = open_mcap(str(tmp_path / "both.mcap"), lidar_topic="/lidar/points")
     assert forced.pose_source == posed.pose_source
-    for a, b in zip(forced.infos, posed.infos, strict=True):  # deterministic: the same odometry bit for bit
-        assert np.array_equal(a.cam_to_world, b.cam_to_world)
+    # the same odometry both ways (bit for bit when KISS-ICP runs on one thread in this process)
+    for a, b in zip(forced.infos, posed.infos, strict=True):
+        np.testing.assert_allclose(a.cam_to_world, b.cam_to_world, atol=1e-9)
 
 
 def _tiny_log(path, cloud_frame: str | None) -> str:
