@@ -95,15 +95,17 @@ def estimate_poses(
     """The scan with KISS-ICP poses; frames with too few depth points are skipped and counted.
 
     MCAP scans with a PointCloud2 LiDAR topic (`scan.metadata["lidar_topics"]`) are posed from the LiDAR
-    (`lidar_poses_for_scan`); all others from their depth images."""
+    (`lidar_poses_for_scan`); all others from their depth images. Either way the first frame keeps its
+    input pose when it has one (else `initial_pose`, else identity / the first LiDAR scan's frame)."""
     if len(scan) == 0:
         raise InputError(f"{scan.source}: no frames to estimate poses from")
     if scan.loader == "mcap" and scan.metadata.get("lidar_topics"):
-        if scan.pose_source.startswith(LIDAR_POSE_SOURCE):
+        if scan.pose_source.startswith(LIDAR_POSE_SOURCE) and initial_pose is None:
             return scan  # the loader already posed it from the LiDAR
-        return lidar_poses_for_scan(
+        posed = lidar_poses_for_scan(
             scan.source, scan, scan.metadata.get("lidar_topic"), lidar_settings, initial_pose
         )
+        return posed if initial_pose is not None else _keep_first_pose(scan, posed)
     settings = settings or KissIcpSettings()
     if initial_pose is None:
         first = scan.infos[0].cam_to_world
@@ -135,6 +137,17 @@ def estimate_poses(
 
 
 LIDAR_POSE_SOURCE = "kiss-icp lidar"
+
+
+def _keep_first_pose(original: Scan, posed: Scan) -> Scan:
+    """`posed` moved rigidly so that its first frame has the pose it had in `original` (if it had one)."""
+    before = {info.index: info.cam_to_world for info in original.infos}.get(posed.infos[0].index)
+    if before is None:
+        return posed
+    anchor = np.asarray(before, dtype=np.float64) @ np.linalg.inv(posed.infos[0].cam_to_world)
+    moved = posed.with_infos([replace(i, cam_to_world=anchor @ i.cam_to_world) for i in posed.infos])
+    moved.metadata = posed.metadata
+    return moved
 
 
 def lidar_odometry(

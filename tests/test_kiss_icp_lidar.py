@@ -172,13 +172,15 @@ def test_estimate_poses_prefers_the_lidar_of_a_tf_posed_log(room, tmp_path):
     posed = estimate_poses(scan)
     assert posed.pose_source == f"{LIDAR_POSE_SOURCE} (/lidar/points)" and len(posed) == 30
     tf_poses = [i.cam_to_world for i in scan.infos]
+    np.testing.assert_allclose(posed.infos[0].cam_to_world, tf_poses[0], atol=1e-9)  # anchored like depth odometry
     assert absolute_trajectory_error([i.cam_to_world for i in posed.infos], tf_poses) < 0.03
     # an explicit lidar_topic overrides TF in the loader as well
     forced = open_mcap(str(tmp_path / "both.mcap"), lidar_topic="/lidar/points")
     assert forced.pose_source == posed.pose_source
-    # the same odometry both ways (bit for bit when KISS-ICP runs on one thread in this process)
+    # the same odometry both ways, up to the anchoring (bit for bit when KISS-ICP runs on one thread)
+    anchor = posed.infos[0].cam_to_world @ np.linalg.inv(forced.infos[0].cam_to_world)
     for a, b in zip(forced.infos, posed.infos, strict=True):
-        np.testing.assert_allclose(a.cam_to_world, b.cam_to_world, atol=1e-9)
+        np.testing.assert_allclose(anchor @ a.cam_to_world, b.cam_to_world, atol=1e-9)
 
 
 def _tiny_log(path, cloud_frame: str | None) -> str:
