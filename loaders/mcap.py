@@ -66,6 +66,7 @@ from loaders.mcap_decode import (
 )
 from loaders.registry import register
 from loaders.tf_tree import TfBuffer, TfLookupError, clean_frame
+from loaders.timesync import associate as associate_stamps
 from search3d_rec.errors import FrameReadError, InputError
 from search3d_rec.scan import FrameInfo, Scan, scale_intrinsics
 
@@ -470,21 +471,8 @@ def model_at(models: list[tuple[int, CameraModel]], stamp: int) -> CameraModel:
 
 
 def associate(a: np.ndarray, b: np.ndarray, tolerance_ns: int) -> list[tuple[int, int]]:
-    """Pairs (i, j) with |a_i − b_j| < tolerance, chosen greedily by |Δt|, each index used once; sorted by i."""
-    order = np.argsort(b, kind="stable")
-    bs = b[order]
-    candidates = []
-    for i, t in enumerate(a):
-        lo, hi = np.searchsorted(bs, t - tolerance_ns, "right"), np.searchsorted(bs, t + tolerance_ns, "left")
-        candidates.extend((abs(int(bs[k]) - int(t)), i, int(order[k])) for k in range(lo, hi))
-    candidates.sort()
-    used_a, used_b, pairs = set(), set(), []
-    for _, i, j in candidates:
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    return sorted(pairs)
+    """Pairs (i, j) of ns stamps closer than `tolerance_ns`, nearest-unique (see `loaders.timesync`)."""
+    return associate_stamps(np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64), tolerance_ns)
 
 
 # --- the plan: which messages make which frame -------------------------------------------------

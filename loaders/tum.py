@@ -31,6 +31,7 @@ from loaders.scan_folder import (
     require_paths,
     select,
 )
+from loaders.timesync import associate as associate_stamps
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, Scan, scale_intrinsics
 
@@ -70,22 +71,8 @@ def read_list(path: Path, columns: int) -> list[list[str]]:
 
 
 def associate(a: np.ndarray, b: np.ndarray, max_dt: float = 0.02) -> list[tuple[int, int]]:
-    """Pairs (i, j) with |a[i] - b[j]| < max_dt, greedy by |Δt|, each index used once; sorted by i."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    order = np.argsort(b, kind="stable")
-    bs = b[order]
-    candidates = []
-    for i, t in enumerate(a):
-        lo, hi = np.searchsorted(bs, t - max_dt, "right"), np.searchsorted(bs, t + max_dt, "left")
-        candidates.extend((abs(t - bs[k]), i, int(order[k])) for k in range(lo, hi))
-    candidates.sort()
-    used_a, used_b, pairs = set(), set(), []
-    for _, i, j in candidates:
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    return sorted(pairs)
+    """Pairs (i, j) of stamps in seconds closer than `max_dt`, nearest-unique (see `loaders.timesync`)."""
+    return associate_stamps(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), max_dt)
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
