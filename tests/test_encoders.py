@@ -77,6 +77,12 @@ def test_siglip_matches_transformers(tiny_siglip: str) -> None:
     np.testing.assert_allclose(np.linalg.norm(i, axis=1), 1.0, atol=1e-5)
 
 
+def test_encoder_name_is_a_spec(tiny_siglip: str) -> None:
+    """Scene files store `encoder.name` and rebuild the encoder from it."""
+    enc = get_encoder(f"siglip:{tiny_siglip}", device="cpu")
+    assert get_encoder(enc.name, device="cpu").name == enc.name
+
+
 def test_siglip_pads_to_max_length(tiny_siglip: str) -> None:
     """Dynamic padding would change the embedding (the tower pools the last position)."""
     enc = get_encoder(f"siglip:{tiny_siglip}", device="cpu")
@@ -143,3 +149,106 @@ def test_auto_prefers_local_siglip(tiny_siglip: str, monkeypatch, caplog) -> Non
         enc = get_encoder("auto", device="cpu")
     assert enc.name == f"siglip:{tiny_siglip}" and "found locally" in enc.reason
     assert any("found locally" in r.getMessage() for r in caplog.records)
+
+
+# -- the offline demo encoder ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def demo():
+    return get_encoder("demo", device="cpu")
+
+
+@pytest.fixture(scope="module")
+def held_out_crops():
+    """Raw crops of one room never used in training (seed < TRAIN_SEED_START), a few frames."""
+    from search3d_rec.encoders.synthetic_crops import render_crops
+
+    return render_crops([2], frames=4, width=640, height=480, size=None)
+
+
+def test_demo_zero_shot_on_held_out_room(demo, held_out_crops) -> None:
+    from search3d_rec.encoders.synthetic_crops import World
+    from search3d_rec.encoders.train_demo import zero_shot
+
+    res = zero_shot(demo, held_out_crops, World.load())
+    assert res["n_object_crops"] >= 10 and res["n_part_crops"] >= 10
+    for key in ("object", "material_object", "material_part", "color_object", "color_part"):
+        assert res[key] >= 0.6, (key, res)
+    assert res["part_in_object"] >= 0.4 and res["part_all"] >= 0.4, res
+
+
+def test_demo_vectors_are_unit_and_deterministic(demo, held_out_crops) -> None:
+    from search3d_rec.encoders.demo import DemoEncoder
+
+    crops = list(held_out_crops.images[:40])
+    again = DemoEncoder(device="cpu", batch_size=7)
+    assert get_encoder(demo.name, device="cpu").name == demo.name == "demo"
+    a = demo.encode_images(crops)
+    assert a.shape == (40, demo.dim) and a.dtype == np.float32
+    assert np.array_equal(a, demo.encode_images(crops)) and np.array_equal(a, DemoEncoder(device="cpu").encode_images(crops))
+    np.testing.assert_allclose(a, again.encode_images(crops), atol=1e-6)  # other batching, same result
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-5)
+    t = demo.encode_texts(["seat of the chair", "Wooden chairs!", "grey"])
+    np.testing.assert_allclose(np.linalg.norm(t, axis=1), 1.0, atol=1e-5)
+    assert np.array_equal(t, demo.encode_texts(["seat of the chair", "Wooden chairs!", "grey"]))
+
+
+def test_demo_refuses_unknown_words_in_one_line(demo) -> None:
+    with pytest.raises(InputError) as err:
+        demo.encode_texts(["seat of the chair", "the flux capacitor of the chair"])
+    msg = str(err.value)
+    assert "\n" not in msg and "'flux'" in msg and "'capacitor'" in msg and "--encoder siglip" in msg
+    assert "'chair'" not in msg
+    with pytest.raises(InputError):
+        demo.check_query("?!")
+
+
+def test_demo_surface_forms_share_words(demo) -> None:
+    """Plurals, material adjectives, case and punctuation map onto the same words."""
+    assert demo.vocab.ids("wooden legs of the table") == demo.vocab.ids("Wood leg of the TABLE.")
+    assert demo.vocab.ids("grey") == demo.vocab.ids("gray")
+    a = demo.encode_texts(["wooden legs of the table", "Wood leg of the TABLE.", "grey", "gray"])
+    np.testing.assert_allclose(a[0], a[1], atol=1e-6)
+    np.testing.assert_allclose(a[2], a[3], atol=1e-6)
+
+
+def test_demo_merge_threshold_is_calibrated(demo) -> None:
+    cal = demo.meta["merge_calibration"]
+    assert cal["different_part_median"] < demo.merge_threshold < cal["same_part_median"]
+    assert demo.merge_threshold != pytest.approx(0.13)
+
+
+def test_auto_falls_back_to_demo_offline(monkeypatch, caplog) -> None:
+    import search3d_rec.encoders.siglip as siglip
+
+    monkeypatch.setattr(siglip, "is_available_locally", lambda model_id: False)
+    with caplog.at_level(logging.INFO, logger="search3d_rec"):
+        enc = get_encoder("auto", device="cpu")
+    assert enc.name == "demo" and "not found locally" in enc.reason and "demo encoder" in enc.reason
+    assert sum("demo" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_demo_missing_weights_error(tmp_path) -> None:
+    from search3d_rec.encoders.demo import DemoEncoder
+
+    with pytest.raises(InputError, match="train_demo_encoder.py"):
+        DemoEncoder(tmp_path / "none.pt", device="cpu")
+
+
+def test_captions_and_targets() -> None:
+    """Every generated caption is in the vocabulary; targets follow the labels they mention."""
+    from search3d_rec.encoders.synthetic_crops import KIND_OBJECT, KIND_PART, World, build_vocabulary, caption
+    from search3d_rec.encoders.train_demo import target_matrix
+
+    world = World.load()
+    vocab = build_vocabulary(world)
+    rng = np.random.default_rng(0)
+    chair, seat, wood, metal, red = (world.objects.index("chair"), world.parts.index("seat"),
+                                     world.materials.index("wood"), world.materials.index("metal"),
+                                     world.colors.index("red"))
+    for _ in range(300):
+        text, _ = caption(rng, world, int(rng.integers(2)), chair, seat, int(rng.integers(9)), int(rng.integers(13)))
+        vocab.check(text)
+    labels = torch.tensor([[KIND_OBJECT, chair, -1, wood, red], [KIND_PART, chair, seat, metal, red]])
+    attrs = torch.tensor([[-1, -1, wood, -1], [chair, -1, -1, -1], [chair, seat, -1, -1]])
+    w = target_matrix(labels, attrs, context_weight=0.25)
+    assert w.tolist() == [[1.0, 1.0, 0.0], [0.0, 0.25, 1.0]]

@@ -42,12 +42,12 @@ class TrainConfig:
     """Everything that decides the shipped weights (stored in their JSON)."""
 
     seed: int = 0
-    scenes: int = 40  # rooms at width x height, seeds TRAIN_SEED_START + k
-    frames: int = 16
+    scenes: int = 100  # rooms at width x height, seeds TRAIN_SEED_START + k (many rooms, few frames each)
+    frames: int = 6
     width: int = 320
     height: int = 240
-    hires_scenes: int = 6  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
-    hires_frames: int = 4
+    hires_scenes: int = 10  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
+    hires_frames: int = 3
     epochs: int = 4
     batch_size: int = 256
     lr: float = 3e-3
