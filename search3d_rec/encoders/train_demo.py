@@ -48,7 +48,7 @@ class TrainConfig:
     height: int = 240
     hires_scenes: int = 10  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
     hires_frames: int = 3
-    epochs: int = 6
+    epochs: int = 12
     batch_size: int = 256
     lr: float = 3e-3
     weight_decay: float = 1e-4
