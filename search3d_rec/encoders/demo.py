@@ -195,7 +195,9 @@ class DemoEncoder(Encoder):
         self.dim = model.cfg.embed_dim
         self.name = "demo"
         # Calibrated on held-out rooms (cosines of neighbouring same-part vs different-part crops); see
-        # train_demo.calibrate_merge_threshold and the "merge_calibration" entry of the weights' JSON.
+        # train_demo.calibrate_merge_threshold and the "merge_calibration" entry of the weights' JSON; the
+        # shipped value is re-calibrated on fused segment features (examples/calibrate_merge_threshold.py,
+        # "merge_calibration_fused"), whose neighbour cosines sit far above those of single crops.
         self.merge_threshold = float(meta.get("merge_threshold", 0.5))
 
     def check_query(self, text: str) -> None:
