@@ -212,8 +212,12 @@ def test_demo_surface_forms_share_words(demo) -> None:
 
 
 def test_demo_merge_threshold_is_calibrated(demo) -> None:
-    cal = demo.meta["merge_calibration"]
-    assert cal["different_part_median"] < demo.merge_threshold < cal["same_part_median"]
+    crops = demo.meta["merge_calibration"]  # on single crops: far below what fused features need
+    assert crops["different_part_median"] < crops["threshold"] < crops["same_part_median"]
+    fused = demo.meta["merge_calibration_fused"]  # the shipped value: best part AP50 on fused features
+    assert fused["different_part_median"] < demo.merge_threshold < fused["same_part_median"]
+    best = max(fused["sweep"], key=lambda r: (round(r["ap50"], 6), r["threshold"]))
+    assert demo.merge_threshold == pytest.approx(best["threshold"])
     assert demo.merge_threshold != pytest.approx(0.13)
 
 
