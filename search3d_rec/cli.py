@@ -87,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=None, help="use at most N input frames")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--level", default="auto", choices=["auto", "object", "segment"], help="query level")
-    p.add_argument("--mode", default="avg", choices=["avg", "max"], help="hierarchical score of a segment")
+    p.add_argument("--mode", default="avg", choices=["avg", "max", "segment"],
+                   help="segment score: mean (paper) or max of the object and segment cosines, or the segment's alone")
     p.add_argument("--no-merge", action="store_true", help="skip semantic merging (ablation)")
     p.add_argument("--top", type=int, default=10, help="results per query")
     p.add_argument("--json", action="store_true", help="print the query results as JSON")
@@ -99,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoder", default=None, help="encoder spec (default: the one the scene was built with)")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--level", default="auto", choices=["auto", "object", "segment"])
-    p.add_argument("--mode", default="avg", choices=["avg", "max"])
+    p.add_argument("--mode", default="avg", choices=["avg", "max", "segment"])
     p.add_argument("--top", type=int, default=10)
     p.add_argument("--json", action="store_true", help="machine-readable results")
 

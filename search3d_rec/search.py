@@ -28,7 +28,7 @@ from search3d_rec.hierarchy import Hierarchy
 
 ZERO_FEATURE_SCORE = -1.0
 TARGETS = ("auto", "object", "segment")
-MODES = ("avg", "max")
+MODES = ("avg", "max", "segment")
 
 Classifier = Callable[[str], str]
 
@@ -162,8 +162,10 @@ class SearchIndex:
             parent = sub_obj[:, self.segment_object]
             if mode == "avg":
                 seg_scores = (parent + seg_cos) * np.float32(0.5)
-            else:
+            elif mode == "max":
                 seg_scores = np.maximum(parent, seg_cos)
+            else:  # "segment": the segment's own cosine (the paper's segments-only ablation)
+                seg_scores = seg_cos
         results = []
         seg_row = {r: k for k, r in enumerate(rows)}
         for i, (q, t) in enumerate(zip(queries, targets, strict=True)):
@@ -186,7 +188,7 @@ def _check_args(text, queries, target, mode, top, dim) -> np.ndarray:
     if target not in TARGETS:
         raise InputError(f"unknown search level {target!r}; use one of {', '.join(TARGETS)}")
     if mode not in MODES:
-        raise InputError(f"unknown hierarchical score mode {mode!r}; use avg or max")
+        raise InputError(f"unknown hierarchical score mode {mode!r}; use avg, max or segment")
     if not isinstance(top, int | np.integer) or top < 1:
         raise InputError(f"top must be a positive number of results, got {top!r}")
     if text.shape[0] != len(queries):

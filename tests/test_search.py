@@ -43,6 +43,9 @@ def test_avg_and_max_by_hand():
     np.testing.assert_allclose(m.segment_scores, [0.8, 0.6, 0.96], atol=1e-6)
     assert [h.id for h in m.hits] == [2, 0, 1]
     assert m.hits[0].object_id == 1 and m.hits[0].kind == "segment" and m.hits[0].rank == 0
+    (g,) = search(H, t, ["q"], target="segment", mode="segment")  # the segment's own cosine
+    np.testing.assert_allclose(g.segment_scores, [0.8, 0.36, 0.96], atol=1e-6)
+    assert [h.id for h in g.hits] == [2, 0, 1]
 
 
 def test_object_level_and_labels():
@@ -124,7 +127,7 @@ def test_bad_arguments():
         search(H, np.ones((1, 4)), ["q"])
     with pytest.raises(InputError, match="level"):
         search(H, t, ["q"], target="part")
-    with pytest.raises(InputError, match="avg or max"):
+    with pytest.raises(InputError, match="avg, max or segment"):
         search(H, t, ["q"], mode="mean")
     with pytest.raises(InputError, match="one per query"):
         search(H, t, ["q", "r"])
