@@ -45,8 +45,14 @@ def test_mcap_and_folder_give_the_same_hierarchy(room_inputs):
     np.testing.assert_array_equal(h_a.segment_ids, h_b.segment_ids)
 
 
-def test_headline_run_on_an_mcap_log_finds_wooden_things(room_inputs, tmp_path):
-    """`search3d-rec run room.mcap --query wooden`: exit 0, a recording, and the top results are wooden."""
+HEADLINE_ROOM = "synthetic:living_room?seed=0&width=320&height=240&frames=60"
+
+
+def test_headline_run_on_an_mcap_log_finds_wooden_things(tmp_path):
+    """`search3d-rec run room.mcap --query wooden`: exit 0, a recording, and the top results are wooden.
+
+    A furnished living room recorded as a ROS 2 log with JPEG colour and a TF tree (no mesh: TSDF fusion).
+    """
     import contextlib
     import io
 
@@ -55,7 +61,8 @@ def test_headline_run_on_an_mcap_log_finds_wooden_things(room_inputs, tmp_path):
     from search3d_rec.cli import main
     from search3d_rec.scenefile import load_scene
 
-    scan, _, log = room_inputs
+    scan = open_scan(HEADLINE_ROOM)
+    log = export_mcap(scan, tmp_path / "room.mcap", profile="ros2", compressed=True)
     rrd, scene_path = tmp_path / "run.rrd", tmp_path / "scene.s3d"
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
