@@ -170,8 +170,6 @@ def test_material_retrieval_floor(held_out):
     assert held_out["object"]["ap"] > 0.2
 
 
-@pytest.mark.xfail(reason="demo encoder of this build: best-match IoU >= 0.5 on 5 of 12 part queries of this "
-                          "room (handles, doors, drawers, table legs miss); the floor stays", strict=False)
 def test_part_retrieval_floor(held_out):
     ious = held_out["retrieval"]["part_best_match_iou"]
     assert held_out["retrieval"]["part_queries_iou_at_least_0.5"] > 0.5, ious
