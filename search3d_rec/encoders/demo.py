@@ -75,7 +75,7 @@ class Vocabulary:
 class TowerConfig:
     """Sizes of both towers; stored in the weights' JSON so that a checkpoint rebuilds its own network."""
 
-    image_size: int = 48
+    image_size: int = 64
     channels: tuple[int, ...] = (24, 48, 96, 192)
     word_dim: int = 128
     embed_dim: int = 256

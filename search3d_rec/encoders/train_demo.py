@@ -42,13 +42,13 @@ class TrainConfig:
     """Everything that decides the shipped weights (stored in their JSON)."""
 
     seed: int = 0
-    scenes: int = 100  # rooms at width x height, seeds TRAIN_SEED_START + k (many rooms, few frames each)
+    scenes: int = 120  # rooms at width x height, seeds TRAIN_SEED_START + k (many rooms, few frames each)
     frames: int = 6
     width: int = 320
     height: int = 240
     hires_scenes: int = 10  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
     hires_frames: int = 3
-    epochs: int = 12
+    epochs: int = 10
     batch_size: int = 256
     lr: float = 3e-3
     weight_decay: float = 1e-4
