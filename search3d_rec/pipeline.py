@@ -86,9 +86,10 @@ def _posed(scan: Scan) -> Scan:
         raise InputError(
             f"{scan.source}: no frame has a camera pose; estimate poses with `--poses kiss-icp`"
         )
-    if len(posed) < len(scan.infos):
-        log.warning("skipped %d frame(s) without a pose", len(scan.infos) - len(posed))
-    return scan.with_infos(posed) if len(posed) < len(scan.infos) else scan
+    if len(posed) == len(scan.infos):
+        return scan
+    log.warning("skipped %d frame(s) without a pose", len(scan.infos) - len(posed))
+    return scan.with_infos(posed)
 
 
 def _teeing_scan(scan: Scan, recorder) -> Scan:
@@ -231,7 +232,7 @@ def run_pipeline(
     result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts)
     if scene_out:
         with timed(timings, "6 scene file"):
-            write_scene(result, scene_out, encoder, config)
+            write_scene(result, scene_out, encoder)
     if queries:
         with timed(timings, "6 search"):
             result.query_results = answer_queries(
@@ -252,7 +253,7 @@ def _method_params(config: PipelineConfig, encoder) -> dict:
     return params
 
 
-def write_scene(result: PipelineResult, path: str, encoder, config: PipelineConfig) -> None:
+def write_scene(result: PipelineResult, path: str, encoder) -> None:
     from search3d_rec import __version__
     from search3d_rec.scenefile import save_scene
 
@@ -282,15 +283,10 @@ ATTRIBUTE_WORDS = frozenset(
 )
 
 
-def query_level(query: str, encoder=None) -> str:
-    """Level for `--level auto`: the encoder's own rule when it has one, else part/attribute → segment."""
+def query_level(query: str) -> str:
+    """Level for `--level auto`: part ("X of Y") and attribute queries → segments, the rest → objects."""
     from search3d_rec.search import part_query_rule
 
-    own = getattr(encoder, "query_level", None)
-    if own is not None:
-        level = own(query)
-        if level in ("object", "segment"):
-            return level
     words = set(re.findall(r"[a-z]+", query.lower()))
     if words & ATTRIBUTE_WORDS:
         return "segment"
@@ -303,7 +299,7 @@ def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: 
     from search3d_rec.search import Searcher
 
     searcher = Searcher(hierarchy, encoder, mode=mode, top=top)
-    results = searcher.search(queries, target=level, classify=lambda q: query_level(q, encoder))
+    results = searcher.search(queries, target=level, classify=query_level)
     if recorder is not None and mesh is not None:
         for i, r in enumerate(results):
             recorder.on_query(i, r, mesh, hierarchy)
