@@ -150,10 +150,15 @@ def recording(tmp_path_factory):
     """(path, recorder, chunks by entity) of one recording with every event."""
     out = tmp_path_factory.mktemp("rec") / "run.rrd"
     rec = _record_all(out)
+    return out, rec, _chunks_by_entity(out)
+
+
+def _chunks_by_entity(path) -> dict[str, list]:
+    """The chunks of an .rrd file grouped by entity path."""
     chunks = defaultdict(list)
-    for ch in RrdReader(str(out)).store().stream():
+    for ch in RrdReader(str(path)).store().stream():
         chunks[ch.entity_path].append(ch)
-    return out, rec, chunks
+    return chunks
 
 
 def _rows(chunks, path: str) -> list[dict]:
@@ -323,9 +328,7 @@ def test_merge_every_and_reconstructed_mesh(tmp_path):
         ids[ids == step + 1] = 0
         rec.on_merge(step, _merge(step, h, 0, step + 1), mesh, ids)
     rec.close()
-    chunks = defaultdict(list)
-    for ch in RrdReader(str(out)).store().stream():
-        chunks[ch.entity_path].append(ch)
+    chunks = _chunks_by_entity(out)
     assert "/world/mesh" in chunks and "/world/geometry" not in chunks
     rows = _by_step(_rows(chunks, "/world/segments"))
     steps = [r["merge_step"] for r in rows if r.get("AnnotationContext:context") is not None]
@@ -347,9 +350,7 @@ def test_merges_without_segments_event(tmp_path):
         ids[ids == step + 1] = 0
         rec.on_merge(step, _merge(step, h, 0, step + 1), mesh, ids)
     rec.close()
-    chunks = defaultdict(list)
-    for ch in RrdReader(str(out)).store().stream():
-        chunks[ch.entity_path].append(ch)
+    chunks = _chunks_by_entity(out)
     rows = _by_step(_rows(chunks, "/world/segments"))
     assert [r["merge_step"] for r in rows if r.get("Mesh3D:class_ids") is not None] == [0]
     last = _contexts(rows)[-1]
