@@ -3,7 +3,8 @@
     python examples/bench_encoders.py --encoder demo --seeds 0 1 2 3 4
 
 Prints top-1 accuracy of object class (object crops, among all classes), material and colour (object
-crops and part crops), part name (part crops, among all part names and among that object's parts), and the
+crops and part crops; all of them and the "clear" ones, where the labelled thing covers at least half the
+crop), part name (part crops, among all part names and among that object's parts), and the
 encoder's image throughput in crops/s.
 """
 
@@ -14,22 +15,19 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from search3d_rec.encoders import get_encoder
 from search3d_rec.encoders.synthetic_crops import CropSet, World, render_crops_parallel
-from search3d_rec.encoders.train_demo import zero_shot
+from search3d_rec.encoders.train_demo import CLEAR_COVERAGE, zero_shot
 from search3d_rec.errors import InputError
 
 
 def crops(seeds: list[int], frames: int, width: int, height: int, cache: Path | None) -> CropSet:
     """Raw (unresized) labelled crops of the rooms, as the pipeline would cut them."""
     if cache and cache.exists():
-        z = np.load(cache, allow_pickle=True)
-        return CropSet(z["images"], z["labels"], z["instance"])
+        return CropSet.load(cache)
     data = render_crops_parallel(seeds, frames=frames, width=width, height=height, size=None, seed=0, workers=2)
     if cache:
-        np.savez(cache, images=data.images, labels=data.labels, instance=data.instance)
+        data.save(cache)
     return data
 
 
@@ -53,10 +51,13 @@ def main() -> None:
     res = zero_shot(enc, data, World.load())
     dt = time.perf_counter() - t0
     print(f"encoder {enc.name} on {enc.device.type}; rooms {args.seeds} at {args.width}x{args.height}")
-    print(f"  {res['n_object_crops']} object crops, {res['n_part_crops']} part crops")
-    for key in ("object", "material_object", "material_part", "color_object", "color_part", "part_all",
+    print(f"  {res['n_object_crops']} object crops ({res['n_object_crops_clear']} clear), "
+          f"{res['n_part_crops']} part crops ({res['n_part_crops_clear']} clear: the labelled thing covers "
+          f"≥ {100 * CLEAR_COVERAGE:.0f} % of the crop)")
+    for key in ("object", "material_object", "material_object_clear", "material_part", "material_part_clear",
+                "color_object", "color_object_clear", "color_part", "color_part_clear", "part_all",
                 "part_in_object"):
-        print(f"  {key:<16} {100 * res[key]:5.1f} %")
+        print(f"  {key:<22} {100 * res[key]:5.1f} %")
     n = len(data)
     t1 = time.perf_counter()
     enc.encode_images(list(data.images))

@@ -94,13 +94,14 @@ def main(argv: list[str] | None = None) -> int:
     same, diff = np.concatenate(same), np.concatenate(diff)
     print(f"neighbour cosines  same part: p10 {np.percentile(same, 10):.3f} p50 {np.median(same):.3f}   "
           f"different parts: p50 {np.median(diff):.3f} p90 {np.percentile(diff, 90):.3f}")
-    thresholds = np.round(np.arange(0.70, 1.0001, 0.02), 3)
+    # Coarse below 0.9, fine above: fused features of neighbouring segments mostly sit above 0.9.
+    thresholds = np.round(np.concatenate([np.arange(0.70, 0.89, 0.02), np.arange(0.90, 1.0001, 0.005)]), 3)
     rows = sweep(rooms, encoder, thresholds, config)
     for r in rows:
-        print(f"threshold {r['threshold']:.2f}: part AP {100 * r['ap']:.1f}  AP50 {100 * r['ap50']:.1f}  "
+        print(f"threshold {r['threshold']:.3f}: part AP {100 * r['ap']:.1f}  AP50 {100 * r['ap50']:.1f}  "
               f"AP25 {100 * r['ap25']:.1f}  segments {r['segments']}")
     best = max(rows, key=lambda r: (round(r["ap50"], 6), r["threshold"]))
-    print(f"best threshold: {best['threshold']:.2f} (AP50 {100 * best['ap50']:.1f})")
+    print(f"best threshold: {best['threshold']:.3f} (AP50 {100 * best['ap50']:.1f})")
     if args.write:
         from search3d_rec.encoders.demo import DEFAULT_WEIGHTS
 

@@ -15,8 +15,6 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-import numpy as np
-
 from search3d_rec.encoders.demo import TowerConfig
 from search3d_rec.encoders.synthetic_crops import CropSet
 from search3d_rec.encoders.train_demo import TrainConfig, build, training_crops
@@ -25,11 +23,10 @@ from search3d_rec.errors import InputError
 
 def load_or_render(cache: Path | None, tcfg: TrainConfig, size: int) -> CropSet:
     if cache and cache.exists():
-        z = np.load(cache)
-        return CropSet(z["images"], z["labels"], z["instance"])
+        return CropSet.load(cache)
     data = training_crops(tcfg, size)
     if cache:
-        np.savez(cache, images=data.images, labels=data.labels, instance=data.instance)
+        data.save(cache)
     return data
 
 

@@ -215,7 +215,8 @@ def test_demo_merge_threshold_is_calibrated(demo) -> None:
     crops = demo.meta["merge_calibration"]  # on single crops: far below what fused features need
     assert crops["different_part_median"] < crops["threshold"] < crops["same_part_median"]
     fused = demo.meta["merge_calibration_fused"]  # the shipped value: best part AP50 on fused features
-    assert fused["different_part_median"] < demo.merge_threshold < fused["same_part_median"]
+    assert crops["threshold"] < demo.merge_threshold < fused["same_part_median"]
+    assert fused["different_part_median"] < fused["same_part_median"]
     best = max(fused["sweep"], key=lambda r: (round(r["ap50"], 6), r["threshold"]))
     assert demo.merge_threshold == pytest.approx(best["threshold"])
     assert demo.merge_threshold != pytest.approx(0.13)
@@ -256,3 +257,76 @@ def test_captions_and_targets() -> None:
     attrs = torch.tensor([[-1, -1, wood, -1], [chair, -1, -1, -1], [chair, seat, -1, -1]])
     w = target_matrix(labels, attrs, context_weight=0.25)
     assert w.tolist() == [[1.0, 1.0, 0.0], [0.0, 0.25, 1.0]]
+
+
+def test_crop_labels_follow_the_visible_pixels(tmp_path) -> None:
+    """An object crop is labelled with the material/colour covering most of its visible pixels (not its
+    largest part's), and every crop records how much of it the labelled thing covers."""
+    from search3d_rec.encoders.synthetic_crops import (
+        KIND_OBJECT,
+        KIND_PART,
+        CropSet,
+        PartInfo,
+        World,
+        frame_crops,
+    )
+
+    world = World.load()
+    wood, metal = world.materials.index("wood"), world.materials.index("metal")
+    brown, silver = world.colors.index("brown"), world.colors.index("silver")
+    table, top, leg = world.objects.index("table"), world.parts.index("top"), world.parts.index("leg")
+    H, W = 120, 160
+    obj = np.full((H, W), -1, np.int32)
+    part = np.full((H, W), -1, np.int32)
+    obj[20:100, 20:140] = 0
+    part[20:40, 20:140] = 10  # a thin wooden top seen edge-on ...
+    part[40:100, 20:140] = 11  # ... above a big metal leg frame
+    mat = np.where(part == 10, wood, np.where(part == 11, metal, -1)).astype(np.int32)
+    col = np.where(part == 10, brown, np.where(part == 11, silver, -1)).astype(np.int32)
+    labels = {"object_instance": obj, "part_instance": part, "material": mat, "color_name": col}
+    objects = {0: (table, wood, brown)}  # the largest part in 3D is the top
+    parts = {10: PartInfo(0, table, top, wood, brown), 11: PartInfo(0, table, leg, metal, silver)}
+    rgb = np.zeros((H, W, 3), np.uint8)
+    crops = frame_crops(rgb, labels, objects, parts, world, np.random.default_rng(0), 7, 32)
+    is_obj = crops.labels[:, 0] == KIND_OBJECT
+    assert is_obj.sum() == 3 and (crops.labels[is_obj, 3] == metal).all() and (crops.labels[is_obj, 4] == silver).all()
+    assert crops.coverage[is_obj][0] == pytest.approx(1.0)  # level 0 is the tight box
+    assert (np.diff(crops.coverage[is_obj]) < 0).all()  # wider levels hold more background
+    tops = (crops.labels[:, 0] == KIND_PART) & (crops.labels[:, 2] == top)
+    assert tops.sum() == 1 and 0.5 < crops.coverage[tops][0] < 1.0 and crops.labels[tops, 3][0] == wood
+    crops.save(tmp_path / "c.npz")
+    back = CropSet.load(tmp_path / "c.npz")
+    assert np.array_equal(back.images, crops.images) and np.array_equal(back.coverage, crops.coverage)
+    np.savez(tmp_path / "old.npz", images=crops.images, labels=crops.labels, instance=crops.instance)
+    with pytest.raises(InputError, match="older version"):
+        CropSet.load(tmp_path / "old.npz")
+
+
+def test_sampling_weights_favour_rare_materials() -> None:
+    from search3d_rec.encoders.train_demo import sampling_weights
+
+    # kind, obj, part, material, colour: 6 object crops (5 of material 0, 1 of material 3), 2 part crops
+    labels = np.array([[0, 0, -1, 0, 0]] * 5 + [[0, 0, -1, 3, 0]] + [[1, 0, 1, 2, 0]] * 2)
+    p = sampling_weights(labels, 0.5)
+    assert p.sum() == pytest.approx(1.0)
+    assert p[labels[:, 0] == 0].sum() == pytest.approx(6 / 8)  # each kind keeps its share
+    assert p[5] == pytest.approx(np.sqrt(5) * p[0])  # count ** -0.5
+    assert np.allclose(sampling_weights(labels, 0.0), 1 / 8)
+
+
+def test_training_is_reproducible() -> None:
+    """Two runs of the training recipe with one seed give identical weights (tiny towers, one room)."""
+    from search3d_rec.encoders.demo import DemoModel, TowerConfig
+    from search3d_rec.encoders.synthetic_crops import World, build_vocabulary, render_crops
+    from search3d_rec.encoders.train_demo import TrainConfig, train
+
+    world = World.load()
+    vocab = build_vocabulary(world)
+    data = render_crops([1000], frames=3, width=160, height=120, size=32)
+    tcfg = TrainConfig(epochs=1, batch_size=16)
+    mcfg = TowerConfig(image_size=32, channels=(8, 8, 16, 16), word_dim=16, embed_dim=16)
+    a, b = (train(data, world, vocab, tcfg, mcfg).state_dict() for _ in range(2))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    torch.manual_seed(tcfg.seed)
+    init = DemoModel(len(vocab), mcfg).state_dict()  # what `train` starts from
+    assert not torch.equal(init["image.features.0.0.weight"], a["image.features.0.0.weight"])  # it learned

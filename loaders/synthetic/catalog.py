@@ -69,8 +69,8 @@ COLORS: dict[str, tuple[int, int, int]] = {
 # Which colour names are plausible for each material; colours overlap across materials on purpose so
 # that colour and material are separately learnable.
 MATERIAL_COLORS: dict[str, list[str]] = {
-    "wood": ["brown", "beige", "orange", "black", "white"],
-    "metal": ["silver", "gray", "black", "white"],
+    "wood": ["brown", "beige", "orange"],  # natural tones: painted wood legs looked just like metal ones
+    "metal": ["silver", "gray", "black"],
     "fabric": [
         "red",
         "orange",

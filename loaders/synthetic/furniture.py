@@ -55,7 +55,7 @@ def pick_style(rng: Rng, materials: list[str], colors: list[str] | None = None) 
 def vary_rgb(rng: Rng, color: str) -> np.ndarray:
     """The named colour with random brightness and a small hue shift, so one name covers many tones."""
     base = np.asarray(COLORS[color], dtype=np.float64) / 255.0
-    rgb = base * rng.uniform(0.8, 1.15) * (1.0 + rng.normal(0.0, 0.05, 3)) + rng.normal(0.0, 0.008, 3)
+    rgb = base * rng.uniform(0.9, 1.1) * (1.0 + rng.normal(0.0, 0.04, 3)) + rng.normal(0.0, 0.008, 3)
     return np.clip(rgb, 0.02, 0.98)
 
 

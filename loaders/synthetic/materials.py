@@ -6,6 +6,8 @@ the area one sample stands for; patterns finer than a few footprints fade out in
 
 Textures are scalar numba functions (one sample at a time, compiled once and cached on disk), so the
 renderer can fuse texturing and shading into one parallel loop over pixels.
+Numba's on-disk cache of that loop (render.py) does not notice edits here: after changing a texture,
+delete `loaders/synthetic/__pycache__/*.nb[ic]`.
 """
 
 from __future__ import annotations
@@ -108,10 +110,11 @@ def wood(lat, x, y, z, fp):
 
 @_jit
 def metal(lat, x, y, z, fp):
-    """Brushed streaks along x and a faint large-scale sheen variation."""
+    """Brushed streaks along x at two scales (the coarse ones survive in small crops) and broad sheen bands."""
     streaks = 0.28 * detail(lat, x, y, z, fp, 4.0, 400.0, 400.0, 1 / 400.0)
-    mid = 0.1 * detail(lat, x, y, z, fp, 2.0, 60.0, 60.0, 1 / 60.0)
-    return 0.92 + streaks + mid + 0.1 * (noise(lat, 2 * x, 2 * y, 2 * z) - 0.5)
+    coarse = 0.3 * detail(lat, x, y, z, fp, 1.5, 30.0, 30.0, 1 / 30.0)
+    bands = 0.16 * (noise(lat, 0.7 * x, 4 * y, 4 * z) - 0.5)
+    return 0.92 + streaks + coarse + bands
 
 
 @_jit
@@ -132,20 +135,30 @@ def fabric(lat, x, y, z, fp):
             * w
         )
     mottle = fbm2(lat, 12 * x, 12 * y, 12 * z)
+    # Slubs: thread-like streaks along each axis (cross-hatched on any surface), coarse enough to survive
+    # in a small crop — what tells upholstery from leather and plastic at a few metres.
+    slubs = (
+        detail(lat, x, y, z, fp, 3.0, 28.0, 28.0, 1 / 28.0)
+        + detail(lat, x + 5.3, y + 5.3, z + 5.3, fp, 28.0, 3.0, 28.0, 1 / 28.0)
+        + detail(lat, x + 9.1, y + 9.1, z + 9.1, fp, 28.0, 28.0, 3.0, 1 / 28.0)
+    )
     return (
         0.9
         + 0.12 * weave
-        + 0.16 * (mottle - 0.5)
+        + 0.22 * (mottle - 0.5)
         + 0.16 * detail(lat, x, y, z, fp, 90.0, 90.0, 90.0, 1 / 90.0)
+        + 0.22 * slubs
     )
 
 
 @_jit
 def leather(lat, x, y, z, fp):
-    """Pebbled grain with faint darker creases and soft patina."""
-    crease = 1.0 - 2.0 * abs(detail(lat, x + 3.1, y + 3.1, z + 3.1, fp, 90.0, 90.0, 90.0, 1 / 90.0))
+    """Pebbled grain, a network of dark creases a few centimetres apart (contour lines of noise) and a
+    soft patina."""
+    n = noise(lat, 11 * x + 3.1, 11 * y + 3.1, 11 * z + 3.1)
+    crease = max(1.0 - abs(n - 0.5) * 14.0, 0.0) * fade(1 / 11.0, fp)
     grain = 0.2 * detail(lat, x, y, z, fp, 250.0, 250.0, 250.0, 1 / 250.0)
-    return 0.9 + grain - 0.05 * crease**8 + 0.14 * (fbm2(lat, 4 * x, 4 * y, 4 * z) - 0.5)
+    return 0.93 + grain - 0.3 * crease + 0.2 * (fbm2(lat, 4 * x, 4 * y, 4 * z) - 0.5)
 
 
 @_jit
@@ -245,7 +258,10 @@ def albedo_sample(lat, material, pattern, r, g, b, x, y, z, fp):
     if material == MARBLE and (r + g + b) < 0.9:  # dark stone: veins lighten instead of darken
         lift = (1.0 - t) * 0.9
         return min(max(r + lift, 0.0), 1.0), min(max(g + lift, 0.0), 1.0), min(max(b + lift, 0.0), 1.0)
-    return min(max(r * t, 0.0), 1.0), min(max(g * t, 0.0), 1.0), min(max(b * t, 0.0), 1.0)
+    # On dark colours a multiplicative texture vanishes (black leather would look like black plastic);
+    # real dark surfaces show their grain as lighter sheen, so part of the contrast is added instead.
+    lift = 0.8 * max(1.0 - (r + g + b) / 0.9, 0.0) * abs(t - 1.0)
+    return min(max(r * t + lift, 0.0), 1.0), min(max(g * t + lift, 0.0), 1.0), min(max(b * t + lift, 0.0), 1.0)
 
 
 @numba.njit(cache=True, fastmath=True)  # once per scene (vertex colours): serial compiles faster

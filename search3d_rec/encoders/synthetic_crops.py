@@ -4,7 +4,8 @@ closed vocabulary of that world, and captions phrased from the ground truth.
 Object crops use the pipeline's own multi-level boxes (`search3d_rec.crops.crop_boxes`, levels 0–2 around
 the object's visible pixels); part crops are the part's visible-pixel box grown once by 10 %, plus (for
 robustness to the pipeline's 2D segments) crops of a sub-region of a part. Structure (floor, wall, ceiling)
-gives a few crops too, so 'painted wall' or 'wooden floor' mean something.
+gives a few crops too, so 'painted wall' or 'wooden floor' mean something. An object crop's material and
+colour are the ones covering most of its visible pixels in that frame.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from search3d_rec.crops import crop_boxes
 from search3d_rec.encoders.demo import Vocabulary
+from search3d_rec.errors import InputError
 
 log = logging.getLogger("search3d_rec")
 
@@ -87,14 +89,14 @@ def article(word: str) -> str:
 OBJECT_TEMPLATES = [
     ("{c}", 3), ("{a_c} {c}", 3), ("the {c}", 1), ("{a_A} {A} {c}", 2), ("{A} {c}", 1), ("{a_k} {k} {c}", 2),
     ("{a_k} {k} {A} {c}", 2), ("the {k} {c}", 1), ("{a_c} {c} made of {m}", 1), ("{k} {c}", 1),
-    ("{A}", 1.5), ("{k}", 1.5), ("{k} {A}", 1), ("{m}", 0.5), ("made of {m}", 0.5), ("{a_A} {A} object", 0.5),
+    ("{A}", 2.5), ("{k}", 2.5), ("{k} {A}", 1.5), ("{m}", 0.5), ("made of {m}", 0.5), ("{a_A} {A} object", 0.5),
     ("{a_k} {k} thing", 0.5), ("{a_k} {k} {c} made of {m}", 0.5),
 ]
 PART_TEMPLATES = [
     ("{p}", 2), ("the {p}", 2), ("the {p} of the {c}", 3), ("{p} of the {c}", 1.5), ("the {c} {p}", 1),
     ("{c} {p}", 1), ("the {A} {p}", 1), ("{A} {p}", 1), ("the {k} {p}", 1), ("{A} {p} of the {c}", 1.5),
-    ("the {k} {p} of the {c}", 1), ("the {k} {A} {p} of the {c}", 1), ("{A}", 1.5), ("{k}", 1.5),
-    ("{k} {A}", 1), ("{m}", 0.5), ("{p} made of {m}", 0.5), ("{a_A} {A} part", 0.3),
+    ("the {k} {p} of the {c}", 1), ("the {k} {A} {p} of the {c}", 1), ("{A}", 2.5), ("{k}", 2.5),
+    ("{k} {A}", 1.5), ("{m}", 0.5), ("{p} made of {m}", 0.5), ("{a_A} {A} part", 0.3),
 ]
 
 
@@ -126,12 +128,18 @@ def caption(rng: np.random.Generator, world: World, kind: int, obj: int, part: i
 # -- crops from rendered frames ---------------------------------------------------------------------------
 @dataclass
 class CropSet:
-    """Crops (n, S, S, 3) uint8 (or an object array of raw crops when not resized) and labels (n, 5) int32: kind, object class, part class (-1), material,
-    colour; `instance` (n, 3) int32: scene index, object instance, part instance (for calibration)."""
+    """Crops (n, S, S, 3) uint8 (or a 1-D object array of raw crops when not resized); labels (n, 5) int32:
+    kind, object class, part class (-1), material, colour; `instance` (n, 3) int32: scene seed, object
+    instance, part instance (for calibration); `coverage` (n,) float32: the fraction of the crop's pixels
+    that belong to the labelled object or part (a crop that is mostly something else has ambiguous
+    material and colour)."""
 
     images: np.ndarray
     labels: np.ndarray
     instance: np.ndarray
+    coverage: np.ndarray
+
+    FIELDS = ("images", "labels", "instance", "coverage")
 
     def __len__(self) -> int:
         return len(self.images)
@@ -139,7 +147,22 @@ class CropSet:
     @staticmethod
     def concat(sets: list[CropSet]) -> CropSet:
         sets = [s for s in sets if len(s)]
-        return CropSet(*(np.concatenate([getattr(s, f) for s in sets]) for f in ("images", "labels", "instance")))
+        return CropSet(*(np.concatenate([getattr(s, f) for s in sets]) for f in CropSet.FIELDS))
+
+    def subset(self, keep: np.ndarray) -> CropSet:
+        return CropSet(*(getattr(self, f)[keep] for f in CropSet.FIELDS))
+
+    def save(self, path) -> None:
+        """One .npz (raw crops are stored as an object array, so loading them needs allow_pickle)."""
+        np.savez(path, **{f: getattr(self, f) for f in CropSet.FIELDS})
+
+    @staticmethod
+    def load(path) -> CropSet:
+        z = np.load(path, allow_pickle=True)
+        missing = [f for f in CropSet.FIELDS if f not in z]
+        if missing:
+            raise InputError(f"{path} is a crop cache from an older version (no {', '.join(missing)}); delete it")
+        return CropSet(*(z[f] for f in CropSet.FIELDS))
 
 
 @dataclass
@@ -152,8 +175,8 @@ class PartInfo:
 
 
 def label_tables(scene, world: World) -> tuple[dict[int, tuple[int, int, int]], dict[int, PartInfo]]:
-    """From a SyntheticScene's object list: object instance → (class, material, colour) — the material and
-    colour of its largest part, what "a wooden chair" names — and part instance → PartInfo."""
+    """From a SyntheticScene's object list: object instance → (class, material, colour) of its largest part
+    (the fallback when a frame has no per-pixel material maps) and part instance → PartInfo."""
     objects, parts = {}, {}
     for o in scene.objects:
         ci = world.objects.index(o.cls)
@@ -189,37 +212,58 @@ def frame_crops(rgb: np.ndarray, labels: dict[str, np.ndarray], objects: dict[in
     """All labelled crops of one rendered frame (see the module docstring)."""
     H, W = rgb.shape[:2]
     obj_map, part_map = labels["object_instance"], labels["part_instance"]
-    images, labs, inst = [], [], []
+    images, labs, inst, cover = [], [], [], []
 
-    def add(box, lab, ids) -> None:
+    def add(box, lab, ids, mask: np.ndarray) -> None:
         x1, y1, x2, y2 = (int(v) for v in box)
         if x2 - x1 >= 4 and y2 - y1 >= 4:
             crop = rgb[y1:y2, x1:x2]
             images.append(resize(crop, size) if size else np.ascontiguousarray(crop))
             labs.append(lab)
             inst.append(ids)
+            cover.append(float(mask[y1:y2, x1:x2].mean()))
 
     part_boxes = _boxes(part_map)
     for oid, (x1, y1, x2, y2, n) in _boxes(obj_map).items():
         if n < min_object_px or oid not in objects:
             continue
         ci, mat, col = objects[oid]
+        mask = obj_map == oid
+        mat, col = _visible_majority(labels, mask[y1:y2, x1:x2], (y1, y2, x1, x2), mat, col)
         for box in crop_boxes(x1, y1, x2, y2, W, H, levels=3, ratio=0.1):
-            add(box, (KIND_OBJECT, ci, -1, mat, col), (scene, oid, -1))
+            add(box, (KIND_OBJECT, ci, -1, mat, col), (scene, oid, -1), mask)
     for pid, (x1, y1, x2, y2, n) in part_boxes.items():
         info = parts.get(pid)
         if info is None or n < min_part_px or min(info.obj_class, info.part_class, info.material, info.color) < 0:
             continue
         lab = (KIND_PART, info.obj_class, info.part_class, info.material, info.color)
-        add(crop_boxes(x1, y1, x2, y2, W, H, levels=2, ratio=0.1)[1], lab, (scene, info.obj_instance, pid))
+        mask = part_map == pid
+        ids = (scene, info.obj_instance, pid)
+        add(crop_boxes(x1, y1, x2, y2, W, H, levels=2, ratio=0.1)[1], lab, ids, mask)
         if n >= 8 * min_part_px and rng.random() < 0.5:
-            sub = _sub_region_box(part_map == pid, rng)
-            add(crop_boxes(*sub, W, H, levels=2, ratio=0.1)[1], (KIND_SUBPART, *lab[1:]), (scene, info.obj_instance, pid))
+            sub = _sub_region_box(mask, rng)
+            add(crop_boxes(*sub, W, H, levels=2, ratio=0.1)[1], (KIND_SUBPART, *lab[1:]), ids, mask)
     _structure_crops(rgb, labels, world, rng, add, scene, min_object_px)
     if not images:
         return CropSet(np.zeros((0, size or 1, size or 1, 3), np.uint8), np.zeros((0, 5), np.int32),
-                       np.zeros((0, 3), np.int32))
-    return CropSet(_stack(images, size), np.asarray(labs, np.int32), np.asarray(inst, np.int32))
+                       np.zeros((0, 3), np.int32), np.zeros(0, np.float32))
+    return CropSet(_stack(images, size), np.asarray(labs, np.int32), np.asarray(inst, np.int32),
+                   np.asarray(cover, np.float32))
+
+
+def _visible_majority(labels: dict[str, np.ndarray], mask: np.ndarray, window: tuple[int, int, int, int],
+                      material: int, color: int) -> tuple[int, int]:
+    """Material and colour covering most of the object's visible pixels in this frame — what "a wooden
+    chair" names in this view (a bookshelf seen full of books is paper-coloured); the object's largest
+    part decides when the per-pixel maps are missing."""
+    if "material" not in labels or "color_name" not in labels or not mask.any():
+        return material, color
+    y1, y2, x1, x2 = window
+    mats = labels["material"][y1:y2, x1:x2][mask]
+    cols = labels["color_name"][y1:y2, x1:x2][mask]
+    mats, cols = mats[mats >= 0], cols[cols >= 0]
+    return (int(np.bincount(mats).argmax()) if len(mats) else material,
+            int(np.bincount(cols).argmax()) if len(cols) else color)
 
 
 def _stack(images: list[np.ndarray], size: int | None) -> np.ndarray:
@@ -256,7 +300,7 @@ def _structure_crops(rgb, labels, world, rng, add, scene, min_px) -> None:
         win = mask[y1:y2, x1:x2]
         mat = int(np.bincount(labels["material"][y1:y2, x1:x2][win].clip(0)).argmax())
         col = int(np.bincount(labels["color_name"][y1:y2, x1:x2][win].clip(0)).argmax())
-        add((x1, y1, x2, y2), (KIND_STRUCTURE, ci, -1, mat, col), (scene, -1, -1))
+        add((x1, y1, x2, y2), (KIND_STRUCTURE, ci, -1, mat, col), (scene, -1, -1), mask)
 
 
 def render_crops(seeds: list[int], *, frames: int, width: int, height: int, size: int | None, seed: int = 0

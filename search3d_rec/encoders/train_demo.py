@@ -42,17 +42,18 @@ class TrainConfig:
     """Everything that decides the shipped weights (stored in their JSON)."""
 
     seed: int = 0
-    scenes: int = 120  # rooms at width x height, seeds TRAIN_SEED_START + k (many rooms, few frames each)
+    scenes: int = 260  # rooms at width x height, seeds TRAIN_SEED_START + k (many rooms, few frames each)
     frames: int = 6
     width: int = 320
     height: int = 240
-    hires_scenes: int = 10  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
+    hires_scenes: int = 20  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
     hires_frames: int = 3
-    epochs: int = 10
+    epochs: int = 8
     batch_size: int = 256
     lr: float = 3e-3
     weight_decay: float = 1e-4
     context_weight: float = 0.25  # target weight of a bare object word for that object's part crops
+    balance: float = 0.5  # crops drawn with weight count(material within its crop kind) ** -balance
     workers: int = 2  # rendering processes
 
 
@@ -83,20 +84,35 @@ def contrastive_loss(img: torch.Tensor, txt: torch.Tensor, scale: torch.Tensor, 
 
 # -- training ---------------------------------------------------------------------------------------------
 def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Flips, brightness and slight white-balance changes, and lower effective resolution for some crops
-    (renderer and camera changes should not move the embedding; no hue jitter, colour names must hold)."""
+    """Flips, brightness and slight white-balance changes, box jitter, and lower effective resolution for
+    some crops (renderer, camera and 2D-segment changes should not move the embedding; no hue jitter,
+    colour names must hold)."""
     n, _, size, _ = x.shape
     flip = torch.rand(n, generator=gen) < 0.5
     x = torch.where(flip[:, None, None, None], x.flip(3), x)
     gain = 1.0 + 0.2 * (2 * torch.rand(n, 1, 1, 1, generator=gen) - 1)
     balance = 1.0 + 0.04 * (2 * torch.rand(n, 3, 1, 1, generator=gen) - 1)
     x = ((x + 1) * gain * balance - 1).clamp(-1, 1)
+    x = _jitter_boxes(x, gen)
     low = torch.rand(n, generator=gen) < 0.3
     if low.any():
         small = int(size * (0.5 + 0.35 * float(torch.rand(1, generator=gen))))
         blurred = nn.functional.interpolate(x[low], size=small, mode="area")
         x[low] = nn.functional.interpolate(blurred, size=size, mode="bilinear", align_corners=False)
     return x
+
+
+def _jitter_boxes(x: torch.Tensor, gen: torch.Generator, min_scale: float = 0.8) -> torch.Tensor:
+    """Zoom into a random sub-box of each crop (scale 0.8–1, shifted within the margin), as another
+    box around the same object or segment would frame it."""
+    n = x.shape[0]
+    scale = min_scale + (1 - min_scale) * torch.rand(n, generator=gen)
+    shift = (1 - scale)[:, None] * (2 * torch.rand(n, 2, generator=gen) - 1)
+    theta = torch.zeros(n, 2, 3)
+    theta[:, 0, 0], theta[:, 1, 1] = scale, scale
+    theta[:, :, 2] = shift
+    grid = nn.functional.affine_grid(theta, list(x.shape), align_corners=False)
+    return nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
 
 
 def fit_size(images: np.ndarray, size: int) -> np.ndarray:
@@ -123,10 +139,11 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
     total = steps_per_epoch * tcfg.epochs
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _warmup_cosine(s, total))
     labels_all = torch.from_numpy(data.labels).long()
+    draw_p = sampling_weights(data.labels, tcfg.balance)
     step, t0 = 0, time.time()
     for epoch in range(tcfg.epochs):
         model.train()
-        order = rng.permutation(len(data))
+        order = rng.choice(len(data), size=len(data), p=draw_p) if tcfg.balance else rng.permutation(len(data))
         for b in range(steps_per_epoch):
             idx = np.sort(order[b * tcfg.batch_size : (b + 1) * tcfg.batch_size])
             caps = [caption(rng, world, *data.labels[i]) for i in idx]
@@ -148,18 +165,37 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
     return model.to(memory_format=torch.contiguous_format).eval()
 
 
+def sampling_weights(labels: np.ndarray, balance: float) -> np.ndarray:
+    """Probability of drawing each crop: within each crop kind (object, part, ...) a material's crops
+    are drawn in proportion to count ** (1 - balance), so rare materials (leather) are seen more often than
+    the world's abundance (books are a third of all part crops) would give; each kind keeps its share."""
+    w = np.ones(len(labels))
+    for kind in np.unique(labels[:, 0]):
+        m = labels[:, 0] == kind
+        counts = np.bincount(labels[m, 3].clip(0))
+        w[m] = counts[labels[m, 3].clip(0)] ** -balance
+        w[m] *= m.sum() / w[m].sum()
+    return w / w.sum()
+
+
 def _warmup_cosine(step: int, total: int, warmup: int = 100) -> float:
     return min(1.0, (step + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
 
 
 # -- zero-shot benchmark ----------------------------------------------------------------------------------
+CLEAR_COVERAGE = 0.5  # a crop whose labelled object/part covers at least this much has a clear material/colour
+
+
 def zero_shot(encoder, data: CropSet, world: World) -> dict[str, float]:
     """Top-1 accuracies: object class of object crops (all classes), material and colour of object and
-    part crops, part name of part crops among all parts and among that object's parts."""
+    part crops — over all crops and over the "clear" ones (the labelled object or part covers ≥ half the
+    crop; a part box that is mostly books or floor has no single material) — and part name of part crops
+    among all parts and among that object's parts."""
     emb = encoder.encode_images(list(data.images))
     lab = data.labels
     obj_m = lab[:, 0] == KIND_OBJECT
     part_m = lab[:, 0] == KIND_PART
+    clear = data.coverage >= CLEAR_COVERAGE
     res: dict[str, float] = {}
 
     def top1(mask: np.ndarray, prompts: list[str], truth: np.ndarray) -> float:
@@ -168,10 +204,12 @@ def zero_shot(encoder, data: CropSet, world: World) -> dict[str, float]:
 
     res["object"] = top1(obj_m, [f"{article(c)} {c}" for c in world.objects], lab[:, 1])
     adjectives = [world.adjectives.get(m, m) for m in world.materials]
-    res["material_object"] = top1(obj_m, adjectives, lab[:, 3])
-    res["material_part"] = top1(part_m, adjectives, lab[:, 3])
-    res["color_object"] = top1(obj_m, world.colors, lab[:, 4])
-    res["color_part"] = top1(part_m, world.colors, lab[:, 4])
+    for kind, mask in (("object", obj_m), ("part", part_m)):
+        res[f"material_{kind}"] = top1(mask, adjectives, lab[:, 3])
+        res[f"color_{kind}"] = top1(mask, world.colors, lab[:, 4])
+        res[f"material_{kind}_clear"] = top1(mask & clear, adjectives, lab[:, 3])
+        res[f"color_{kind}_clear"] = top1(mask & clear, world.colors, lab[:, 4])
+        res[f"n_{kind}_crops_clear"] = int((mask & clear).sum())
     res["part_all"] = top1(part_m, [f"the {p}" for p in world.parts], lab[:, 2])
     res["part_in_object"] = _part_in_object(encoder, emb, lab, part_m, world)
     res["n_object_crops"], res["n_part_crops"] = int(obj_m.sum()), int(part_m.sum())
