@@ -173,6 +173,8 @@ def test_demo_zero_shot_on_held_out_room(demo, held_out_crops) -> None:
     assert res["n_object_crops"] >= 10 and res["n_part_crops"] >= 10
     for key in ("object", "material_object", "material_part", "color_object", "color_part"):
         assert res[key] >= 0.6, (key, res)
+    for key in ("material_part_clear", "color_part_clear", "color_object_clear"):  # crops of one thing
+        assert res[key] >= 0.75, (key, res)
     assert res["part_in_object"] >= 0.4 and res["part_all"] >= 0.4, res
 
 

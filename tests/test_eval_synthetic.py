@@ -172,7 +172,7 @@ def test_material_retrieval_floor(held_out):
 
 def test_part_retrieval_floor(held_out):
     ious = held_out["retrieval"]["part_best_match_iou"]
-    assert held_out["retrieval"]["part_queries_iou_at_least_0.5"] > 0.5, ious
+    assert held_out["retrieval"]["part_queries_iou_at_least_0.5"] >= 0.5, ious  # at least half
 
 
 def test_feature_pass_matches_the_pipeline():
