@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -153,8 +154,13 @@ class CropSet:
         return CropSet(*(getattr(self, f)[keep] for f in CropSet.FIELDS))
 
     def save(self, path) -> None:
-        """One .npz (raw crops are stored as an object array, so loading them needs allow_pickle)."""
-        np.savez(path, **{f: getattr(self, f) for f in CropSet.FIELDS})
+        """One .npz, written under a temporary name and renamed when complete (raw crops are stored as
+        an object array, so loading them needs allow_pickle: a cache for this project's own use)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{f: getattr(self, f) for f in CropSet.FIELDS})
+        tmp.replace(path)
 
     @staticmethod
     def load(path) -> CropSet:
