@@ -11,14 +11,13 @@ encoder's image throughput in crops/s.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 from search3d_rec.encoders import get_encoder
 from search3d_rec.encoders.synthetic_crops import CropSet, World, render_crops_parallel
 from search3d_rec.encoders.train_demo import CLEAR_COVERAGE, zero_shot
-from search3d_rec.errors import InputError
+from search3d_rec.errors import run_script
 
 
 def crops(seeds: list[int], frames: int, width: int, height: int, cache: Path | None) -> CropSet:
@@ -65,8 +64,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except InputError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+    run_script(main)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -18,7 +17,7 @@ from pathlib import Path
 from search3d_rec.encoders.demo import TowerConfig
 from search3d_rec.encoders.synthetic_crops import CropSet
 from search3d_rec.encoders.train_demo import TrainConfig, build, training_crops
-from search3d_rec.errors import InputError
+from search3d_rec.errors import run_script
 
 
 def load_or_render(cache: Path | None, tcfg: TrainConfig, size: int) -> CropSet:
@@ -53,8 +52,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except InputError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+    run_script(main)
