@@ -22,6 +22,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from search3d_rec.errors import InputError
+from search3d_rec.parts import submesh_faces
 from search3d_rec.scan import GroundTruth, Mesh
 
 log = logging.getLogger("search3d_rec")
@@ -486,24 +487,20 @@ def split_resting(
     if big.size == 0:
         return [mask]
     level = (big[-1] + bins.min() + 0.5) * 2 * band
-    surface = upward & (np.abs(height - level) <= 2 * band)
-    candidate = (height > level + band) | ((np.abs(height - level) <= 2 * band) & ~upward)
-    if not (height > level + band).any():
+    above, near = height > level + band, np.abs(height - level) <= 2 * band
+    surface = upward & near
+    candidate = above | (near & ~upward)
+    if not above.any():
         return [mask]
-    sub = Mesh(pts, np.zeros((0, 3), np.int32))
-    local = np.full(mesh.num_vertices, -1, dtype=np.int64)
-    local[mask] = np.arange(mask.size)
-    f = local[mesh.faces.astype(np.int64)]
-    f = f[(f >= 0).all(axis=1)]
-    sub.faces = f.astype(np.int32)
+    sub = Mesh(pts, submesh_faces(mesh.faces, mask, mesh.num_vertices))
     pieces = cluster_vertices(sub, candidate, radius, 1, 0.0)
     e = np.cross(up, np.eye(3)[int(np.argmin(np.abs(up)))])
     e /= np.linalg.norm(e)
     basis = np.stack([e, np.cross(up, e)], axis=1)
     inner = _eroded_cells(pts[surface] @ basis, cell)
-    resting, rest_count = [], 0
+    resting = []
     for piece in pieces:
-        top = piece[height[piece] > level + band]
+        top = piece[above[piece]]
         if top.size == 0:
             continue  # the support's own rim
         cells = np.floor(pts[top] @ basis / cell).astype(np.int64)
@@ -511,12 +508,10 @@ def split_resting(
         if inside.mean() < 0.95 or piece.size < min_vertices:
             return [mask]
         resting.append(piece)
-        rest_count += piece.size
-    if not resting or rest_count > 0.8 * mask.size:
+    if not resting or sum(p.size for p in resting) > 0.8 * mask.size:
         return [mask]
     taken = np.zeros(mask.size, bool)
-    for piece in resting:
-        taken[piece] = True
+    taken[np.concatenate(resting)] = True
     # a piece not standing on the surface (a lamp shade above its pole) joins its nearest piece
     floating = [bool(height[p].min() > level + 3 * band) for p in resting]
     if not all(floating):

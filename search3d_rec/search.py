@@ -159,11 +159,10 @@ class SearchIndex:
             every = len(rows) == len(queries)
             sub_text, sub_obj = (text, obj_scores) if every else (text[rows], obj_scores[rows])
             seg_cos = self.cosines(sub_text, self.segment_matrix, self.segment_valid)  # (Q', S)
-            parent = sub_obj[:, self.segment_object]
             if mode == "avg":
-                seg_scores = (parent + seg_cos) * np.float32(0.5)
+                seg_scores = (sub_obj[:, self.segment_object] + seg_cos) * np.float32(0.5)
             elif mode == "max":
-                seg_scores = np.maximum(parent, seg_cos)
+                seg_scores = np.maximum(sub_obj[:, self.segment_object], seg_cos)
             else:  # "segment": the segment's own cosine (the paper's segments-only ablation)
                 seg_scores = seg_cos
         results = []
