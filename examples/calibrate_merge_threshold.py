@@ -48,18 +48,22 @@ def sweep(rooms, encoder, thresholds: np.ndarray, config) -> list[dict]:
     from search3d_rec.evaluate import evaluate_instances
     from search3d_rec.merging import merge_segments
 
+    # The queries, their embeddings and the GT ids do not depend on the threshold: once per room.
+    per_room = []
+    for scan, raw in rooms:
+        pq = part_queries(scan.gt)
+        text = np.asarray(encoder.encode_texts(pq.texts), dtype=np.float32)
+        per_room.append((scan, raw, pq, text, part_gt_ids(scan.gt)))
+    class_ids = sorted({c for _, _, pq, _, _ in per_room for c in pq.class_ids})
     rows = []
     for t in thresholds:
-        scenes, class_ids, segments = [], set(), []
-        for scan, raw in rooms:
-            pq = part_queries(scan.gt)
-            text = np.asarray(encoder.encode_texts(pq.texts), dtype=np.float32)
+        scenes, segments = [], []
+        for scan, raw, pq, text, gt_ids in per_room:
             merged, _ = merge_segments(scan.mesh, raw, threshold=float(t), max_distance=config.merge_distance)
             preds = labelled_predictions(merged.segment_masks(), class_scores(merged, text, "avg"), pq.class_ids)
-            scenes.append((part_gt_ids(scan.gt), preds))
-            class_ids |= set(pq.class_ids)
+            scenes.append((gt_ids, preds))
             segments.append(merged.num_segments)
-        result = evaluate_instances(scenes, sorted(class_ids), min_region_size=10)
+        result = evaluate_instances(scenes, class_ids, min_region_size=10)
         rows.append({"threshold": round(float(t), 3), "ap": result.ap, "ap50": result.ap50, "ap25": result.ap25,
                      "segments": int(np.mean(segments))})
     return rows
