@@ -22,12 +22,8 @@ from search3d_rec.errors import run_script
 
 def crops(seeds: list[int], frames: int, width: int, height: int, cache: Path | None) -> CropSet:
     """Raw (unresized) labelled crops of the rooms, as the pipeline would cut them."""
-    if cache and cache.exists():
-        return CropSet.load(cache)
-    data = render_crops_parallel(seeds, frames=frames, width=width, height=height, size=None, seed=0, workers=2)
-    if cache:
-        data.save(cache)
-    return data
+    return CropSet.cached(cache, lambda: render_crops_parallel(seeds, frames=frames, width=width, height=height,
+                                                               size=None, seed=0, workers=2))
 
 
 def main() -> None:
@@ -47,8 +43,9 @@ def main() -> None:
     data = crops(args.seeds, args.frames, args.width, args.height, args.cache)
     enc = get_encoder(args.encoder, device=args.device)
     t0 = time.perf_counter()
-    res = zero_shot(enc, data, World.load())
+    emb = enc.encode_images(list(data.images))
     dt = time.perf_counter() - t0
+    res = zero_shot(enc, data, World.load(), emb)
     print(f"encoder {enc.name} on {enc.device.type}; rooms {args.seeds} at {args.width}x{args.height}")
     print(f"  {res['n_object_crops']} object crops ({res['n_object_crops_clear']} clear), "
           f"{res['n_part_crops']} part crops ({res['n_part_crops_clear']} clear: the labelled thing covers "
@@ -57,10 +54,7 @@ def main() -> None:
                 "color_object", "color_object_clear", "color_part", "color_part_clear", "part_all",
                 "part_in_object"):
         print(f"  {key:<22} {100 * res[key]:5.1f} %")
-    n = len(data)
-    t1 = time.perf_counter()
-    enc.encode_images(list(data.images))
-    print(f"  throughput       {n / (time.perf_counter() - t1):.0f} crops/s (zero-shot pass {dt:.1f} s)")
+    print(f"  throughput             {len(data) / dt:.0f} crops/s")
 
 
 if __name__ == "__main__":

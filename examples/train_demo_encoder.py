@@ -20,15 +20,6 @@ from search3d_rec.encoders.train_demo import TrainConfig, build, training_crops
 from search3d_rec.errors import run_script
 
 
-def load_or_render(cache: Path | None, tcfg: TrainConfig, size: int) -> CropSet:
-    if cache and cache.exists():
-        return CropSet.load(cache)
-    data = training_crops(tcfg, size)
-    if cache:
-        data.save(cache)
-    return data
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("search3d_rec/encoders/weights/demo_encoder.pt"))
@@ -42,7 +33,7 @@ def main() -> None:
     tcfg = TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
     mcfg = TowerConfig(image_size=args.image_size)
     t0 = time.time()
-    data = load_or_render(args.cache, tcfg, mcfg.image_size)
+    data = CropSet.cached(args.cache, lambda: training_crops(tcfg, mcfg.image_size))
     print(f"{len(data)} training crops ({time.time() - t0:.0f} s)")
     if args.render_only:
         return

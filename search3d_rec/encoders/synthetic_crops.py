@@ -163,6 +163,16 @@ class CropSet:
         tmp.replace(path)
 
     @staticmethod
+    def cached(path, make) -> CropSet:
+        """The crops stored at `path` when it exists, else `make()` (saved to `path` when one is given)."""
+        if path and Path(path).exists():
+            return CropSet.load(path)
+        data = make()
+        if path:
+            data.save(path)
+        return data
+
+    @staticmethod
     def load(path) -> CropSet:
         z = np.load(path, allow_pickle=True)
         missing = [f for f in CropSet.FIELDS if f not in z]

@@ -187,12 +187,12 @@ def _warmup_cosine(step: int, total: int, warmup: int = 100) -> float:
 CLEAR_COVERAGE = 0.5  # a crop whose labelled object/part covers at least this much has a clear material/colour
 
 
-def zero_shot(encoder, data: CropSet, world: World) -> dict[str, float]:
+def zero_shot(encoder, data: CropSet, world: World, emb: np.ndarray | None = None) -> dict[str, float]:
     """Top-1 accuracies: object class of object crops (all classes), material and colour of object and
     part crops — over all crops and over the "clear" ones (the labelled object or part covers ≥ half the
     crop; a part box that is mostly books or floor has no single material) — and part name of part crops
-    among all parts and among that object's parts."""
-    emb = encoder.encode_images(list(data.images))
+    among all parts and among that object's parts. `emb`: the crops' embeddings, when already computed."""
+    emb = encoder.encode_images(list(data.images)) if emb is None else emb
     lab = data.labels
     obj_m = lab[:, 0] == KIND_OBJECT
     part_m = lab[:, 0] == KIND_PART
