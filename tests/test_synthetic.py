@@ -34,6 +34,9 @@ def test_vocabulary_is_public_and_consistent():
     assert set(MATERIAL_ADJECTIVES) == set(MATERIALS)
     assert all(len(rgb) == 3 for rgb in COLORS.values())
     assert "small" in ROOM_KINDS and TRAIN_SEED_START == 1000
+    from loaders.synthetic.layout import ROOM_SPECS
+
+    assert tuple(ROOM_SPECS) == ROOM_KINDS  # catalog.ROOM_KINDS and layout.ROOM_SPECS list the same kinds
 
 
 def test_ground_truth_is_complete_and_nested(small):

@@ -423,9 +423,11 @@ def lamp(rng: Rng, spacing: float, variant: str | None = None) -> Furniture:
     if variant == "table":
         base_r, pole_h, pole_r = rng.uniform(0.06, 0.09), rng.uniform(0.3, 0.45), 0.008
         r_bottom, r_top, shade_h = rng.uniform(0.11, 0.15), rng.uniform(0.07, 0.1), rng.uniform(0.14, 0.2)
+        base_t, placement = 0.025, "on"
     else:
         base_r, pole_h, pole_r = rng.uniform(0.12, 0.17), rng.uniform(1.3, 1.6), 0.012
         r_bottom, r_top, shade_h = rng.uniform(0.18, 0.24), rng.uniform(0.1, 0.15), rng.uniform(0.22, 0.3)
+        base_t, placement = 0.03, "corner"
     metal = pick_style(rng, ["metal", "metal", "plastic", "marble"], ["silver", "black", "gray", "white"])
     pole_style = metal if metal.material != "marble" else pick_style(rng, ["metal"], ["silver", "black"])
     shade_style = pick_style(
@@ -433,7 +435,6 @@ def lamp(rng: Rng, spacing: float, variant: str | None = None) -> Furniture:
         ["fabric", "paper", "fabric"],
         ["white", "beige", "yellow", "gray", "black", "red", "green", "blue", "orange"],
     )
-    base_t = 0.025 if variant == "table" else 0.03
     shade_z = pole_h - shade_h * 0.6
     parts = [
         _part("base", shapes.cylinder(base_r, base_t, spacing), metal),
@@ -445,7 +446,6 @@ def lamp(rng: Rng, spacing: float, variant: str | None = None) -> Furniture:
         ),
     ]
     size = 2 * max(base_r, r_bottom)
-    placement = "on" if variant == "table" else "corner"
     return Furniture("lamp", parts, (size, size, pole_h + shade_h * 0.4), placement)
 
 

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from loaders.synthetic.catalog import ROOM_KINDS
 from loaders.synthetic.furniture import Furniture
 
 WALL_GAP = 0.03  # metres between a wall object and its wall
@@ -245,6 +244,3 @@ class FloorPlan:
             if placed is not None:
                 return placed
         return None
-
-
-assert tuple(ROOM_SPECS) == ROOM_KINDS, "catalog.ROOM_KINDS and layout.ROOM_SPECS must list the same kinds"
