@@ -145,9 +145,7 @@ def _keep_first_pose(original: Scan, posed: Scan) -> Scan:
     if before is None:
         return posed
     anchor = np.asarray(before, dtype=np.float64) @ np.linalg.inv(posed.infos[0].cam_to_world)
-    moved = posed.with_infos([replace(i, cam_to_world=anchor @ i.cam_to_world) for i in posed.infos])
-    moved.metadata = posed.metadata
-    return moved
+    return posed.with_infos([replace(i, cam_to_world=anchor @ i.cam_to_world) for i in posed.infos])
 
 
 def lidar_odometry(

@@ -658,7 +658,12 @@ def _lidar_route(index: LogIndex, camera: str, options: dict) -> TopicInfo | Non
     if camera in index.tf and index.tf.is_dynamic_path(camera):
         return None
     usable = [t for t in lidar_topics(index) if _connected(index.tf, t.frame_id, camera)]
-    return max(usable, key=lambda t: (len(t.refs), t.topic)) if usable else None
+    return _most_scans(usable) if usable else None
+
+
+def _most_scans(topics: list[TopicInfo]) -> TopicInfo:
+    """The topic with the most messages (ties: the later name, so the choice is stable)."""
+    return max(topics, key=lambda t: (len(t.refs), t.topic))
 
 
 def pick_lidar_topic(index: LogIndex, topic: str | None, camera: str) -> TopicInfo:
@@ -680,7 +685,7 @@ def pick_lidar_topic(index: LogIndex, topic: str | None, camera: str) -> TopicIn
             )
     else:
         usable = [t for t in clouds if _connected(index.tf, t.frame_id, camera)] or clouds
-        chosen = max(usable, key=lambda t: (len(t.refs), t.topic))
+        chosen = _most_scans(usable)
     if not _connected(index.tf, chosen.frame_id, camera):
         raise InputError(
             f"the LiDAR frame {chosen.frame_id!r} of {chosen.topic} is not connected to the camera frame "
