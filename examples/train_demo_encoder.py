@@ -28,12 +28,13 @@ def main() -> None:
     for f in fields(TrainConfig):
         ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
     ap.add_argument("--image-size", type=int, default=TowerConfig.image_size)
+    ap.add_argument("--patch-size", type=int, default=TowerConfig.patch_size, help="texture patch (0: none)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     tcfg = TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
-    mcfg = TowerConfig(image_size=args.image_size)
+    mcfg = TowerConfig(image_size=args.image_size, patch_size=args.patch_size)
     t0 = time.time()
-    data = CropSet.cached(args.cache, lambda: training_crops(tcfg, mcfg.image_size))
+    data = CropSet.cached(args.cache, lambda: training_crops(tcfg))
     print(f"{len(data)} training crops ({time.time() - t0:.0f} s)")
     if args.render_only:
         return

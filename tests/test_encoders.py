@@ -314,6 +314,10 @@ def test_sampling_weights_favour_rare_materials() -> None:
     assert p[labels[:, 0] == 0].sum() == pytest.approx(6 / 8)  # each kind keeps its share
     assert p[5] == pytest.approx(np.sqrt(5) * p[0])  # count ** -0.5
     assert np.allclose(sampling_weights(labels, 0.0), 1 / 8)
+    # object classes too: 3 chairs (class 0) and 1 bed (class 7), all of one material
+    labels = np.array([[0, 0, -1, 0, 0]] * 3 + [[0, 7, -1, 0, 0]])
+    p = sampling_weights(labels, 0.5, class_balance=1.0)
+    assert p[3] == pytest.approx(3 * p[0]) and p.sum() == pytest.approx(1.0)
 
 
 def test_training_is_reproducible() -> None:
@@ -324,11 +328,33 @@ def test_training_is_reproducible() -> None:
 
     world = World.load()
     vocab = build_vocabulary(world)
-    data = render_crops([1000], frames=3, width=160, height=120, size=32)
+    data = render_crops([1000], frames=3, width=160, height=120, size=None)
     tcfg = TrainConfig(epochs=1, batch_size=16)
-    mcfg = TowerConfig(image_size=32, channels=(8, 8, 16, 16), word_dim=16, embed_dim=16)
+    mcfg = TowerConfig(image_size=32, channels=(8, 8, 16, 16), word_dim=16, embed_dim=16, patch_size=16,
+                       patch_channels=(8, 8))
     a, b = (train(data, world, vocab, tcfg, mcfg).state_dict() for _ in range(2))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     torch.manual_seed(tcfg.seed)
     init = DemoModel(len(vocab), mcfg).state_dict()  # what `train` starts from
     assert not torch.equal(init["image.features.0.0.weight"], a["image.features.0.0.weight"])  # it learned
+
+
+def test_demo_inputs_keep_native_texture_and_shape() -> None:
+    """The texture patch is the crop's centre at the camera's resolution (enlarged only when the crop is
+    smaller than the patch); the aspect input is log(w / h), clipped; configs without them still load."""
+    from search3d_rec.encoders.demo import MAX_LOG_ASPECT, TowerConfig, prepare, texture_patch
+
+    rng = np.random.default_rng(0)
+    wide = rng.integers(0, 256, (40, 200, 3), dtype=np.uint8)
+    small = rng.integers(0, 256, (10, 20, 3), dtype=np.uint8)
+    assert np.array_equal(texture_patch(wide, 16), wide[12:28, 92:108])
+    assert texture_patch(small, 16).shape == (16, 16, 3)
+    cfg = TowerConfig(image_size=32, patch_size=16)
+    prep = prepare([wide, small, np.zeros((400, 4, 3), np.uint8)], cfg)
+    assert prep.image.shape == (3, 32, 32, 3) and prep.patch.shape == (3, 16, 16, 3)
+    np.testing.assert_allclose(prep.aspect, [np.log(5), np.log(2), -MAX_LOG_ASPECT])
+    inputs = prep.inputs([0, 2])
+    assert inputs.image.shape == (2, 3, 32, 32) and float(inputs.patch.min()) >= -1 and float(inputs.image.max()) <= 1
+    old = TowerConfig.from_json({"image_size": 64, "channels": [24, 48, 96, 192], "word_dim": 128, "embed_dim": 256})
+    assert old.patch_size == 0 and not old.aspect and prepare([wide], old).patch is None
+    assert TowerConfig.from_json(cfg.to_json()) == cfg

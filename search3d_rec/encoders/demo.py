@@ -6,7 +6,7 @@ adjectives, colours, a few function words, simple plurals). A query with any oth
 one InputError line — words are never silently dropped. For open vocabulary use SigLIP.
 
 Inference is deterministic: eval mode, crops resized to the input size with cv2.INTER_AREA, scaled to
-[-1, 1]. `train_demo.py` reproduces the shipped weights from a seed.
+[-1, 1] (`prepare`, which training uses too). `train_demo.py` reproduces the shipped weights from a seed.
 """
 
 from __future__ import annotations
@@ -73,20 +73,30 @@ class Vocabulary:
 
 @dataclass(frozen=True)
 class TowerConfig:
-    """Sizes of both towers; stored in the weights' JSON so that a checkpoint rebuilds its own network."""
+    """Sizes of both towers; stored in the weights' JSON so that a checkpoint rebuilds its own network.
+
+    `patch_size` > 0 adds a texture branch that sees the crop's centre at the camera's own resolution
+    (a sofa 200 px wide shrunk to 64 px loses the weave that tells fabric from leather); `aspect` feeds the
+    crop's log aspect ratio to the head (square resizing hides that a sofa is wider than an armchair).
+    Checkpoints written before either existed load with both off."""
 
     image_size: int = 64
     channels: tuple[int, ...] = (24, 48, 96, 192)
     word_dim: int = 128
     embed_dim: int = 256
+    patch_size: int = 48
+    patch_channels: tuple[int, ...] = (24, 48, 96)
+    aspect: bool = True
 
     @classmethod
     def from_json(cls, d: dict) -> TowerConfig:
-        return cls(d["image_size"], tuple(d["channels"]), d["word_dim"], d["embed_dim"])
+        return cls(d["image_size"], tuple(d["channels"]), d["word_dim"], d["embed_dim"], d.get("patch_size", 0),
+                   tuple(d.get("patch_channels", cls.patch_channels)), d.get("aspect", False))
 
     def to_json(self) -> dict:
         return {"image_size": self.image_size, "channels": list(self.channels), "word_dim": self.word_dim,
-                "embed_dim": self.embed_dim}
+                "embed_dim": self.embed_dim, "patch_size": self.patch_size,
+                "patch_channels": list(self.patch_channels), "aspect": self.aspect}
 
 
 def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
@@ -97,20 +107,34 @@ def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
 
 
 class ImageTower(nn.Module):
-    """Conv blocks (each halves the resolution) → 2×2 average pool (keeps coarse layout) → MLP."""
+    """Conv blocks (each halves the resolution) → 2×2 average pool (keeps coarse layout), joined by the
+    texture branch's globally pooled features and the log aspect ratio when configured → MLP."""
 
     def __init__(self, cfg: TowerConfig) -> None:
         super().__init__()
+        self.cfg = cfg
         chans = (3, *cfg.channels)
         self.features = nn.Sequential(*[_conv_block(a, b) for a, b in zip(chans[:-1], chans[1:], strict=True)])
         self.pool = nn.AdaptiveAvgPool2d(2)
+        width = 4 * chans[-1] + int(cfg.aspect)
+        self.texture = None
+        if cfg.patch_size:
+            tex = (3, *cfg.patch_channels)
+            blocks = [_conv_block(a, b) for a, b in zip(tex[:-1], tex[1:], strict=True)]
+            self.texture = nn.Sequential(*blocks, nn.AdaptiveAvgPool2d(1), nn.Flatten())
+            width += tex[-1]
         self.head = nn.Sequential(
-            nn.Flatten(), nn.Linear(4 * chans[-1], 2 * cfg.embed_dim), nn.ReLU(inplace=True),
+            nn.Flatten(), nn.Linear(width, 2 * cfg.embed_dim), nn.ReLU(inplace=True),
             nn.Linear(2 * cfg.embed_dim, cfg.embed_dim),
         )
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.pool(self.features(x)))
+    def forward(self, inputs: ImageInputs) -> torch.Tensor:
+        feats = [self.pool(self.features(inputs.image)).flatten(1)]
+        if self.texture is not None:
+            feats.append(self.texture(inputs.patch))
+        if self.cfg.aspect:
+            feats.append(inputs.aspect[:, None])
+        return self.head(torch.cat(feats, 1))
 
 
 class TextTower(nn.Module):
@@ -144,11 +168,62 @@ class DemoModel(nn.Module):
         self.logit_scale = nn.Parameter(torch.tensor(float(np.log(10.0))))
 
 
-def preprocess(images: list[np.ndarray], size: int) -> torch.Tensor:
-    """(n, 3, size, size) float32 in [-1, 1]: square INTER_AREA resize, mean/std 0.5 (fixed, deterministic)."""
-    batch = np.stack([cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA) for img in images])
-    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float()
-    return x / 127.5 - 1.0
+MAX_LOG_ASPECT = 2.0
+
+
+@dataclass
+class ImageInputs:
+    """What the image tower sees of a batch of crops: the square-resized crop (n, 3, S, S), the native-
+    resolution centre patch (n, 3, P, P) or None, and the log aspect ratio log(w / h) (n,)."""
+
+    image: torch.Tensor
+    patch: torch.Tensor | None
+    aspect: torch.Tensor
+
+    def to(self, device) -> ImageInputs:
+        return ImageInputs(self.image.to(device), None if self.patch is None else self.patch.to(device),
+                           self.aspect.to(device))
+
+    def select(self, idx) -> ImageInputs:
+        return ImageInputs(self.image[idx], None if self.patch is None else self.patch[idx], self.aspect[idx])
+
+
+@dataclass
+class PreparedCrops:
+    """`ImageInputs` of many crops kept as uint8 (training holds tens of thousands of them)."""
+
+    image: np.ndarray  # (n, S, S, 3) uint8
+    patch: np.ndarray | None  # (n, P, P, 3) uint8
+    aspect: np.ndarray  # (n,) float32
+
+    def inputs(self, idx=slice(None)) -> ImageInputs:
+        """Float tensors in [-1, 1] (mean/std 0.5, fixed) of the crops `idx`."""
+        patch = None if self.patch is None else _scaled(self.patch[idx])
+        return ImageInputs(_scaled(self.image[idx]), patch, torch.from_numpy(np.asarray(self.aspect[idx])))
+
+
+def _scaled(batch: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+
+
+def texture_patch(img: np.ndarray, size: int) -> np.ndarray:
+    """The size×size centre of a crop at the camera's resolution; a crop smaller than that is first
+    enlarged (bilinear) until its short side is `size`."""
+    h, w = img.shape[:2]
+    if min(h, w) < size:
+        s = size / min(h, w)
+        img = cv2.resize(img, (max(size, round(w * s)), max(size, round(h * s))), interpolation=cv2.INTER_LINEAR)
+        h, w = img.shape[:2]
+    y, x = (h - size) // 2, (w - size) // 2
+    return np.ascontiguousarray(img[y : y + size, x : x + size])
+
+
+def prepare(images: list[np.ndarray], cfg: TowerConfig) -> PreparedCrops:
+    """Deterministic network inputs of raw RGB crops: square INTER_AREA resize, texture patch, aspect."""
+    resized = np.stack([cv2.resize(img, (cfg.image_size,) * 2, interpolation=cv2.INTER_AREA) for img in images])
+    patch = np.stack([texture_patch(img, cfg.patch_size) for img in images]) if cfg.patch_size else None
+    aspect = np.array([np.log(img.shape[1] / img.shape[0]) for img in images], np.float32)
+    return PreparedCrops(resized, patch, aspect.clip(-MAX_LOG_ASPECT, MAX_LOG_ASPECT))
 
 
 def pad_ids(rows: list[list[int]]) -> torch.Tensor:
@@ -205,7 +280,7 @@ class DemoEncoder(Encoder):
         self.vocab.check(text)
 
     def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:
-        return self.model.image(preprocess(images, self.model.cfg.image_size).to(self.device))
+        return self.model.image(prepare(images, self.model.cfg).inputs().to(self.device))
 
     def _embed_texts(self, texts: list[str]) -> torch.Tensor:
         return self.model.text(pad_ids([self.vocab.ids(t) for t in texts]).to(self.device))

@@ -17,12 +17,20 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch import nn
 
-from search3d_rec.encoders.demo import DemoEncoder, DemoModel, TowerConfig, Vocabulary, pad_ids
+from search3d_rec.encoders.demo import (
+    MAX_LOG_ASPECT,
+    DemoEncoder,
+    DemoModel,
+    ImageInputs,
+    TowerConfig,
+    Vocabulary,
+    pad_ids,
+    prepare,
+)
 from search3d_rec.encoders.synthetic_crops import (
     KIND_OBJECT,
     KIND_PART,
@@ -55,6 +63,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     context_weight: float = 0.25  # target weight of a bare object word for that object's part crops
     balance: float = 0.5  # crops drawn with weight count(material within its crop kind) ** -balance
+    class_balance: float = 0.5  # object crops also with weight count(object class) ** -class_balance
+    bf16: bool = True  # bfloat16 autocast for the image tower (≈1.7× faster on CPUs with AMX/AVX-512 bf16)
     workers: int = 2  # rendering processes
 
 
@@ -84,23 +94,27 @@ def contrastive_loss(img: torch.Tensor, txt: torch.Tensor, scale: torch.Tensor, 
 
 
 # -- training ---------------------------------------------------------------------------------------------
-def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Flips, brightness and slight white-balance changes, box jitter, and lower effective resolution for
-    some crops (renderer, camera and 2D-segment changes should not move the embedding; no hue jitter,
-    colour names must hold)."""
+def augment(inputs: ImageInputs, gen: torch.Generator) -> ImageInputs:
+    """Flips, brightness and slight white-balance changes (the same for a crop and its texture patch),
+    box jitter, lower effective resolution for some crops and a little aspect-ratio noise (renderer,
+    camera and 2D-segment changes should not move the embedding; no hue jitter, colour names must hold)."""
+    x, patch = inputs.image, inputs.patch
     n, _, size, _ = x.shape
-    flip = torch.rand(n, generator=gen) < 0.5
-    x = torch.where(flip[:, None, None, None], x.flip(3), x)
+    flip = (torch.rand(n, generator=gen) < 0.5)[:, None, None, None]
     gain = 1.0 + 0.2 * (2 * torch.rand(n, 1, 1, 1, generator=gen) - 1)
     balance = 1.0 + 0.04 * (2 * torch.rand(n, 3, 1, 1, generator=gen) - 1)
-    x = ((x + 1) * gain * balance - 1).clamp(-1, 1)
-    x = _jitter_boxes(x, gen)
+
+    def photometric(t: torch.Tensor) -> torch.Tensor:
+        return ((torch.where(flip, t.flip(3), t) + 1) * gain * balance - 1).clamp(-1, 1)
+
+    x = _jitter_boxes(photometric(x), gen)
     low = torch.rand(n, generator=gen) < 0.3
     if low.any():
         small = int(size * (0.5 + 0.35 * float(torch.rand(1, generator=gen))))
         blurred = nn.functional.interpolate(x[low], size=small, mode="area")
         x[low] = nn.functional.interpolate(blurred, size=size, mode="bilinear", align_corners=False)
-    return x
+    aspect = (inputs.aspect + 0.1 * (2 * torch.rand(n, generator=gen) - 1)).clamp(-MAX_LOG_ASPECT, MAX_LOG_ASPECT)
+    return ImageInputs(x, None if patch is None else photometric(patch), aspect)
 
 
 def _jitter_boxes(x: torch.Tensor, gen: torch.Generator, min_scale: float = 0.8) -> torch.Tensor:
@@ -116,31 +130,19 @@ def _jitter_boxes(x: torch.Tensor, gen: torch.Generator, min_scale: float = 0.8)
     return nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
 
 
-def fit_size(images: np.ndarray, size: int) -> np.ndarray:
-    """Crops at the network's input size (cached crops may have been stored larger)."""
-    if images.shape[1] == size:
-        return images
-    return np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA) for im in images])
-
-
-def to_tensor(images: np.ndarray) -> torch.Tensor:
-    """uint8 (n, S, S, 3) → float (n, 3, S, S) in [-1, 1], the same scaling as `demo.preprocess`."""
-    return torch.from_numpy(images).permute(0, 3, 1, 2).float() / 127.5 - 1.0
-
-
 def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcfg: TowerConfig) -> DemoModel:
     """Train both towers on `data` (captions drawn afresh for every crop in every epoch)."""
     torch.manual_seed(tcfg.seed)
     gen = torch.Generator().manual_seed(tcfg.seed)
     rng = np.random.default_rng(tcfg.seed)
-    images = fit_size(data.images, mcfg.image_size)
+    prepared = prepare(list(data.images), mcfg)
     model = DemoModel(len(vocab), mcfg).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     steps_per_epoch = len(data) // tcfg.batch_size
     total = steps_per_epoch * tcfg.epochs
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _warmup_cosine(s, total))
     labels_all = torch.from_numpy(data.labels).long()
-    draw_p = sampling_weights(data.labels, tcfg.balance)
+    draw_p = sampling_weights(data.labels, tcfg.balance, tcfg.class_balance)
     step, t0 = 0, time.time()
     for epoch in range(tcfg.epochs):
         model.train()
@@ -150,8 +152,10 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
             caps = [caption(rng, world, *data.labels[i]) for i in idx]
             ids = pad_ids([vocab.ids(c) for c, _ in caps])
             attrs = torch.tensor([a for _, a in caps], dtype=torch.long)
-            x = augment(to_tensor(images[idx]), gen).contiguous(memory_format=torch.channels_last)
-            img = model.image(x)
+            inputs = augment(prepared.inputs(idx), gen)
+            inputs.image = inputs.image.contiguous(memory_format=torch.channels_last)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=tcfg.bf16):
+                img = model.image(inputs).float()
             txt = model.text(ids)
             scale = model.logit_scale.clamp(max=math.log(100.0)).exp()
             loss = contrastive_loss(img, txt, scale, target_matrix(labels_all[idx], attrs, tcfg.context_weight))
@@ -166,15 +170,19 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
     return model.to(memory_format=torch.contiguous_format).eval()
 
 
-def sampling_weights(labels: np.ndarray, balance: float) -> np.ndarray:
+def sampling_weights(labels: np.ndarray, balance: float, class_balance: float = 0.0) -> np.ndarray:
     """Probability of drawing each crop: within each crop kind (object, part, ...) a material's crops
     are drawn in proportion to count ** (1 - balance), so rare materials (leather) are seen more often than
-    the world's abundance (books are a third of all part crops) would give; each kind keeps its share."""
+    the world's abundance (books are a third of all part crops) would give; object crops are also weighted
+    by count(object class) ** -class_balance (beds are rare, chairs common); each kind keeps its share."""
     w = np.ones(len(labels))
     for kind in np.unique(labels[:, 0]):
         m = labels[:, 0] == kind
         counts = np.bincount(labels[m, 3].clip(0))
         w[m] = counts[labels[m, 3].clip(0)] ** -balance
+        if kind == KIND_OBJECT and class_balance:
+            per_class = np.bincount(labels[m, 1].clip(0))
+            w[m] *= per_class[labels[m, 1].clip(0)] ** -class_balance
         w[m] *= m.sum() / w[m].sum()
     return w / w.sum()
 
@@ -272,10 +280,11 @@ def training_seeds(tcfg: TrainConfig) -> tuple[list[int], list[int]]:
     return low, high
 
 
-def training_crops(tcfg: TrainConfig, size: int) -> CropSet:
-    """Render the training crops (deterministic for a config and input size)."""
+def training_crops(tcfg: TrainConfig) -> CropSet:
+    """Render the training crops, raw (the network's inputs come from `demo.prepare`, as at inference);
+    deterministic for a config."""
     low, high = training_seeds(tcfg)
-    kw = dict(size=size, seed=tcfg.seed, workers=tcfg.workers)
+    kw = dict(size=None, seed=tcfg.seed, workers=tcfg.workers)
     parts = [render_crops_parallel(low, frames=tcfg.frames, width=tcfg.width, height=tcfg.height, **kw)]
     if high:
         parts.append(render_crops_parallel(high, frames=tcfg.hires_frames, width=640, height=480, **kw))
@@ -292,7 +301,7 @@ def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None 
     world = World.load()
     vocab = build_vocabulary(world)
     t0 = time.time()
-    data = data if data is not None else training_crops(tcfg, mcfg.image_size)
+    data = data if data is not None else training_crops(tcfg)
     t_data = time.time() - t0 + render_s
     log.info("training crops: %d (%.0f s)", len(data), t_data)
     model = train(data, world, vocab, tcfg, mcfg)
