@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import re
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -271,35 +270,13 @@ def write_scene(result: PipelineResult, path: str, encoder) -> None:
                params=result.hierarchy.params, provenance=provenance, merges=result.merges)
 
 
-# Attribute words (materials, finishes, colours): such queries describe parts as much as objects, so
-# `--level auto` answers them with segments, like part queries ("seat of the chair"). Segments are scored
-# with the paper's mean of object and segment cosines for every query: the segment cosine alone
-# (`--mode segment`) ranked materials no better (precision@10 over 5 held-out rooms: 0.613 vs 0.610).
-ATTRIBUTE_WORDS = frozenset(
-    "wooden wood metal metallic steel iron aluminium aluminum chrome brass leather fabric cloth cotton wool "
-    "woolen velvet linen plastic glass marble stone ceramic porcelain concrete paper cardboard rubber "
-    "wicker rattan plaster painted shiny glossy matte red orange yellow green blue purple violet pink "
-    "brown beige black white gray grey silver gold golden dark light".split()
-)
-
-
-def query_level(query: str) -> str:
-    """Level for `--level auto`: part ("X of Y") and attribute queries → segments, the rest → objects."""
-    from search3d_rec.search import part_query_rule
-
-    words = set(re.findall(r"[a-z]+", query.lower()))
-    if words & ATTRIBUTE_WORDS:
-        return "segment"
-    return part_query_rule(query)
-
-
 def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: str = "auto",
                    mode: str = "avg", top: int = 10, mesh: Mesh | None = None, recorder=None) -> list:
     """Encode the queries and run the hierarchical search; each result is also sent to the recorder."""
     from search3d_rec.search import Searcher
 
     searcher = Searcher(hierarchy, encoder, mode=mode, top=top)
-    results = searcher.search(queries, target=level, classify=query_level)
+    results = searcher.search(queries, target=level)
     if recorder is not None and mesh is not None:
         for i, r in enumerate(results):
             recorder.on_query(i, r, mesh, hierarchy)

@@ -6,7 +6,7 @@ from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.search import (
     ZERO_FEATURE_SCORE,
     Searcher,
-    part_query_rule,
+    auto_level,
     search,
     search_texts,
     top_indices,
@@ -82,7 +82,7 @@ def test_batch_equals_one_by_one_and_auto_rule():
     qs = ["seat of the chair", "wooden", "door of the cabinet", "lamp"]
     t = rng.normal(size=(4, 16)).astype(np.float32)
     batch = search(h, t, qs, top=5)
-    assert [r.target for r in batch] == ["segment", "object", "segment", "object"]
+    assert [r.target for r in batch] == ["segment", "segment", "segment", "object"]
     for i, q in enumerate(qs):
         (one,) = search(h, t[i : i + 1], [q], top=5)
         assert one.target == batch[i].target
@@ -109,10 +109,11 @@ def test_custom_classifier():
     assert r.target == "segment"
 
 
-def test_part_query_rule():
-    assert part_query_rule("Seat of the chair") == "segment"
-    assert part_query_rule("offset lamp") == "object"
-    assert part_query_rule("wooden") == "object"
+def test_auto_level():
+    assert auto_level("Seat of the chair") == "segment"
+    assert auto_level("offset lamp") == "object"
+    assert auto_level("wooden") == "segment" and auto_level("a Black leather armchair") == "segment"
+    assert auto_level("chair") == "object"
 
 
 def test_top_indices_ties_and_bounds():
