@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from search3d_rec.errors import InputError
-from search3d_rec.evaluate import Prediction, evaluate_instances, semantic_scores
+from search3d_rec.evaluate import Prediction, evaluate_instances, nanmean, semantic_scores
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.pipeline import PipelineConfig
+from search3d_rec.pipeline import PipelineConfig, limit_frames
 from search3d_rec.scan import GroundTruth, Mesh, Scan
 
 PART_MIN_REGION = 10  # MultiScan parts and OV parts
@@ -197,22 +197,14 @@ def fused_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy],
     fused sums per cell, added up per segment, are exactly each hierarchy's fused sums.
     """
     from search3d_rec import features, segments2d
-    from search3d_rec.visibility import read_posed_frames
 
     ids = np.stack([np.asarray(h.segment_ids, dtype=np.int64) for h in hierarchies], axis=1)
     keep = np.flatnonzero((ids >= 0).any(axis=1))
     cells, cell_of = np.unique(ids[keep], axis=0, return_inverse=True)
     cell_of = cell_of.reshape(-1)
-    verts = mesh.vertices[keep]
-    segmenter = segments2d.get_segmenter(config.segments2d)
-    acc = np.zeros((len(cells), int(encoder.dim)), dtype=np.float64)
-    for _, frame in read_posed_frames(scan, positions):
-        labels = np.asarray(segmenter(frame.color, frame.depth, frame.K), dtype=np.int32)
-        if labels.max() <= 0:
-            continue
-        feats = features.region_features(frame.color, labels, encoder)
-        acc += features.fuse_frame(frame, labels, feats, verts, cell_of, len(cells),
-                                   config.segment_depth_rel_tol, config.segment_border)
+    acc = features.fused_sums(scan, mesh.vertices[keep], cell_of, len(cells), positions, encoder,
+                              segments2d.get_segmenter(config.segments2d), config.segment_depth_rel_tol,
+                              config.segment_border)
     out = []
     for j, h in enumerate(hierarchies):
         owner = cells[:, j]
@@ -229,8 +221,7 @@ def room_features(scan: Scan, encoder, config: PipelineConfig) -> tuple[Hierarch
 
     if scan.mesh is None or scan.gt is None:
         raise InputError(f"{scan.source}: evaluation needs a scene mesh and ground truth (a synthetic room)")
-    if config.max_frames is not None:
-        scan = scan.with_infos(scan.infos[: config.max_frames])
+    scan = limit_frames(scan, config.max_frames)
     scan, mesh = cached_frames(scan), scan.mesh
     proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
     if not proposals.masks:
@@ -402,11 +393,6 @@ def _ap(result) -> dict:
             "per_class": {k: v for k, v in result.per_class.items() if not math.isnan(v["ap"])}}
 
 
-def _mean(values) -> float:
-    values = [v for v in values if not math.isnan(v)]
-    return float(np.mean(values)) if values else math.nan
-
-
 def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
     """Benchmark numbers over rooms (AP pooled over all rooms' instances; retrieval averaged)."""
     pq, oq = part_queries(gt), object_queries(gt)
@@ -430,8 +416,8 @@ def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
             precision.setdefault(q, []).append(rec["precision"])
         for q, v in r.part_iou.items():
             ious.setdefault(q, []).append(v)
-    precision_mean = {q: _mean(v) for q, v in precision.items()}
-    iou_mean = {q: _mean(v) for q, v in ious.items()}
+    precision_mean = {q: nanmean(v) for q, v in precision.items()}
+    iou_mean = {q: nanmean(v) for q, v in ious.items()}
     return {
         "part": part_ap(lambda r: r.part_preds["+ hierarchy (avg)"]),
         "part_all_ones": part_ap(lambda r: r.part_preds_ones, order="input"),
@@ -443,10 +429,10 @@ def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
                      "per_class_iou": dict(zip(gt.material_labels, material["per_class_iou"].tolist(), strict=True))},
         "retrieval": {
             "material_precision_at_10": precision_mean,
-            "material_precision_at_10_mean": _mean(precision_mean.values()),
+            "material_precision_at_10_mean": nanmean(precision_mean.values()),
             "part_best_match_iou": iou_mean,
-            "part_best_match_iou_mean": _mean(iou_mean.values()),
-            "part_queries_iou_at_least_0.5": _mean([float(v >= 0.5) for v in iou_mean.values()]),
+            "part_best_match_iou_mean": nanmean(iou_mean.values()),
+            "part_queries_iou_at_least_0.5": nanmean([float(v >= 0.5) for v in iou_mean.values()]),
         },
         "rooms": [{"name": r.name, "seconds": round(r.seconds, 1), **r.counts} for r in rooms],
     }

@@ -41,11 +41,12 @@ class APResult:
     def group(self, labels: Sequence[str]) -> dict[str, float]:
         """nanmean of the per-class values over a subset (e.g. ScanNet200 head/common/tail)."""
         rows = [self.per_class[name] for name in labels if name in self.per_class]
-        return {k: _nanmean([r[k] for r in rows]) for k in ("ap", "ap50", "ap25")}
+        return {k: nanmean([r[k] for r in rows]) for k in ("ap", "ap50", "ap25")}
 
 
-def _nanmean(values) -> float:
-    values = np.asarray(values, dtype=np.float64)
+def nanmean(values) -> float:
+    """Mean of the non-NaN values; NaN when there is none (no warning)."""
+    values = np.asarray(list(values), dtype=np.float64)
     if values.size == 0 or np.all(np.isnan(values)):
         return float("nan")
     return float(np.nanmean(values))
@@ -215,11 +216,11 @@ def evaluate_instances(
     i25 = int(np.flatnonzero(np.isclose(ALL_OVERLAPS, 0.25))[0])
     main = ~np.isclose(ALL_OVERLAPS, 0.25)
     per_class = {
-        label: {"ap": _nanmean(ap[ci, main]), "ap50": float(ap[ci, i50]), "ap25": float(ap[ci, i25])}
+        label: {"ap": nanmean(ap[ci, main]), "ap50": float(ap[ci, i50]), "ap25": float(ap[ci, i25])}
         for ci, label in enumerate(labels)
     }
     return APResult(
-        ap=_nanmean(ap[:, main]), ap50=_nanmean(ap[:, i50]), ap25=_nanmean(ap[:, i25]),
+        ap=nanmean(ap[:, main]), ap50=nanmean(ap[:, i50]), ap25=nanmean(ap[:, i25]),
         per_class=per_class, matrix=ap,
     )
 
@@ -240,8 +241,8 @@ def semantic_scores(gt: np.ndarray, pred: np.ndarray, num_classes: int, ignore: 
     iou = np.where(present, tp / np.maximum(gt_count + pred_count - tp, 1), np.nan)
     acc = np.where(present, tp / np.maximum(gt_count, 1), np.nan)
     return {
-        "miou": _nanmean(iou),
-        "macc": _nanmean(acc),
+        "miou": nanmean(iou),
+        "macc": nanmean(acc),
         "per_class_iou": iou,
         "per_class_acc": acc,
     }

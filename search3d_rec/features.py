@@ -182,8 +182,18 @@ def segment_features(
     if rel_tol <= 0 or border < 0 or expand < 0:
         raise InputError(f"need rel_tol > 0, border >= 0, expand >= 0 (got {rel_tol}, {border}, {expand})")
     keep = np.flatnonzero(seg >= 0)
-    verts, vseg = mesh.vertices[keep], seg[keep].astype(np.int64)
-    acc = np.zeros((S, int(encoder.dim)), dtype=np.float64)
+    acc = fused_sums(scan, mesh.vertices[keep], seg[keep].astype(np.int64), S, positions, encoder, segmenter,
+                     rel_tol, border, expand, on_label_map, batch_size)
+    return normalize_rows(acc, eps=1e-5)
+
+
+def fused_sums(scan: Scan, verts: np.ndarray, group: np.ndarray, n_groups: int, positions: np.ndarray, encoder,
+               segmenter, rel_tol: float = 0.25, border: int = 10, expand: float = 0.1,
+               on_label_map: OnLabelMap | None = None, batch_size: int = 32) -> np.ndarray:
+    """(n_groups, D) float64 unnormalised sums of the 2D-region features that reach each vertex group
+    (`group[i]` of vertex `verts[i]`) over the sampled frames — the fusion loop of `segment_features`;
+    sums of groups add up, so one pass can serve several segmentations of a mesh."""
+    acc = np.zeros((n_groups, int(encoder.dim)), dtype=np.float64)
     positions = np.asarray(positions, dtype=np.int64).reshape(-1)
     for _, frame in read_posed_frames(scan, positions):
         labels = np.asarray(segmenter(frame.color, frame.depth, frame.K), dtype=np.int32)
@@ -195,5 +205,5 @@ def segment_features(
             log.info("frame %s: no 2D region, skipped in segment fusion", frame.name or frame.index)
             continue
         feats = region_features(frame.color, labels, encoder, expand, batch_size)
-        acc += fuse_frame(frame, labels, feats, verts, vseg, S, rel_tol, border)
-    return normalize_rows(acc, eps=1e-5)
+        acc += fuse_frame(frame, labels, feats, verts, group, n_groups, rel_tol, border)
+    return acc

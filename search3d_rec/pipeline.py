@@ -72,7 +72,8 @@ def prepare_encoder(config: PipelineConfig, queries: list[str]):
     return encoder
 
 
-def _limit_frames(scan: Scan, max_frames: int | None) -> Scan:
+def limit_frames(scan: Scan, max_frames: int | None) -> Scan:
+    """The scan's first `max_frames` frames (all when None)."""
     if max_frames is None or max_frames >= len(scan):
         return scan
     return scan.with_infos(scan.infos[:max_frames])
@@ -128,7 +129,7 @@ def run_pipeline(
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {}
 
-    scan = _posed(_limit_frames(scan, config.max_frames))
+    scan = _posed(limit_frames(scan, config.max_frames))
     recorder.on_scan(scan)
     scan = _teeing_scan(scan, recorder)
     counts["frames"] = len(scan)
