@@ -214,13 +214,13 @@ def test_demo_surface_forms_share_words(demo) -> None:
 
 
 def test_demo_merge_threshold_is_calibrated(demo) -> None:
-    crops = demo.meta["merge_calibration"]  # on single crops: far below what fused features need
-    assert crops["different_part_median"] < crops["threshold"] < crops["same_part_median"]
     fused = demo.meta["merge_calibration_fused"]  # the shipped value: best part AP50 on fused features
-    assert crops["threshold"] < demo.merge_threshold < fused["same_part_median"]
     assert fused["different_part_median"] < fused["same_part_median"]
+    assert demo.merge_threshold < fused["same_part_median"]
     best = max(fused["sweep"], key=lambda r: (round(r["ap50"], 6), r["threshold"]))
     assert demo.merge_threshold == pytest.approx(best["threshold"])
+    no_merging = next(r for r in fused["sweep"] if r["threshold"] == pytest.approx(1.0))
+    assert best["ap50"] > no_merging["ap50"]  # merging at this threshold helps
     assert demo.merge_threshold != pytest.approx(0.13)
 
 

@@ -269,10 +269,8 @@ class DemoEncoder(Encoder):
         self.model, self.vocab, self.meta = model.to(self.device), vocab, meta
         self.dim = model.cfg.embed_dim
         self.name = "demo"
-        # Calibrated on held-out rooms (cosines of neighbouring same-part vs different-part crops); see
-        # train_demo.calibrate_merge_threshold and the "merge_calibration" entry of the weights' JSON; the
-        # shipped value is re-calibrated on fused segment features (examples/calibrate_merge_threshold.py,
-        # "merge_calibration_fused"), whose neighbour cosines sit far above those of single crops.
+        # Calibrated on fused segment features of held-out rooms when the weights were trained
+        # (search3d_rec.merge_calibration; "merge_calibration_fused" in the weights' JSON).
         self.merge_threshold = float(meta.get("merge_threshold", 0.5))
 
     def check_query(self, text: str) -> None:

@@ -1,4 +1,4 @@
-"""Training, zero-shot benchmark and merge-threshold calibration of the demo encoder.
+"""Training and zero-shot benchmark of the demo encoder (its merge threshold: `merge_calibration`).
 
 Contrastive training (symmetric InfoNCE with a learned temperature) on crops of procedural rooms with
 seeds ≥ TRAIN_SEED_START. A batch holds many captions that describe several of its crops ("wooden",
@@ -239,28 +239,6 @@ def _part_in_object(encoder, emb: np.ndarray, lab: np.ndarray, mask: np.ndarray,
     return float(np.concatenate(hits).mean()) if hits else float("nan")
 
 
-# -- merge threshold --------------------------------------------------------------------------------------
-def calibrate_merge_threshold(encoder, data: CropSet) -> dict[str, float]:
-    """Cosine between crops of the same part (part vs sub-part crops, the same part in other frames) and
-    between neighbouring different parts (two parts of one object); the threshold maximising
-    TPR − FPR (Youden's J) separates them."""
-    emb = encoder.encode_images(list(data.images))
-    keep = np.isin(data.labels[:, 0], (KIND_PART, KIND_SUBPART))
-    idx = np.flatnonzero(keep)
-    scene, obj, part = data.instance[idx, 0], data.instance[idx, 1], data.instance[idx, 2]
-    cos = emb[idx] @ emb[idx].T
-    same_obj = (scene[:, None] == scene[None]) & (obj[:, None] == obj[None]) & (obj[:, None] >= 0)
-    upper = np.triu(np.ones_like(cos, dtype=bool), 1)
-    same = cos[same_obj & (part[:, None] == part[None]) & upper]
-    diff = cos[same_obj & (part[:, None] != part[None]) & upper]
-    grid = np.linspace(-1, 1, 401)
-    j = [(same > g).mean() - (diff > g).mean() for g in grid]
-    best = float(grid[int(np.argmax(j))])
-    return {"threshold": round(best, 3), "youden_j": float(max(j)), "same_part_median": float(np.median(same)),
-            "different_part_median": float(np.median(diff)), "same_part_pairs": int(len(same)),
-            "different_part_pairs": int(len(diff))}
-
-
 # -- saving -----------------------------------------------------------------------------------------------
 def save(model: DemoModel, vocab: Vocabulary, out: Path, meta: dict) -> None:
     """Weights as a float32 state dict (`out`) and vocabulary/config/metrics as JSON beside it."""
@@ -291,12 +269,12 @@ def training_crops(tcfg: TrainConfig) -> CropSet:
     return CropSet.concat(parts)
 
 
-CALIBRATION_SEEDS = [500, 501, 502, 503]  # held out (< TRAIN_SEED_START), distinct from the benchmark's 0-4
-
-
 def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None = None, render_s: float = 0.0
           ) -> dict:
-    """Render (unless `data` is given), train, calibrate the merge threshold, save `out` (+ .json)."""
+    """Render (unless `data` is given), train, calibrate the merge threshold on fused segment features of
+    held-out rooms (`merge_calibration`), save `out` (+ .json)."""
+    from search3d_rec.merge_calibration import calibrate
+
     torch.set_num_threads(max(1, min(torch.get_num_threads(), 2 * tcfg.workers)))
     world = World.load()
     vocab = build_vocabulary(world)
@@ -306,12 +284,13 @@ def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None 
     log.info("training crops: %d (%.0f s)", len(data), t_data)
     model = train(data, world, vocab, tcfg, mcfg)
     t_train = time.time() - t0 - (t_data - render_s)
-    calib = render_crops_parallel(CALIBRATION_SEEDS, frames=8, width=640, height=480, size=None, seed=tcfg.seed,
-                                  workers=tcfg.workers)
-    merge = calibrate_merge_threshold(DemoEncoder.from_model(model, vocab), calib)
+    t1 = time.time()
+    merge = calibrate(DemoEncoder.from_model(model, vocab))
+    log.info("merge threshold %.3f (%.0f s)", merge["threshold"], time.time() - t1)
     meta = {
-        "merge_threshold": merge["threshold"], "merge_calibration": {**merge, "seeds": CALIBRATION_SEEDS},
-        "training": {**asdict(tcfg), "crops": len(data), "render_s": round(t_data), "train_s": round(t_train)},
+        "merge_threshold": merge["threshold"], "merge_calibration_fused": merge,
+        "training": {**asdict(tcfg), "crops": len(data), "render_s": round(t_data), "train_s": round(t_train),
+                     "calibrate_s": round(time.time() - t1)},
         "mean": 0.5, "std": 0.5, "resize": "cv2.INTER_AREA square",
     }
     save(model, vocab, out, meta)
