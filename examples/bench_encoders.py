@@ -21,9 +21,9 @@ from search3d_rec.errors import run_script
 
 
 def crops(seeds: list[int], frames: int, width: int, height: int, cache: Path | None) -> CropSet:
-    """Raw (unresized) labelled crops of the rooms, as the pipeline would cut them."""
+    """Labelled crops of the rooms, as the pipeline would cut them."""
     return CropSet.cached(cache, lambda: render_crops_parallel(seeds, frames=frames, width=width, height=height,
-                                                               size=None, seed=0, workers=2))
+                                                               seed=0, workers=2))
 
 
 def main() -> None:

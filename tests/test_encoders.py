@@ -162,7 +162,7 @@ def held_out_crops():
     """Raw crops of one room never used in training (seed < TRAIN_SEED_START), a few frames."""
     from search3d_rec.encoders.synthetic_crops import render_crops
 
-    return render_crops([2], frames=4, width=640, height=480, size=None)
+    return render_crops([2], frames=4, width=640, height=480)
 
 
 def test_demo_zero_shot_on_held_out_room(demo, held_out_crops) -> None:
@@ -289,16 +289,18 @@ def test_crop_labels_follow_the_visible_pixels(tmp_path) -> None:
     objects = {0: (table, wood, brown)}  # the largest part in 3D is the top
     parts = {10: PartInfo(0, table, top, wood, brown), 11: PartInfo(0, table, leg, metal, silver)}
     rgb = np.zeros((H, W, 3), np.uint8)
-    crops = frame_crops(rgb, labels, objects, parts, world, np.random.default_rng(0), 7, 32)
+    crops = frame_crops(rgb, labels, objects, parts, world, np.random.default_rng(0), 7)
     is_obj = crops.labels[:, 0] == KIND_OBJECT
     assert is_obj.sum() == 3 and (crops.labels[is_obj, 3] == metal).all() and (crops.labels[is_obj, 4] == silver).all()
-    assert crops.coverage[is_obj][0] == pytest.approx(1.0)  # level 0 is the tight box
+    assert crops.coverage[is_obj][0] == pytest.approx(1.0)  # level 0 is the tight box ...
+    assert crops.images[np.flatnonzero(is_obj)[0]].shape == (80, 120, 3)  # ... cut at the camera's resolution
     assert (np.diff(crops.coverage[is_obj]) < 0).all()  # wider levels hold more background
     tops = (crops.labels[:, 0] == KIND_PART) & (crops.labels[:, 2] == top)
     assert tops.sum() == 1 and 0.5 < crops.coverage[tops][0] < 1.0 and crops.labels[tops, 3][0] == wood
     crops.save(tmp_path / "c.npz")
     back = CropSet.load(tmp_path / "c.npz")
-    assert np.array_equal(back.images, crops.images) and np.array_equal(back.coverage, crops.coverage)
+    assert all(np.array_equal(a, b) for a, b in zip(back.images, crops.images, strict=True))
+    assert np.array_equal(back.coverage, crops.coverage)
     np.savez(tmp_path / "old.npz", images=crops.images, labels=crops.labels, instance=crops.instance)
     with pytest.raises(InputError, match="older version"):
         CropSet.load(tmp_path / "old.npz")
@@ -328,7 +330,7 @@ def test_training_is_reproducible() -> None:
 
     world = World.load()
     vocab = build_vocabulary(world)
-    data = render_crops([1000], frames=3, width=160, height=120, size=None)
+    data = render_crops([1000], frames=3, width=160, height=120)
     tcfg = TrainConfig(epochs=1, batch_size=16)
     mcfg = TowerConfig(image_size=32, channels=(8, 8, 16, 16), word_dim=16, embed_dim=16, patch_size=16,
                        patch_channels=(8, 8))

@@ -14,7 +14,6 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from search3d_rec.crops import crop_boxes
@@ -129,7 +128,8 @@ def caption(rng: np.random.Generator, world: World, kind: int, obj: int, part: i
 # -- crops from rendered frames ---------------------------------------------------------------------------
 @dataclass
 class CropSet:
-    """Crops (n, S, S, 3) uint8 (or a 1-D object array of raw crops when not resized); labels (n, 5) int32:
+    """Crops: a 1-D object array of raw RGB crops (each h×w×3 uint8, as the pipeline would cut them; the
+    encoder makes its own inputs from them); labels (n, 5) int32:
     kind, object class, part class (-1), material, colour; `instance` (n, 3) int32: scene seed, object
     instance, part instance (for calibration); `coverage` (n,) float32: the fraction of the crop's pixels
     that belong to the labelled object or part (a crop that is mostly something else has ambiguous
@@ -203,11 +203,6 @@ def label_tables(scene, world: World) -> tuple[dict[int, tuple[int, int, int]], 
     return objects, parts
 
 
-def resize(img: np.ndarray, size: int) -> np.ndarray:
-    """The demo encoder's own resize (INTER_AREA to a square), so stored crops equal what it would see."""
-    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
-
-
 def _boxes(label_map: np.ndarray) -> dict[int, tuple[int, int, int, int, int]]:
     """id → (x1, y1, x2, y2, pixel count) for every id ≥ 0 of a label map (exclusive boxes)."""
     from scipy import ndimage
@@ -223,7 +218,7 @@ def _boxes(label_map: np.ndarray) -> dict[int, tuple[int, int, int, int, int]]:
 
 def frame_crops(rgb: np.ndarray, labels: dict[str, np.ndarray], objects: dict[int, tuple[int, int, int]],
                 parts: dict[int, PartInfo], world: World,
-                rng: np.random.Generator, scene: int, size: int | None, min_object_px: int = 150,
+                rng: np.random.Generator, scene: int, min_object_px: int = 150,
                 min_part_px: int = 40) -> CropSet:
     """All labelled crops of one rendered frame (see the module docstring)."""
     H, W = rgb.shape[:2]
@@ -234,7 +229,7 @@ def frame_crops(rgb: np.ndarray, labels: dict[str, np.ndarray], objects: dict[in
         x1, y1, x2, y2 = (int(v) for v in box)
         if x2 - x1 >= 4 and y2 - y1 >= 4:
             crop = rgb[y1:y2, x1:x2]
-            images.append(resize(crop, size) if size else np.ascontiguousarray(crop))
+            images.append(np.ascontiguousarray(crop))
             labs.append(lab)
             inst.append(ids)
             cover.append(float(mask[y1:y2, x1:x2].mean()))
@@ -261,9 +256,9 @@ def frame_crops(rgb: np.ndarray, labels: dict[str, np.ndarray], objects: dict[in
             add(crop_boxes(*sub, W, H, levels=2, ratio=0.1)[1], (KIND_SUBPART, *lab[1:]), ids, mask)
     _structure_crops(rgb, labels, world, rng, add, scene, min_object_px)
     if not images:
-        return CropSet(np.zeros((0, size or 1, size or 1, 3), np.uint8), np.zeros((0, 5), np.int32),
-                       np.zeros((0, 3), np.int32), np.zeros(0, np.float32))
-    return CropSet(_stack(images, size), np.asarray(labs, np.int32), np.asarray(inst, np.int32),
+        return CropSet(np.empty(0, dtype=object), np.zeros((0, 5), np.int32), np.zeros((0, 3), np.int32),
+                       np.zeros(0, np.float32))
+    return CropSet(_object_array(images), np.asarray(labs, np.int32), np.asarray(inst, np.int32),
                    np.asarray(cover, np.float32))
 
 
@@ -282,10 +277,8 @@ def _visible_majority(labels: dict[str, np.ndarray], mask: np.ndarray, window: t
             int(np.bincount(cols).argmax()) if len(cols) else color)
 
 
-def _stack(images: list[np.ndarray], size: int | None) -> np.ndarray:
-    """(n, S, S, 3) uint8 when resized, else a 1-D object array of the raw crops."""
-    if size:
-        return np.stack(images)
+def _object_array(images: list[np.ndarray]) -> np.ndarray:
+    """A 1-D object array of differently sized crops (np.array would try to stack them)."""
     out = np.empty(len(images), dtype=object)
     out[:] = images
     return out
@@ -319,10 +312,9 @@ def _structure_crops(rgb, labels, world, rng, add, scene, min_px) -> None:
         add((x1, y1, x2, y2), (KIND_STRUCTURE, ci, -1, mat, col), (scene, -1, -1), mask)
 
 
-def render_crops(seeds: list[int], *, frames: int, width: int, height: int, size: int | None, seed: int = 0
-                 ) -> CropSet:
+def render_crops(seeds: list[int], *, frames: int, width: int, height: int, seed: int = 0) -> CropSet:
     """Crops of every frame of the rooms with these seeds (room kinds cycled); `instance[:, 0]` is the
-    room seed; `size=None` keeps the raw crops. The result depends only on the arguments, not on how seeds are split across workers."""
+    room seed. The result depends only on the arguments, not on how seeds are split across workers."""
     from loaders import synthetic as syn
 
     world = World.load()
@@ -334,7 +326,7 @@ def render_crops(seeds: list[int], *, frames: int, width: int, height: int, size
         for i in range(len(scene.poses)):
             rgb, _ = scene.render(i)
             labels = _to_world_labels(scene.render_labels(i), scene.gt, world)
-            sets.append(frame_crops(rgb, labels, objects, parts, world, rng, s, size))
+            sets.append(frame_crops(rgb, labels, objects, parts, world, rng, s))
         log.info("room seed %d (%s): %d crops so far", s, scene.kind, sum(map(len, sets)))
     return CropSet.concat(sets)
 

@@ -262,7 +262,7 @@ def training_crops(tcfg: TrainConfig) -> CropSet:
     """Render the training crops, raw (the network's inputs come from `demo.prepare`, as at inference);
     deterministic for a config."""
     low, high = training_seeds(tcfg)
-    kw = dict(size=None, seed=tcfg.seed, workers=tcfg.workers)
+    kw = dict(seed=tcfg.seed, workers=tcfg.workers)
     parts = [render_crops_parallel(low, frames=tcfg.frames, width=tcfg.width, height=tcfg.height, **kw)]
     if high:
         parts.append(render_crops_parallel(high, frames=tcfg.hires_frames, width=640, height=480, **kw))
