@@ -172,9 +172,7 @@ def run(scene: str, depth: str, merges: int, queries: int, out: Path) -> None:
     close_s = time.perf_counter() - t_close
     wall = time.perf_counter() - wall
 
-    print(f"\n{'event':18s} {'calls':>5s} {'ms/call':>8s} {'ms total':>9s}")
-    for event, (calls, secs) in sorted(rec.timings.items()):
-        print(f"{event:18s} {int(calls):5d} {secs * 1e3 / calls:8.2f} {secs * 1e3:9.1f}")
+    print_timings(rec.timings)
     print(f"close (flush + footer + rename): {close_s * 1e3:.0f} ms; recorder wall total {wall:.2f} s")
     size = out.stat().st_size
     print(
@@ -242,6 +240,13 @@ def pipeline_overhead(
     }
 
 
+def print_timings(timings: dict[str, tuple[int, float]]) -> None:
+    """The recorder's per-event table: calls, ms per call, ms in all."""
+    print(f"\n{'event':18s} {'calls':>5s} {'ms/call':>8s} {'ms total':>9s}")
+    for event, (calls, secs) in sorted(timings.items()):
+        print(f"{event:18s} {int(calls):5d} {secs * 1e3 / calls:8.2f} {secs * 1e3:9.1f}")
+
+
 def print_pipeline(scene: str, res: dict[str, Any]) -> None:
     print(f"\npipeline on {scene}: NullRecorder {res['null_s']:.2f} s, RerunRecorder {res['rerun_s']:.2f} s")
     print(
@@ -253,15 +258,14 @@ def print_pipeline(scene: str, res: dict[str, Any]) -> None:
         f"(time inside recorder events: {res['recorder_events_s']:.2f} s = "
         f"{100 * res['recorder_events_s'] / res['null_s']:.1f} %; close: {res['close_s']:.2f} s)"
     )
-    print(f"\n{'event':18s} {'calls':>5s} {'ms/call':>8s} {'ms total':>9s}")
-    for event, (calls, secs) in sorted(res["timings"].items()):
-        print(f"{event:18s} {int(calls):5d} {secs * 1e3 / calls:8.2f} {secs * 1e3:9.1f}")
+    print_timings(res["timings"])
     print(f".rrd: {res['rrd_bytes'] / 1e6:.1f} MB")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scene", default=DEFAULT_SCENE, help="(--pipeline: default the default room)")
+    parser.add_argument("--scene", default=None,
+                        help=f"default {DEFAULT_SCENE} (with --pipeline: 'synthetic', the default room)")
     parser.add_argument("--depth", default="png", choices=("png", "raw", "none"))
     parser.add_argument("--merges", type=int, default=50)
     parser.add_argument("--queries", type=int, default=3)
@@ -275,12 +279,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "bench.rrd"
         if args.pipeline:
-            scene = args.scene if args.scene != DEFAULT_SCENE else "synthetic"
+            scene = args.scene or "synthetic"
             config = PipelineConfig(encoder=args.encoder) if args.encoder else PipelineConfig()
             res = pipeline_overhead(scene, out, config=config, repeats=args.repeats, depth=args.depth)
             print_pipeline(scene, res)
         else:
-            run(args.scene, args.depth, args.merges, args.queries, out)
+            run(args.scene or DEFAULT_SCENE, args.depth, args.merges, args.queries, out)
 
 
 if __name__ == "__main__":
