@@ -5,6 +5,15 @@ import zlib
 import numpy as np
 
 
+def colour_histograms(images) -> np.ndarray:
+    """(n, 64) unit 4×4×4 RGB histograms of uint8 images."""
+    out = np.zeros((len(images), 64), np.float32)
+    for i, img in enumerate(images):
+        q = (img.reshape(-1, 3) // 64).astype(int)
+        out[i] = np.bincount(q[:, 0] * 16 + q[:, 1] * 4 + q[:, 2], minlength=64)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
+
+
 class HashEncoder:
     """Images → unit 4×4×4 colour histogram, texts → a fixed random unit vector each."""
 
@@ -16,11 +25,7 @@ class HashEncoder:
         assert text.strip()
 
     def encode_images(self, images):
-        out = np.zeros((len(images), self.dim), np.float32)
-        for i, img in enumerate(images):
-            q = (img.reshape(-1, 3) // 64).astype(int)
-            out[i] = np.bincount(q[:, 0] * 16 + q[:, 1] * 4 + q[:, 2], minlength=64)
-        return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
+        return colour_histograms(images)
 
     def encode_texts(self, texts):
         rows = [np.random.default_rng(zlib.crc32(t.encode())).standard_normal(self.dim) for t in texts]

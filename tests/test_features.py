@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from stand_ins import colour_histograms
 
 from search3d_rec.errors import InputError
 from search3d_rec.features import fuse_frame, normalize_rows, object_features, region_boxes, segment_features
@@ -28,11 +29,7 @@ class HistogramEncoder:
 
     def encode_images(self, images):
         self.calls += 1
-        out = np.zeros((len(images), 64), np.float32)
-        for i, img in enumerate(images):
-            q = (img.reshape(-1, 3) // 64).astype(int)
-            out[i] = np.bincount(q[:, 0] * 16 + q[:, 1] * 4 + q[:, 2], minlength=64)
-        return out / np.linalg.norm(out, axis=1, keepdims=True)
+        return colour_histograms(images)
 
 
 def stripe_scan(shifts):
