@@ -341,6 +341,7 @@ def _rigid(rotvec, translation) -> np.ndarray:
 BASE_TO_CAMERA_LINK = _rigid([0.0, np.deg2rad(10.0), 0.0], [0.05, 0.02, 1.1])
 CAMERA_LINK_TO_OPTICAL = np.eye(4)
 CAMERA_LINK_TO_OPTICAL[:3, :3] = Rotation.from_euler("xyz", [-np.pi / 2, 0.0, -np.pi / 2]).as_matrix()
+OPTICAL_TO_BASE = np.linalg.inv(BASE_TO_CAMERA_LINK @ CAMERA_LINK_TO_OPTICAL)
 
 
 def map_to_odom(t_s: float, drift: bool) -> np.ndarray:
@@ -355,8 +356,7 @@ def camera_tf_edges(
 ) -> list[tuple[str, str, np.ndarray]]:
     """Dynamic (parent, child, T) edges whose composition with the static mount is `cam_to_world`."""
     T_map_odom = map_to_odom(t_s, drift)
-    T_base_opt = BASE_TO_CAMERA_LINK @ CAMERA_LINK_TO_OPTICAL
-    T_odom_base = np.linalg.inv(T_map_odom) @ cam_to_world @ np.linalg.inv(T_base_opt)
+    T_odom_base = np.linalg.inv(T_map_odom) @ cam_to_world @ OPTICAL_TO_BASE
     return [(WORLD, ODOM, T_map_odom), (ODOM, BASE, T_odom_base)]
 
 
@@ -432,8 +432,7 @@ class LidarSimulator:
 
 def lidar_to_world(cam_to_world: np.ndarray) -> np.ndarray:
     """The LiDAR's pose for a camera pose: both hang rigidly off base_link."""
-    T_base_opt = BASE_TO_CAMERA_LINK @ CAMERA_LINK_TO_OPTICAL
-    return cam_to_world @ np.linalg.inv(T_base_opt) @ BASE_TO_LIDAR
+    return cam_to_world @ OPTICAL_TO_BASE @ BASE_TO_LIDAR
 
 
 # --- writers -----------------------------------------------------------------------------------
