@@ -42,6 +42,7 @@ import threading
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
 
@@ -893,14 +894,20 @@ class PixelReader:
 
 
 def index_for(path: str | os.PathLike) -> LogIndex:
-    """The log's index (one pass over its records); damage is logged in one warning line."""
+    """The log's index (one pass over its records, reused while the files are unchanged: opening a log
+    and then posing it from its LiDAR reads it once); damage is logged in one warning line."""
     files = log_files(path)
     if not files:
         raise InputError(f"{path} holds no .mcap files; expected a .mcap log or a rosbag2 folder")
     for f in files:
         if not f.is_file():
             raise InputError(f"{f} does not exist; pass a .mcap file or a rosbag2 folder")
-    index = build_index(files)
+    return _index_of(tuple((str(f.resolve()), f.stat().st_size, f.stat().st_mtime_ns) for f in files))
+
+
+@lru_cache(maxsize=4)
+def _index_of(files: tuple[tuple[str, int, int], ...]) -> LogIndex:
+    index = build_index([Path(f) for f, _, _ in files])
     damage = index.damage.summary()
     if damage:
         kept = sum(t.count for t in index.topics.values())
