@@ -241,11 +241,17 @@ def _part_in_object(encoder, emb: np.ndarray, lab: np.ndarray, mask: np.ndarray,
 
 # -- saving -----------------------------------------------------------------------------------------------
 def save(model: DemoModel, vocab: Vocabulary, out: Path, meta: dict) -> None:
-    """Weights as a float32 state dict (`out`) and vocabulary/config/metrics as JSON beside it."""
+    """Weights as a float32 state dict (`out`) and vocabulary/config/metrics as JSON beside it, each
+    written under a temporary name and renamed when complete."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(model.state_dict(), out)
     meta = {"vocabulary": vocab.to_json(), "config": model.cfg.to_json(), **meta}
-    out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+    tmp = out.with_name(out.name + ".tmp")
+    torch.save(model.state_dict(), tmp)
+    tmp.replace(out)
+    meta_path = out.with_suffix(".json")
+    tmp = meta_path.with_name(meta_path.name + ".tmp")
+    tmp.write_text(json.dumps(meta, indent=1) + "\n")
+    tmp.replace(meta_path)
 
 
 # -- the whole recipe -------------------------------------------------------------------------------------
@@ -284,14 +290,18 @@ def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None 
     log.info("training crops: %d (%.0f s)", len(data), t_data)
     model = train(data, world, vocab, tcfg, mcfg)
     t_train = time.time() - t0 - (t_data - render_s)
+    training = {**asdict(tcfg), "crops": len(data), "render_s": round(t_data), "train_s": round(t_train)}
+    common = {"mean": 0.5, "std": 0.5, "resize": "cv2.INTER_AREA square"}
+    # The trained weights are kept before the (pipeline-running) calibration, so a failure there loses
+    # no training: `examples/calibrate_merge_threshold.py --weights <partial> --write` finishes the job.
+    partial = out.with_name(out.stem + ".partial.pt")
+    save(model, vocab, partial, {"training": training, **common})
     t1 = time.time()
     merge = calibrate(DemoEncoder.from_model(model, vocab))
     log.info("merge threshold %.3f (%.0f s)", merge["threshold"], time.time() - t1)
-    meta = {
-        "merge_threshold": merge["threshold"], "merge_calibration_fused": merge,
-        "training": {**asdict(tcfg), "crops": len(data), "render_s": round(t_data), "train_s": round(t_train),
-                     "calibrate_s": round(time.time() - t1)},
-        "mean": 0.5, "std": 0.5, "resize": "cv2.INTER_AREA square",
-    }
+    meta = {"merge_threshold": merge["threshold"], "merge_calibration_fused": merge,
+            "training": {**training, "calibrate_s": round(time.time() - t1)}, **common}
     save(model, vocab, out, meta)
+    partial.unlink()
+    partial.with_suffix(".json").unlink()
     return meta
