@@ -315,10 +315,15 @@ def _grid_mesh(n: int = 6) -> Mesh:
     return Mesh(vertices, faces)
 
 
-def test_merge_every_and_reconstructed_mesh(tmp_path):
+def _row_segments() -> tuple[Mesh, np.ndarray, Hierarchy]:
+    """The 6 × 6 grid with one segment per grid row (6 segments), all in object 0."""
     mesh = _grid_mesh()
-    seg = (np.arange(mesh.num_vertices) // 6).astype(np.int32)  # 6 segments, one per grid row
-    h = Hierarchy(np.zeros_like(seg), seg, np.zeros(6, np.int32), 1)
+    seg = (np.arange(mesh.num_vertices) // 6).astype(np.int32)
+    return mesh, seg, Hierarchy(np.zeros_like(seg), seg, np.zeros(6, np.int32), 1)
+
+
+def test_merge_every_and_reconstructed_mesh(tmp_path):
+    mesh, seg, h = _row_segments()
     out = tmp_path / "small.rrd"
     rec = RerunRecorder(out, merge_every=2)
     rec.on_geometry(mesh, "tsdf")  # no scan mesh: the reconstruction becomes /world/mesh
@@ -340,9 +345,7 @@ def test_merge_every_and_reconstructed_mesh(tmp_path):
 
 def test_merges_without_segments_event(tmp_path):
     """Merges with no preceding on_segments: the first merge's ids become the logged base."""
-    mesh = _grid_mesh()
-    seg = (np.arange(mesh.num_vertices) // 6).astype(np.int32)
-    h = Hierarchy(np.zeros_like(seg), seg, np.zeros(6, np.int32), 1)
+    mesh, seg, h = _row_segments()
     out = tmp_path / "nosegments.rrd"
     rec = RerunRecorder(out)
     ids = seg.copy()
