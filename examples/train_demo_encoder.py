@@ -26,7 +26,11 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None, help="npz of rendered crops (reused when present)")
     ap.add_argument("--render-only", action="store_true", help="only render (and cache) the training crops")
     for f in fields(TrainConfig):
-        ap.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+        flag = f"--{f.name.replace('_', '-')}"
+        if isinstance(f.default, bool):  # --bf16 / --no-bf16
+            ap.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
+        else:
+            ap.add_argument(flag, type=type(f.default), default=f.default)
     ap.add_argument("--image-size", type=int, default=TowerConfig.image_size)
     ap.add_argument("--patch-size", type=int, default=TowerConfig.patch_size, help="texture patch (0: none)")
     args = ap.parse_args()
