@@ -269,7 +269,9 @@ def training_crops(tcfg: TrainConfig) -> CropSet:
     deterministic for a config."""
     low, high = training_seeds(tcfg)
     kw = dict(seed=tcfg.seed, workers=tcfg.workers)
-    parts = [render_crops_parallel(low, frames=tcfg.frames, width=tcfg.width, height=tcfg.height, **kw)]
+    parts = []
+    if low:
+        parts.append(render_crops_parallel(low, frames=tcfg.frames, width=tcfg.width, height=tcfg.height, **kw))
     if high:
         parts.append(render_crops_parallel(high, frames=tcfg.hires_frames, width=640, height=480, **kw))
     return CropSet.concat(parts)
