@@ -42,6 +42,7 @@ from search3d_rec.encoders.synthetic_crops import (
     caption,
     render_crops_parallel,
 )
+from search3d_rec.errors import InputError
 
 log = logging.getLogger("search3d_rec")
 
@@ -51,12 +52,13 @@ class TrainConfig:
     """Everything that decides the shipped weights (stored in their JSON)."""
 
     seed: int = 0
-    scenes: int = 260  # rooms at width x height, seeds TRAIN_SEED_START + k (many rooms, few frames each)
-    frames: int = 6
-    width: int = 320
-    height: int = 240
-    hires_scenes: int = 20  # extra rooms at 640x480 (the pipeline's resolution), fewer frames each
-    hires_frames: int = 3
+    # Rooms with seeds TRAIN_SEED_START + k, rendered at the pipeline's resolution: a model trained mostly
+    # on 320x240 renders scored 8-10 points lower on 640x480 crops of its own training rooms than on
+    # 320x240 ones (textures alias differently), and the pipeline and benchmark cut 640x480 frames.
+    scenes: int = 420
+    frames: int = 4
+    width: int = 640
+    height: int = 480
     epochs: int = 8
     batch_size: int = 256
     lr: float = 3e-3
@@ -255,26 +257,21 @@ def save(model: DemoModel, vocab: Vocabulary, out: Path, meta: dict) -> None:
 
 
 # -- the whole recipe -------------------------------------------------------------------------------------
-def training_seeds(tcfg: TrainConfig) -> tuple[list[int], list[int]]:
-    """Room seeds for the low- and high-resolution parts of the training set (all ≥ TRAIN_SEED_START)."""
+def training_seeds(tcfg: TrainConfig) -> list[int]:
+    """Room seeds of the training set (all ≥ TRAIN_SEED_START, never a benchmark room)."""
     from loaders.synthetic import TRAIN_SEED_START
 
-    low = [TRAIN_SEED_START + k for k in range(tcfg.scenes)]
-    high = [TRAIN_SEED_START + tcfg.scenes + k for k in range(tcfg.hires_scenes)]
-    return low, high
+    return [TRAIN_SEED_START + k for k in range(tcfg.scenes)]
 
 
 def training_crops(tcfg: TrainConfig) -> CropSet:
     """Render the training crops, raw (the network's inputs come from `demo.prepare`, as at inference);
     deterministic for a config."""
-    low, high = training_seeds(tcfg)
-    kw = dict(seed=tcfg.seed, workers=tcfg.workers)
-    parts = []
-    if low:
-        parts.append(render_crops_parallel(low, frames=tcfg.frames, width=tcfg.width, height=tcfg.height, **kw))
-    if high:
-        parts.append(render_crops_parallel(high, frames=tcfg.hires_frames, width=640, height=480, **kw))
-    return CropSet.concat(parts)
+    if tcfg.scenes < 1 or tcfg.frames < 1:
+        raise InputError(f"training needs at least one room and one frame (got --scenes {tcfg.scenes}, "
+                         f"--frames {tcfg.frames})")
+    return render_crops_parallel(training_seeds(tcfg), frames=tcfg.frames, width=tcfg.width, height=tcfg.height,
+                                 seed=tcfg.seed, workers=tcfg.workers)
 
 
 def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None = None, render_s: float = 0.0
