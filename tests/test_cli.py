@@ -79,8 +79,18 @@ def test_query_on_the_scene_file_matches_run(run_outputs):
     assert code == 0
     again = json.loads(stdout)
     for a, b in zip(results, again, strict=True):
-        assert [(h["kind"], h["id"]) for h in a["hits"]] == [(h["kind"], h["id"]) for h in b["hits"]]
-        assert [h["score"] for h in a["hits"]] == pytest.approx([h["score"] for h in b["hits"]], abs=2e-3)
+        _same_ranking(a["hits"], b["hits"])
+
+
+def _same_ranking(a: list[dict], b: list[dict], tol: float = 2e-3) -> None:
+    """The same hits with the same scores, up to the float16 storage of the scene file: two hits whose
+    scores differ by less than that rounding may trade places (or trade the last place)."""
+    assert [h["score"] for h in a] == pytest.approx([h["score"] for h in b], abs=tol)
+    score_a = {(h["kind"], h["id"]): h["score"] for h in a}
+    for x, y in zip(a, b, strict=True):
+        key = (y["kind"], y["id"])
+        if key != (x["kind"], x["id"]):
+            assert abs(score_a.get(key, a[-1]["score"]) - y["score"]) <= tol, (x, y)
 
 
 @pytest.mark.parametrize(
