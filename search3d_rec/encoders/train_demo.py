@@ -5,7 +5,7 @@ seeds ≥ TRAIN_SEED_START. A batch holds many captions that describe several of
 "chair"), so the targets are label-aware: caption j is a target of crop i whenever every attribute it
 mentions matches crop i (a bare object word matches that object's part crops with a small weight, so parts
 learn their object's context modestly). Both directions use the row/column-normalised target matrix.
-Each epoch draws crops with replacement, rare materials more often (`sampling_weights`).
+Each epoch draws crops with replacement, rare materials and object classes more often (`sampling_weights`).
 """
 
 from __future__ import annotations
