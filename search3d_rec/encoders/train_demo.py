@@ -66,6 +66,7 @@ class TrainConfig:
     context_weight: float = 0.25  # target weight of a bare object word for that object's part crops
     balance: float = 0.5  # crops drawn with weight count(material within its crop kind) ** -balance
     class_balance: float = 0.5  # object crops also with weight count(object class) ** -class_balance
+    object_boost: float = 1.0  # object crops drawn this many times their share
     bf16: bool = True  # bfloat16 autocast for the image tower (≈1.7× faster on CPUs with AMX/AVX-512 bf16)
     workers: int = 2  # rendering processes
 
@@ -144,7 +145,7 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
     total = steps_per_epoch * tcfg.epochs
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _warmup_cosine(s, total))
     labels_all = torch.from_numpy(data.labels).long()
-    draw_p = sampling_weights(data.labels, tcfg.balance, tcfg.class_balance)
+    draw_p = sampling_weights(data.labels, tcfg.balance, tcfg.class_balance, tcfg.object_boost)
     step, t0 = 0, time.time()
     for epoch in range(tcfg.epochs):
         model.train()
@@ -172,11 +173,13 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
     return model.to(memory_format=torch.contiguous_format).eval()
 
 
-def sampling_weights(labels: np.ndarray, balance: float, class_balance: float = 0.0) -> np.ndarray:
+def sampling_weights(labels: np.ndarray, balance: float, class_balance: float = 0.0, object_boost: float = 1.0
+                     ) -> np.ndarray:
     """Probability of drawing each crop: within each crop kind (object, part, ...) a material's crops
     are drawn in proportion to count ** (1 - balance), so rare materials (leather) are seen more often than
     the world's abundance (books are a third of all part crops) would give; object crops are also weighted
-    by count(object class) ** -class_balance (beds are rare, chairs common); each kind keeps its share."""
+    by count(object class) ** -class_balance (beds are rare, chairs common); each kind keeps its share,
+    object crops `object_boost` times theirs."""
     w = np.ones(len(labels))
     for kind in np.unique(labels[:, 0]):
         m = labels[:, 0] == kind
@@ -185,7 +188,7 @@ def sampling_weights(labels: np.ndarray, balance: float, class_balance: float = 
         if kind == KIND_OBJECT and class_balance:
             per_class = np.bincount(labels[m, 1].clip(0))
             w[m] *= per_class[labels[m, 1].clip(0)] ** -class_balance
-        w[m] *= m.sum() / w[m].sum()
+        w[m] *= m.sum() / w[m].sum() * (object_boost if kind == KIND_OBJECT else 1.0)
     return w / w.sum()
 
 
