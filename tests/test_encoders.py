@@ -316,6 +316,7 @@ def test_sampling_weights_favour_rare_materials() -> None:
     assert p[labels[:, 0] == 0].sum() == pytest.approx(6 / 8)  # each kind keeps its share
     assert p[5] == pytest.approx(np.sqrt(5) * p[0])  # count ** -0.5
     assert np.allclose(sampling_weights(labels, 0.0), 1 / 8)
+    assert sampling_weights(labels, 0.5, object_boost=2.0)[labels[:, 0] == 0].sum() == pytest.approx(12 / 14)
     # object classes too: 3 chairs (class 0) and 1 bed (class 7), all of one material
     labels = np.array([[0, 0, -1, 0, 0]] * 3 + [[0, 7, -1, 0, 0]])
     p = sampling_weights(labels, 0.5, class_balance=1.0)
