@@ -66,7 +66,7 @@ class TrainConfig:
     context_weight: float = 0.25  # target weight of a bare object word for that object's part crops
     balance: float = 0.5  # crops drawn with weight count(material within its crop kind) ** -balance
     class_balance: float = 0.5  # object crops also with weight count(object class) ** -class_balance
-    object_boost: float = 1.0  # object crops drawn this many times their share
+    object_boost: float = 1.5  # object crops drawn this many times their share (object crops: 26 % → 34 %)
     bf16: bool = True  # bfloat16 autocast for the image tower (≈1.7× faster on CPUs with AMX/AVX-512 bf16)
     workers: int = 2  # rendering processes
 
