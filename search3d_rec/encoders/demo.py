@@ -184,9 +184,6 @@ class ImageInputs:
         return ImageInputs(self.image.to(device), None if self.patch is None else self.patch.to(device),
                            self.aspect.to(device))
 
-    def select(self, idx) -> ImageInputs:
-        return ImageInputs(self.image[idx], None if self.patch is None else self.patch[idx], self.aspect[idx])
-
 
 @dataclass
 class PreparedCrops:
