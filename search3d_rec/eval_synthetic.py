@@ -276,12 +276,17 @@ def _majority(labels: np.ndarray) -> int:
     return int(np.bincount(labels).argmax()) if labels.size else -1
 
 
+def segment_majority(h: Hierarchy, vertex_label: np.ndarray) -> np.ndarray:
+    """(S,) int64: the most common non-negative vertex label of each segment (-1 when it has none)."""
+    return np.array([_majority(vertex_label[m]) for m in h.segment_masks()], dtype=np.int64)
+
+
 def precision_at_k(h: Hierarchy, scores: np.ndarray, vertex_label: np.ndarray, label: int, k: int = TOP) -> dict:
     """Precision of the k best segments for `label`, a segment counting when its majority vertex label is
     `label`; k is capped at the number of such segments (none: precision NaN)."""
     from search3d_rec.search import top_indices
 
-    majority = np.array([_majority(vertex_label[m]) for m in h.segment_masks()], dtype=np.int64)
+    majority = segment_majority(h, vertex_label)
     relevant = int(np.count_nonzero(majority == label))
     if relevant == 0:
         return {"precision": math.nan, "k": 0, "relevant": 0}

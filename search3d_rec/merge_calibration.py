@@ -24,15 +24,10 @@ THRESHOLDS = np.round(np.concatenate([np.arange(0.70, 0.89, 0.02), np.arange(0.9
 def neighbour_cosines(scan, h, max_distance: float = 0.07) -> tuple[np.ndarray, np.ndarray]:
     """Cosines of neighbouring segment pairs within objects, split into same-part and different-part
     (a segment's part is the ground-truth part most of its vertices belong to)."""
+    from search3d_rec.eval_synthetic import segment_majority
     from search3d_rec.merging import neighbour_pairs, segment_members
 
-    gt_part = np.asarray(scan.gt.part_instance)
-    majority = np.full(h.num_segments, -1)
-    for s in range(h.num_segments):
-        parts = gt_part[h.segment_ids == s]
-        parts = parts[parts >= 0]
-        if parts.size:
-            majority[s] = np.bincount(parts).argmax()
+    majority = segment_majority(h, np.asarray(scan.gt.part_instance))
     members = segment_members(h.segment_ids, h.num_segments)
     pairs, _ = neighbour_pairs(scan.mesh.vertices, members, h.segment_object, max_distance)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
