@@ -22,6 +22,7 @@ from search3d_rec.errors import run_script
 def main() -> None:
     from search3d_rec.encoders import get_encoder
     from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, DemoEncoder
+    from search3d_rec.encoders.train_demo import write_meta
     from search3d_rec.merge_calibration import DEFAULT_SEEDS, calibrate
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,9 +51,7 @@ def main() -> None:
         meta = json.loads(meta_path.read_text())
         meta["merge_threshold"] = cal["threshold"]
         meta["merge_calibration_fused"] = cal
-        tmp = meta_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(meta, indent=1) + "\n")
-        tmp.replace(meta_path)
+        write_meta(args.weights, meta)
         print(f"wrote merge_threshold {cal['threshold']} to {meta_path}")
 
 

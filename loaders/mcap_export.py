@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import os
 import struct
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import BinaryIO
@@ -26,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from loaders.mcap_decode import COMPRESSED_DEPTH_HEADER
 from loaders.tf_tree import split_transform
+from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
 from search3d_rec.scan import Scan
 
@@ -436,19 +435,6 @@ def lidar_to_world(cam_to_world: np.ndarray) -> np.ndarray:
 
 
 # --- writers -----------------------------------------------------------------------------------
-
-
-@contextmanager
-def atomic_output(path: str | os.PathLike) -> Iterator[BinaryIO]:
-    """A binary file that appears at `path` only when the block completes."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            yield f
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 class Ros2LogWriter:

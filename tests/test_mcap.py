@@ -18,7 +18,6 @@ from loaders.mcap_decode import (
 )
 from loaders.mcap_export import (
     Ros2LogWriter,
-    atomic_output,
     encode_compressed_depth,
     encode_png,
     export_mcap,
@@ -30,6 +29,7 @@ from loaders.mcap_export import (
     rvl_encode,
 )
 from loaders.tf_tree import make_transform
+from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
 
 S = 1_000_000_000

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from search3d_rec.atomic import atomic_output
 from search3d_rec.crops import crop_boxes
 from search3d_rec.encoders.demo import Vocabulary
 from search3d_rec.errors import InputError
@@ -156,11 +157,8 @@ class CropSet:
     def save(self, path) -> None:
         """One .npz, written under a temporary name and renamed when complete (raw crops are stored as
         an object array, so loading them needs allow_pickle: a cache for this project's own use)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
+        with atomic_output(path) as fh:
             np.savez(fh, **{f: getattr(self, f) for f in CropSet.FIELDS})
-        tmp.replace(path)
 
     @staticmethod
     def cached(path, make) -> CropSet:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from search3d_rec.atomic import atomic_output
 from search3d_rec.encoders.demo import (
     MAX_LOG_ASPECT,
     DemoEncoder,
@@ -249,14 +250,15 @@ def save(model: DemoModel, vocab: Vocabulary, out: Path, meta: dict) -> None:
     """Weights as a float32 state dict (`out`) and vocabulary/config/metrics as JSON beside it, each
     written under a temporary name and renamed when complete."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"vocabulary": vocab.to_json(), "config": model.cfg.to_json(), **meta}
-    tmp = out.with_name(out.name + ".tmp")
-    torch.save(model.state_dict(), tmp)
-    tmp.replace(out)
-    meta_path = out.with_suffix(".json")
-    tmp = meta_path.with_name(meta_path.name + ".tmp")
-    tmp.write_text(json.dumps(meta, indent=1) + "\n")
-    tmp.replace(meta_path)
+    with atomic_output(out) as f:
+        torch.save(model.state_dict(), f)
+    write_meta(out, {"vocabulary": vocab.to_json(), "config": model.cfg.to_json(), **meta})
+
+
+def write_meta(weights: Path, meta: dict) -> None:
+    """The JSON beside the weights `weights` (vocabulary, config, calibration, training record)."""
+    with atomic_output(weights.with_suffix(".json"), "w") as f:
+        f.write(json.dumps(meta, indent=1) + "\n")
 
 
 # -- the whole recipe -------------------------------------------------------------------------------------
