@@ -14,9 +14,9 @@ import argparse
 import time
 from pathlib import Path
 
+from search3d_rec.cli.training.synthetic_crops import CropSet, World, render_crops_parallel
+from search3d_rec.cli.training.train_demo import CLEAR_COVERAGE, zero_shot
 from search3d_rec.encoders import get_encoder
-from search3d_rec.encoders.synthetic_crops import CropSet, World, render_crops_parallel
-from search3d_rec.encoders.train_demo import CLEAR_COVERAGE, zero_shot
 from search3d_rec.errors import run_script
 
 

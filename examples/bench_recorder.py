@@ -31,10 +31,10 @@ os.environ.setdefault("RERUN_LOG_TIME", "0")
 import rerun as rr  # noqa: E402
 
 from loaders import open_scan  # noqa: E402
-from recorders import NullRecorder  # noqa: E402
 from recorders.rerun import RerunRecorder, encode_depth_png, encode_jpeg  # noqa: E402
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
 from search3d_rec.pipeline import PipelineConfig, run_pipeline  # noqa: E402
+from search3d_rec.recorder import NullRecorder  # noqa: E402
 
 PIPELINE_QUERIES = ("chair", "seat of the chair", "wooden table")
 DEFAULT_SCENE = "synthetic:living_room?seed=1&frames=60&width=640&height=480"

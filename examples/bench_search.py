@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.merging import merge_segments
 from search3d_rec.scan import Mesh
 from search3d_rec.search import SearchIndex
+from search3d_rec.segment_features.merging import merge_segments
 
 
 def unit_rows(rng: np.random.Generator, n: int, d: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Benchmark: sparse top-K view selection (search3d_rec.visibility) vs the release's dense formulation.
+"""Benchmark: sparse top-K view selection (search3d_rec.object_features.views) vs the release's dense formulation.
 
 The dense baseline is written here, as the reference code does it: project every vertex into every view
 and keep the (views × points) visibility, then fill a boolean (views × masks × H × W) tensor with the
@@ -22,8 +22,8 @@ import tracemalloc
 import numpy as np
 import open3d as o3d
 
+from search3d_rec.object_features.views import object_views, object_visible, project, rank_views
 from search3d_rec.scan import FrameInfo, Mesh, Scan
-from search3d_rec.visibility import object_views, object_visible, project, rank_views
 
 
 def build_scene(num_objects: int, num_views: int, W: int, H: int, seed: int = 0) -> tuple[Scan, np.ndarray]:

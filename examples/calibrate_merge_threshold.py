@@ -3,7 +3,7 @@
     python examples/calibrate_merge_threshold.py --encoder demo --seeds 500 501 502 [--write]
 
 Prints the cosine distribution of neighbouring same-part vs different-part segments and part AP/AP50/AP25
-per threshold (see `search3d_rec.merge_calibration`). `--write` stores the best threshold, with the sweep,
+per threshold (see `search3d_rec.cli.calibrate`). `--write` stores the best threshold, with the sweep,
 in the demo encoder's weights JSON (`--weights`, default the shipped ones); training
 (`examples/train_demo_encoder.py`) already does this. Seeds must be < 1000 (not training rooms) and should
 differ from the seeds tests and benchmarks report on (0–9).
@@ -20,10 +20,10 @@ from search3d_rec.errors import run_script
 
 
 def main() -> None:
+    from search3d_rec.cli.calibrate import DEFAULT_SEEDS, calibrate
+    from search3d_rec.cli.training.train_demo import write_meta
     from search3d_rec.encoders import get_encoder
     from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, DemoEncoder
-    from search3d_rec.encoders.train_demo import write_meta
-    from search3d_rec.merge_calibration import DEFAULT_SEEDS, calibrate
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--encoder", default="demo")

@@ -17,8 +17,9 @@ import time
 
 import numpy as np
 
+from search3d_rec.eval.proposals import object_scores
 from search3d_rec.hierarchy import build_hierarchy, part_scores
-from search3d_rec.objects import object_scores, propose_objects
+from search3d_rec.objects import propose_objects
 
 
 def main() -> None:

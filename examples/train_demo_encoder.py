@@ -14,9 +14,9 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
+from search3d_rec.cli.training.synthetic_crops import CropSet
+from search3d_rec.cli.training.train_demo import TrainConfig, build, training_crops
 from search3d_rec.encoders.demo import TowerConfig
-from search3d_rec.encoders.synthetic_crops import CropSet
-from search3d_rec.encoders.train_demo import TrainConfig, build, training_crops
 from search3d_rec.errors import run_script
 
 

@@ -1,5 +1,5 @@
-"""Recorders: where the pipeline's intermediates go (Rerun, or nowhere)."""
+"""Recorders: where the pipeline's intermediates go. The protocol lives in the core (`search3d_rec.recorder`)."""
 
-from recorders.base import NullRecorder, Recorder
+from search3d_rec.recorder import NullRecorder, Recorder
 
 __all__ = ["NullRecorder", "Recorder"]

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from search3d_rec.errors import InputError
-from search3d_rec.objects import ObjectProposals
+from search3d_rec.objects.proposals import ObjectProposals
 from search3d_rec.parts import SEARCH3D_CLEANUP_MIN, SEARCH3D_K, SEARCH3D_MIN_VERTICES, segment_object_stages
 from search3d_rec.scan import Mesh
 

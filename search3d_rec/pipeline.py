@@ -118,9 +118,11 @@ def run_pipeline(
     scene_out: str | None = None,
 ) -> PipelineResult:
     """Build the hierarchy with features for `scan`, answer `queries`, optionally write the scene file."""
-    from recorders import NullRecorder
-    from search3d_rec import features, merging, objects, reconstruct, segments2d, visibility
+    from search3d_rec import geometry, objects
     from search3d_rec.hierarchy import build_hierarchy
+    from search3d_rec.object_features import encode, views
+    from search3d_rec.recorder import NullRecorder
+    from search3d_rec.segment_features import fusion, merging, segments2d
 
     recorder = recorder or NullRecorder()
     progress = progress or Progress(enabled=False)
@@ -140,7 +142,7 @@ def run_pipeline(
             mesh, source = scan.mesh, "given"
         else:
             cb = progress.callback("1 TSDF fusion", len(scan))
-            mesh = reconstruct.fuse_tsdf(scan, voxel_size=config.tsdf_voxel, progress=cb)
+            mesh = geometry.fuse_tsdf(scan, voxel_size=config.tsdf_voxel, progress=cb)
             source = "tsdf"
         if mesh.num_vertices == 0:
             raise InputError(f"{scan.source}: the scene mesh is empty; check the depth and poses (`search3d-rec inspect`)")
@@ -171,12 +173,12 @@ def run_pipeline(
     counts["segments"] = hierarchy.num_segments
     recorder.on_stage(3, "segments", timings["3 segments"], {"segments": hierarchy.num_segments})
 
-    positions = visibility.sample_positions(len(scan), config.frame_step)
+    positions = views.sample_positions(len(scan), config.frame_step)
     counts["sampled frames"] = len(positions)
 
     # 4 object features
     with timed(timings, "4 object features"):
-        views = visibility.object_views(
+        views = views.object_views(
             scan,
             hierarchy.object_ids,
             hierarchy.num_objects,
@@ -187,7 +189,7 @@ def run_pipeline(
         frame_index = np.asarray([info.index for info in scan.infos], dtype=np.int64)
         recorder.on_views(frame_index[views.positions], views.pixel_counts,
                           [frame_index[v] for v in views.top_views])
-        hierarchy.object_features = features.object_features(
+        hierarchy.object_features = encode.object_features(
             scan, views, encoder, levels=config.crop_levels, ratio=config.crop_ratio,
             on_crops=recorder.on_object_crops,
         )
@@ -199,7 +201,7 @@ def run_pipeline(
     # 5 segment features + semantic merging
     with timed(timings, "5 segment features"):
         segmenter = segments2d.get_segmenter(config.segments2d)
-        hierarchy.segment_features = features.segment_features(
+        hierarchy.segment_features = fusion.segment_features(
             scan, mesh, hierarchy, positions, encoder, segmenter,
             rel_tol=config.segment_depth_rel_tol, border=config.segment_border,
             on_label_map=recorder.on_segments2d,

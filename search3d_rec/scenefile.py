@@ -34,8 +34,8 @@ import numpy as np
 from search3d_rec import __version__
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.merging import MergeRecord
 from search3d_rec.scan import Mesh
+from search3d_rec.segment_features.merging import MergeRecord
 
 FORMAT_NAME = "search3d-rec scene"
 FORMAT_VERSION = 1

@@ -6,7 +6,7 @@ import re
 
 from stand_ins import HashEncoder
 
-from search3d_rec import bench
+from search3d_rec.cli import bench
 
 
 def _args(**kw):

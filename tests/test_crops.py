@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from search3d_rec.crops import box_from_pixels, crop_boxes, cut
 from search3d_rec.errors import InputError
+from search3d_rec.object_features.crops import box_from_pixels, crop_boxes, cut
 
 
 def test_crop_boxes_hand_case():

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from search3d_rec.datasets import (
+from search3d_rec.errors import InputError
+from search3d_rec.eval.datasets import (
     decode_multiscan_ov_part,
     encode_multiscan_ov_part,
     multiscan_query_text,
@@ -17,8 +18,7 @@ from search3d_rec.datasets import (
     read_scannetpp_subset,
     vertex_materials,
 )
-from search3d_rec.errors import InputError
-from search3d_rec.evaluate import Prediction, evaluate_instances
+from search3d_rec.eval.metrics import Prediction, evaluate_instances
 
 
 def test_multiscan_ov_part_encoding_and_evaluation(tmp_path):

@@ -3,7 +3,7 @@
 import numpy as np
 
 from loaders import open_scan
-from search3d_rec.reconstruct import fuse_tsdf
+from search3d_rec.geometry import fuse_tsdf
 
 
 def test_tsdf_fusion_numbers_vertices_the_same_way_every_run():

@@ -160,14 +160,14 @@ def demo():
 @pytest.fixture(scope="module")
 def held_out_crops():
     """Raw crops of one room never used in training (seed < TRAIN_SEED_START), a few frames."""
-    from search3d_rec.encoders.synthetic_crops import render_crops
+    from search3d_rec.cli.training.synthetic_crops import render_crops
 
     return render_crops([2], frames=4, width=640, height=480)
 
 
 def test_demo_zero_shot_on_held_out_room(demo, held_out_crops) -> None:
-    from search3d_rec.encoders.synthetic_crops import World
-    from search3d_rec.encoders.train_demo import zero_shot
+    from search3d_rec.cli.training.synthetic_crops import World
+    from search3d_rec.cli.training.train_demo import zero_shot
 
     res = zero_shot(demo, held_out_crops, World.load())
     assert res["n_object_crops"] >= 10 and res["n_part_crops"] >= 10
@@ -243,8 +243,14 @@ def test_demo_missing_weights_error(tmp_path) -> None:
 
 def test_captions_and_targets() -> None:
     """Every generated caption is in the vocabulary; targets follow the labels they mention."""
-    from search3d_rec.encoders.synthetic_crops import KIND_OBJECT, KIND_PART, World, build_vocabulary, caption
-    from search3d_rec.encoders.train_demo import target_matrix
+    from search3d_rec.cli.training.synthetic_crops import (
+        KIND_OBJECT,
+        KIND_PART,
+        World,
+        build_vocabulary,
+        caption,
+    )
+    from search3d_rec.cli.training.train_demo import target_matrix
 
     world = World.load()
     vocab = build_vocabulary(world)
@@ -264,7 +270,7 @@ def test_captions_and_targets() -> None:
 def test_crop_labels_follow_the_visible_pixels(tmp_path) -> None:
     """An object crop is labelled with the material/colour covering most of its visible pixels (not its
     largest part's), and every crop records how much of it the labelled thing covers."""
-    from search3d_rec.encoders.synthetic_crops import (
+    from search3d_rec.cli.training.synthetic_crops import (
         KIND_OBJECT,
         KIND_PART,
         CropSet,
@@ -307,7 +313,7 @@ def test_crop_labels_follow_the_visible_pixels(tmp_path) -> None:
 
 
 def test_sampling_weights_favour_rare_materials() -> None:
-    from search3d_rec.encoders.train_demo import sampling_weights
+    from search3d_rec.cli.training.train_demo import sampling_weights
 
     # kind, obj, part, material, colour: 6 object crops (5 of material 0, 1 of material 3), 2 part crops
     labels = np.array([[0, 0, -1, 0, 0]] * 5 + [[0, 0, -1, 3, 0]] + [[1, 0, 1, 2, 0]] * 2)
@@ -325,9 +331,9 @@ def test_sampling_weights_favour_rare_materials() -> None:
 
 def test_training_is_reproducible() -> None:
     """Two runs of the training recipe with one seed give identical weights (tiny towers, one room)."""
+    from search3d_rec.cli.training.synthetic_crops import World, build_vocabulary, render_crops
+    from search3d_rec.cli.training.train_demo import TrainConfig, train
     from search3d_rec.encoders.demo import DemoModel, TowerConfig
-    from search3d_rec.encoders.synthetic_crops import World, build_vocabulary, render_crops
-    from search3d_rec.encoders.train_demo import TrainConfig, train
 
     world = World.load()
     vocab = build_vocabulary(world)

@@ -9,8 +9,8 @@ import pytest
 from stand_ins import HashEncoder
 
 from loaders import open_scan
-from search3d_rec import eval_synthetic as ev
-from search3d_rec.evaluate import evaluate_instances
+from search3d_rec.eval import synthetic as ev
+from search3d_rec.eval.metrics import evaluate_instances
 
 SMALL = "synthetic:small?seed=1"
 

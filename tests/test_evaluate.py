@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from search3d_rec.evaluate import Prediction, assign_labels, evaluate_instances, semantic_scores
+from search3d_rec.eval.metrics import Prediction, assign_labels, evaluate_instances, semantic_scores
 
 
 def _gt(*instances, n=1000):

@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 from stand_ins import colour_histograms
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
-from search3d_rec.features import fuse_frame, normalize_rows, object_features, region_boxes, segment_features
 from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.object_features.encode import object_features
+from search3d_rec.object_features.views import object_views, project, segment_visible
 from search3d_rec.scan import FrameInfo, Mesh, Scan
-from search3d_rec.segments2d import get_segmenter
-from search3d_rec.visibility import object_views, project, segment_visible
+from search3d_rec.segment_features.fusion import fuse_frame, region_boxes, segment_features
+from search3d_rec.segment_features.segments2d import get_segmenter
 
 W, H = 96, 72
 K = np.array([[60.0, 0, 48.0], [0, 60.0, 36.0], [0, 0, 1]])

@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from search3d_rec.errors import InputError
+from search3d_rec.eval.proposals import object_scores
 from search3d_rec.hierarchy import Hierarchy, build_hierarchy, load_hierarchy, part_scores, save_hierarchy
-from search3d_rec.objects import ObjectProposals, object_scores, propose_objects
+from search3d_rec.objects import propose_objects
+from search3d_rec.objects.proposals import ObjectProposals
 
 make_scene = pytest.importorskip("loaders.synthetic").make_scene
 

@@ -8,9 +8,9 @@ import pytest
 from loaders import open_scan
 from loaders.export import export_scan_folder
 from loaders.mcap_export import export_mcap
+from search3d_rec.geometry import fuse_tsdf
 from search3d_rec.hierarchy import build_hierarchy
 from search3d_rec.objects import propose_objects
-from search3d_rec.reconstruct import fuse_tsdf
 
 ROOM = "synthetic:small?seed=2"
 

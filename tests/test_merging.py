@@ -3,8 +3,8 @@ import pytest
 
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.merging import merge_segments, neighbour_pairs, segment_members
 from search3d_rec.scan import Mesh
+from search3d_rec.segment_features.merging import merge_segments, neighbour_pairs, segment_members
 
 
 def _grid(x0: float, n: int = 4, step: float = 0.01) -> np.ndarray:

@@ -5,7 +5,9 @@ import pytest
 import torch
 
 from search3d_rec.errors import InputError
-from search3d_rec.objects import ObjectProposals, propose_objects, resolve_overlaps
+from search3d_rec.objects import propose_objects
+from search3d_rec.objects.masks import resolve_overlaps
+from search3d_rec.objects.proposals import ObjectProposals
 from search3d_rec.scan import GroundTruth, Mesh
 
 
@@ -209,7 +211,7 @@ def test_mask_file_errors(tmp_path):
 def test_geometric_backend_on_the_fused_redwood_frames(redwood_dir):
     from test_reconstruct import redwood_scan
 
-    from search3d_rec.reconstruct import fuse_tsdf
+    from search3d_rec.geometry import fuse_tsdf
 
     mesh = fuse_tsdf(redwood_scan(redwood_dir), voxel_size=0.02)
     props = propose_objects(mesh, seed=0)  # this world is y-up: the floor test falls back to contact

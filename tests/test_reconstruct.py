@@ -8,7 +8,7 @@ import open3d as o3d
 import pytest
 
 from search3d_rec.errors import InputError
-from search3d_rec.reconstruct import fuse_tsdf, fuse_tsdf_with_stats
+from search3d_rec.geometry import fuse_tsdf, fuse_tsdf_with_stats
 from search3d_rec.scan import FrameInfo, Mesh, Scan
 
 REDWOOD_K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])

@@ -22,7 +22,6 @@ import rerun as rr  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from loaders import open_scan  # noqa: E402
-from recorders import NullRecorder, Recorder  # noqa: E402
 from recorders.colors import colormap, palette, pca_rgb, rgba32  # noqa: E402
 from recorders.rerun import (  # noqa: E402
     RerunRecorder,
@@ -32,6 +31,7 @@ from recorders.rerun import (  # noqa: E402
     viewer_command,
 )
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
+from search3d_rec.recorder import NullRecorder, Recorder  # noqa: E402
 from search3d_rec.scan import Mesh  # noqa: E402
 
 NUM_FRAMES = 8

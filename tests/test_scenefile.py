@@ -7,10 +7,10 @@ import pytest
 from search3d_rec import scenefile
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.merging import MergeRecord
 from search3d_rec.scan import Mesh
 from search3d_rec.scenefile import check_encoder, load_scene, save_scene
 from search3d_rec.search import search
+from search3d_rec.segment_features.merging import MergeRecord
 
 
 def _unit_rows(rng, n, d):
@@ -200,8 +200,8 @@ def test_synthetic_scene_end_to_end(tmp_path):
     """Synthetic room → GT objects → segments → part-like features → merging → scene file → search."""
     from loaders.registry import open_scan
     from search3d_rec.hierarchy import build_hierarchy
-    from search3d_rec.merging import merge_segments
-    from search3d_rec.objects import gt_objects
+    from search3d_rec.objects.masks import gt_objects
+    from search3d_rec.segment_features.merging import merge_segments
 
     scan = open_scan("synthetic:small?seed=1&frames=2")
     mesh, gt = scan.mesh, scan.gt

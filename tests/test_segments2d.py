@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from search3d_rec.errors import InputError
-from search3d_rec.segments2d import (
+from search3d_rec.segment_features.segments2d import (
     GraphSegmenter,
     depth_normals,
     finalize_labels,

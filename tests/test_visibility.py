@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from search3d_rec.errors import FrameReadError, InputError
-from search3d_rec.scan import FrameInfo, Mesh, Scan
-from search3d_rec.visibility import (
+from search3d_rec.object_features.views import (
     frame_object_pixels,
     object_views,
     object_visible,
@@ -14,6 +13,7 @@ from search3d_rec.visibility import (
     sample_positions,
     segment_visible,
 )
+from search3d_rec.scan import FrameInfo, Mesh, Scan
 
 W, H = 64, 48
 K = np.array([[50.0, 0, 32.0], [0, 50.0, 24.0], [0, 0, 1]])

@@ -267,7 +267,7 @@ class DemoEncoder(Encoder):
         self.dim = model.cfg.embed_dim
         self.name = "demo"
         # Calibrated on fused segment features of held-out rooms when the weights were trained
-        # (search3d_rec.merge_calibration; "merge_calibration_fused" in the weights' JSON).
+        # (search3d_rec.cli.calibrate; "merge_calibration_fused" in the weights' JSON).
         self.merge_threshold = float(meta.get("merge_threshold", 0.5))
 
     def check_query(self, text: str) -> None:

@@ -108,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable, with every frame's stamp, K and pose")
 
-    from search3d_rec import bench, eval_synthetic
+    from search3d_rec.cli import bench
+    from search3d_rec.eval import synthetic as eval_synthetic
 
     bench.add_arguments(sub.add_parser("bench", help="stage timings, memory and sizes on synthetic rooms"))
     eval_synthetic.add_arguments(sub.add_parser("eval", help="benchmark the method on procedural rooms with ground truth"))
@@ -149,11 +150,11 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "query":
         return _cmd_query(args)
     if args.command == "bench":
-        from search3d_rec import bench
+        from search3d_rec.cli import bench
 
         return bench.run(args)
     if args.command == "eval":
-        from search3d_rec import eval_synthetic
+        from search3d_rec.eval import synthetic as eval_synthetic
 
         return eval_synthetic.run(args)
     raise InputError(f"unknown command {args.command!r}")
@@ -212,9 +213,9 @@ def _json_default(value):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from recorders import NullRecorder
     from search3d_rec.pipeline import PipelineConfig, run_pipeline
     from search3d_rec.progress import Progress
+    from search3d_rec.recorder import NullRecorder
 
     if args.frame_step < 1:
         raise InputError("--frame-step must be at least 1")

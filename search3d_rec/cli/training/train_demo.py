@@ -22,17 +22,7 @@ import torch
 from torch import nn
 
 from search3d_rec.atomic import atomic_output
-from search3d_rec.encoders.demo import (
-    MAX_LOG_ASPECT,
-    DemoEncoder,
-    DemoModel,
-    ImageInputs,
-    TowerConfig,
-    Vocabulary,
-    pad_ids,
-    prepare,
-)
-from search3d_rec.encoders.synthetic_crops import (
+from search3d_rec.cli.training.synthetic_crops import (
     KIND_OBJECT,
     KIND_PART,
     KIND_SUBPART,
@@ -42,6 +32,16 @@ from search3d_rec.encoders.synthetic_crops import (
     build_vocabulary,
     caption,
     render_crops_parallel,
+)
+from search3d_rec.encoders.demo import (
+    MAX_LOG_ASPECT,
+    DemoEncoder,
+    DemoModel,
+    ImageInputs,
+    TowerConfig,
+    Vocabulary,
+    pad_ids,
+    prepare,
 )
 from search3d_rec.errors import InputError
 
@@ -283,7 +283,7 @@ def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None 
           ) -> dict:
     """Render (unless `data` is given), train, calibrate the merge threshold on fused segment features of
     held-out rooms (`merge_calibration`), save `out` (+ .json)."""
-    from search3d_rec.merge_calibration import calibrate
+    from search3d_rec.cli.calibrate import calibrate
 
     torch.set_num_threads(max(1, min(torch.get_num_threads(), 2 * tcfg.workers)))
     world = World.load()

@@ -24,8 +24,8 @@ THRESHOLDS = np.round(np.concatenate([np.arange(0.70, 0.89, 0.02), np.arange(0.9
 def neighbour_cosines(scan, h, max_distance: float = 0.07) -> tuple[np.ndarray, np.ndarray]:
     """Cosines of neighbouring segment pairs within objects, split into same-part and different-part
     (a segment's part is the ground-truth part most of its vertices belong to)."""
-    from search3d_rec.eval_synthetic import segment_majority
-    from search3d_rec.merging import neighbour_pairs, segment_members
+    from search3d_rec.eval.synthetic import segment_majority
+    from search3d_rec.segment_features.merging import neighbour_pairs, segment_members
 
     majority = segment_majority(h, np.asarray(scan.gt.part_instance))
     members = segment_members(h.segment_ids, h.num_segments)
@@ -40,9 +40,9 @@ def neighbour_cosines(scan, h, max_distance: float = 0.07) -> tuple[np.ndarray, 
 def sweep(rooms, encoder, thresholds: np.ndarray, merge_distance: float) -> list[dict]:
     """Part AP/AP50/AP25 of the merged hierarchy (avg search) per threshold, pooled over the rooms
     (`rooms`: (scan, hierarchy with features, before merging) pairs)."""
-    from search3d_rec.eval_synthetic import class_scores, labelled_predictions, part_gt_ids, part_queries
-    from search3d_rec.evaluate import evaluate_instances
-    from search3d_rec.merging import merge_segments
+    from search3d_rec.eval.metrics import evaluate_instances
+    from search3d_rec.eval.synthetic import class_scores, labelled_predictions, part_gt_ids, part_queries
+    from search3d_rec.segment_features.merging import merge_segments
 
     # The queries, their embeddings and the GT ids do not depend on the threshold: once per room.
     per_room = []
@@ -69,7 +69,7 @@ def calibrate(encoder, seeds=DEFAULT_SEEDS, kind: str = "living_room", threshold
               ) -> dict:
     """{"threshold", "sweep", neighbour-cosine medians, ...} for `encoder` on the rooms `seeds`."""
     from loaders import open_scan
-    from search3d_rec.eval_synthetic import room_features
+    from search3d_rec.eval.synthetic import room_features
     from search3d_rec.pipeline import PipelineConfig
 
     config = PipelineConfig()

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Mesh
@@ -57,11 +58,9 @@ class MergeRecord:
 OnMerge = Callable[[MergeRecord, np.ndarray], None]
 
 
-def normalize_rows(x: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (float64); zero rows stay zero."""
-    x = np.asarray(x, dtype=np.float64)
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return np.divide(x, norm, out=np.zeros_like(x), where=norm > 0)
+def normalize_rows64(x: np.ndarray) -> np.ndarray:
+    """Unit rows in float64 (merging accumulates size-weighted sums in double precision)."""
+    return normalize_rows(x, dtype=np.float64)
 
 
 def segment_members(segment_ids: np.ndarray, num_segments: int) -> list[np.ndarray]:
@@ -164,7 +163,7 @@ def merge_segments(
     members = segment_members(hierarchy.segment_ids, S)
     verts = mesh.vertices.astype(np.float64)
 
-    orig = normalize_rows(hierarchy.segment_features)
+    orig = normalize_rows64(hierarchy.segment_features)
     feat = orig.copy()  # current (unit) feature per live segment
     feat_sum = orig.copy()  # sum of the members' original unit features
     size = np.array([len(m) for m in members], dtype=np.int64)
@@ -204,9 +203,9 @@ def merge_segments(
         )
         if feature_rule == "member_mean":
             feat_sum[a] += feat_sum[b]
-            feat[a] = normalize_rows(feat_sum[a][None])[0]
+            feat[a] = normalize_rows64(feat_sum[a][None])[0]
         else:
-            feat[a] = normalize_rows((size[a] * feat[a] + size[b] * feat[b])[None])[0]
+            feat[a] = normalize_rows64((size[a] * feat[a] + size[b] * feat[b])[None])[0]
         size[a] += size[b]
         pos_sum[a] += pos_sum[b]
         parts[a] += parts[b]

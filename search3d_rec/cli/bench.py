@@ -37,7 +37,7 @@ SIGLIP_DIM = 1152
 LOADER_FRAMES = 20  # frames timed per loader
 DENSE_VIEWS = 8
 STAGE_NAMES = {"3 segments": "3 segments (Felzenszwalb)", "5b merging": "5b merging (semantic)"}
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def load_example(name: str) -> ModuleType | None:
@@ -107,8 +107,8 @@ def bench_loaders(scan, tmp: Path) -> dict:
 
 def bench_visibility(scan, frame_step: int = 5, top_k: int = 5) -> dict:
     """Top-K view selection of the GT objects: sparse (ours) vs dense (release), time and traced memory."""
-    from search3d_rec.eval_synthetic import gt_hierarchy
-    from search3d_rec.visibility import object_views, sample_positions
+    from search3d_rec.eval.synthetic import gt_hierarchy
+    from search3d_rec.object_features.views import object_views, sample_positions
 
     bench_vis = load_example("bench_visibility")
     positions = sample_positions(len(scan), frame_step)
@@ -134,9 +134,9 @@ def bench_visibility(scan, frame_step: int = 5, top_k: int = 5) -> dict:
 
 def bench_pipeline(scan, encoder, tmp: Path) -> dict:
     """Stage timings (NullRecorder run) and the RerunRecorder run's overhead, .rrd and .s3d sizes."""
-    from recorders import NullRecorder
     from recorders.rerun import RerunRecorder
     from search3d_rec.pipeline import PipelineConfig, run_pipeline
+    from search3d_rec.recorder import NullRecorder
 
     config = PipelineConfig(encoder=encoder.name)
     s3d = tmp / "scene.s3d"

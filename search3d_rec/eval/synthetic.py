@@ -38,8 +38,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
-from search3d_rec.evaluate import Prediction, evaluate_instances, nanmean, semantic_scores
+from search3d_rec.eval.metrics import Prediction, evaluate_instances, nanmean, semantic_scores
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.pipeline import PipelineConfig, limit_frames
 from search3d_rec.scan import GroundTruth, Mesh, Scan
@@ -181,11 +182,11 @@ def cached_frames(scan: Scan) -> Scan:
 
 def attach_object_features(scan: Scan, h: Hierarchy, encoder, config: PipelineConfig, positions: np.ndarray) -> None:
     """Step 4 of the pipeline for `h`: top-K views → multi-level crops → mean embedding per object."""
-    from search3d_rec import features, visibility
+    from search3d_rec.object_features import encode, views
 
-    views = visibility.object_views(scan, h.object_ids, h.num_objects, positions,
+    views = views.object_views(scan, h.object_ids, h.num_objects, positions,
                                     depth_tol=config.object_depth_tol, top_k=config.top_k_views)
-    h.object_features = features.object_features(scan, views, encoder, levels=config.crop_levels,
+    h.object_features = encode.object_features(scan, views, encoder, levels=config.crop_levels,
                                                  ratio=config.crop_ratio)
 
 
@@ -196,13 +197,13 @@ def fused_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy],
     Vertices are grouped into cells of the common refinement (same segment in every hierarchy); the
     fused sums per cell, added up per segment, are exactly each hierarchy's fused sums.
     """
-    from search3d_rec import features, segments2d
+    from search3d_rec.segment_features import fusion, segments2d
 
     ids = np.stack([np.asarray(h.segment_ids, dtype=np.int64) for h in hierarchies], axis=1)
     keep = np.flatnonzero((ids >= 0).any(axis=1))
     cells, cell_of = np.unique(ids[keep], axis=0, return_inverse=True)
     cell_of = cell_of.reshape(-1)
-    acc = features.fused_sums(scan, mesh.vertices[keep], cell_of, len(cells), positions, encoder,
+    acc = fusion.fused_sums(scan, mesh.vertices[keep], cell_of, len(cells), positions, encoder,
                               segments2d.get_segmenter(config.segments2d), config.segment_depth_rel_tol,
                               config.segment_border)
     out = []
@@ -210,14 +211,15 @@ def fused_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy],
         owner = cells[:, j]
         sums = np.zeros((h.num_segments, acc.shape[1]))
         np.add.at(sums, owner[owner >= 0], acc[owner >= 0])
-        out.append(features.normalize_rows(sums, eps=1e-5))
+        out.append(normalize_rows(sums))
     return out
 
 
 def room_features(scan: Scan, encoder, config: PipelineConfig) -> tuple[Hierarchy, Hierarchy]:
     """(predicted hierarchy before merging, oracle GT-part hierarchy), both with features."""
-    from search3d_rec import objects, visibility
+    from search3d_rec import objects
     from search3d_rec.hierarchy import build_hierarchy
+    from search3d_rec.object_features import views
 
     if scan.mesh is None or scan.gt is None:
         raise InputError(f"{scan.source}: evaluation needs a scene mesh and ground truth (a synthetic room)")
@@ -229,7 +231,7 @@ def room_features(scan: Scan, encoder, config: PipelineConfig) -> tuple[Hierarch
     predicted = build_hierarchy(mesh, proposals, k=config.segment_k, min_vertices=config.segment_min_vertices,
                                 cleanup_min=config.cleanup_min_vertices)
     oracle = gt_hierarchy(mesh, scan.gt)
-    positions = visibility.sample_positions(len(scan), config.frame_step)
+    positions = views.sample_positions(len(scan), config.frame_step)
     for h in (predicted, oracle):
         attach_object_features(scan, h, encoder, config, positions)
     predicted.segment_features, oracle.segment_features = fused_segment_features(
@@ -344,7 +346,7 @@ def _embed(encoder, queries: QuerySet) -> np.ndarray:
 
 def room_predictions(scan: Scan, encoder, config: PipelineConfig) -> RoomEval:
     """One feature pass over a room, then every variant's predictions and the retrieval numbers."""
-    from search3d_rec.merging import merge_segments
+    from search3d_rec.segment_features.merging import merge_segments
 
     started = time.perf_counter()
     gt = scan.gt

@@ -1,7 +1,7 @@
 """Training and benchmark data for the demo encoder: labelled crops cut from procedural rooms, the
 closed vocabulary of that world, and captions phrased from the ground truth.
 
-Object crops use the pipeline's own multi-level boxes (`search3d_rec.crops.crop_boxes`, levels 0–2 around
+Object crops use the pipeline's own multi-level boxes (`search3d_rec.object_features.crops.crop_boxes`, levels 0–2 around
 the object's visible pixels); part crops are the part's visible-pixel box grown once by 10 %, plus (for
 robustness to the pipeline's 2D segments) crops of a sub-region of a part. Structure (floor, wall, ceiling)
 gives a few crops too, so 'painted wall' or 'wooden floor' mean something. An object crop's material and
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from search3d_rec.atomic import atomic_output
-from search3d_rec.crops import crop_boxes
 from search3d_rec.encoders.demo import Vocabulary
 from search3d_rec.errors import InputError
+from search3d_rec.object_features.crops import crop_boxes
 
 log = logging.getLogger("search3d_rec")
 

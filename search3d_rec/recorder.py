@@ -1,6 +1,7 @@
 """The recorder protocol: the pipeline calls `on_<event>(...)` with plain arrays and core dataclasses.
 
-Only `recorders/rerun.py` imports rerun. A library user who wants no recording passes `NullRecorder()`.
+The `recorders` package implements it with rerun; the core never imports rerun. A library user who wants
+no recording passes `NullRecorder()`.
 Every method is optional to act on; the null recorder ignores everything.
 
 Stages (the `stage` timeline): 1 geometry, 2 objects, 3 segments, 4 object features, 5 segment features

@@ -1,0 +1,1 @@
+"""Object features (paper step 4): top-K views by visible pixels, multi-level crops, mean crop embedding."""

@@ -1,0 +1,40 @@
+"""Class-agnostic object proposals (paper step 2): non-overlapping vertex masks from one of three backends.
+
+* ``geometric`` (default, no weights): remove the structural planes that bound the scene (floor, walls,
+  ceiling), split what is left into instances by connectivity (mesh edges plus a small radius), join
+  floating pieces to their nearest neighbour and split objects standing on another's top surface.
+* ``masks:PATH``: precomputed masks in the Mask3D / OpenMask3D / Search3D convention, a boolean
+  (N_vertices, M) array in a ``.pt``, ``.npy`` or ``.npz`` file, optionally with scores.
+* ``gt``: the scan's ground-truth object instances (oracle experiments, tests).
+
+Every backend returns the same `ObjectProposals`: sorted vertex-index masks that do not overlap.
+"""
+
+from __future__ import annotations
+
+from search3d_rec.errors import InputError
+from search3d_rec.objects.geometric import geometric_objects
+from search3d_rec.objects.masks import gt_objects, load_mask_file
+from search3d_rec.objects.proposals import ObjectProposals
+from search3d_rec.scan import GroundTruth, Mesh
+
+BACKENDS = "geometric | masks:PATH | gt"
+
+__all__ = ["BACKENDS", "ObjectProposals", "propose_objects"]
+
+
+def propose_objects(
+    mesh: Mesh, backend: str = "geometric", gt: GroundTruth | None = None, **params
+) -> ObjectProposals:
+    """Class-agnostic object masks for `mesh` from the named backend (see module docstring)."""
+    if backend == "geometric":
+        return geometric_objects(mesh, **params)
+    if backend.startswith("masks:"):
+        return load_mask_file(backend[len("masks:") :], mesh.num_vertices, **params)
+    if backend == "gt":
+        if gt is None:
+            raise InputError(
+                "object backend 'gt' needs ground truth, and this scan has none; use 'geometric'"
+            )
+        return gt_objects(gt, mesh.num_vertices, **params)
+    raise InputError(f"unknown object backend {backend!r}; choose one of: {BACKENDS}")
