@@ -3,7 +3,9 @@
 `make_scene(kind, seed, ...)` builds a room (floor, walls, ceiling) furnished with objects made of parts,
 each part with a material and a named colour, a camera walk through it and a ray-casting renderer. The
 loader "synthetic" opens URIs like ``synthetic``, ``synthetic:small`` or
-``synthetic:bedroom?seed=3&frames=60&width=320&height=240&objects=6&depth_noise=0.01&pose_noise=0.005``.
+``synthetic:bedroom?seed=3&frames=60&width=320&height=240&objects=6&depth_noise=0.01&pose_noise=0.005``;
+``sensor=kinect`` (optionally ``&depth_lag=0.5``) renders through a structured-light depth-camera model
+(axial and lateral noise, disparity quantisation, missing depth, colour exposure, white balance and blur).
 
 Module map: catalog (vocabulary), shapes (dense primitives), furniture (part trees), materials (solid
 textures), layout (room kinds, placement), camera (intrinsics, trajectory), render (ray casting),
@@ -40,6 +42,8 @@ URI_KEYS: dict[str, tuple[str, type]] = {
     "objects": ("num_objects", int),
     "depth_noise": ("depth_noise", float),
     "pose_noise": ("pose_noise", float),
+    "sensor": ("sensor", str),
+    "depth_lag": ("depth_lag", float),
 }
 
 

@@ -19,6 +19,7 @@ from loaders.synthetic.furniture import Furniture, Style, build, pick_style, var
 from loaders.synthetic.layout import ROOM_SPECS, FloorPlan, Placement, choose_classes
 from loaders.synthetic.materials import PATTERN_PLAIN, PATTERN_PLANKS, PATTERN_TILES
 from loaders.synthetic.render import Lighting, Renderer, TextureTable
+from loaders.synthetic.sensor import KinectSensor, incidence_angles, interpolate_pose, make_sensor
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan
 
@@ -100,6 +101,7 @@ class SyntheticScene:
     room_size: tuple[float, float, float]
     depth_noise: float = 0.0
     pose_noise: float = 0.0
+    sensor: KinectSensor | None = None  # None: exact depth and clean colour
     face_surface: np.ndarray = field(repr=False, default=None)
     textures: TextureTable = field(repr=False, default=None)
     lighting: Lighting = field(default_factory=Lighting)
@@ -136,12 +138,28 @@ class SyntheticScene:
         """(colour uint8 RGB HxWx3, depth float32 HxW metres, 0 = no hit) of frame i."""
         cast = self._cast(i)
         color = self.renderer.shade(cast, float(self.K[0, 0]))
+        if self.sensor is not None:
+            return self._sensor_frame(i, cast, color)
         depth = cast["t"].reshape(self.height, self.width).copy()
         if self.depth_noise > 0:
             rng = np.random.default_rng([self.seed, i, 1])
             noisy = depth + rng.normal(0.0, 1.0, depth.shape).astype(np.float32) * self.depth_noise * depth**2
             depth = np.where(depth > 0, np.maximum(noisy, 1e-3), 0.0).astype(np.float32)
         return color, depth
+
+    def _sensor_frame(self, i: int, cast: dict, color: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Colour and depth of frame i through the sensor model (depth rendered `depth_lag` frames late)."""
+        sensor, shape = self.sensor, (self.height, self.width)
+        rng = np.random.default_rng([self.seed, i, 2])
+        if sensor.depth_lag > 0:
+            later = i + sensor.depth_lag
+            a = self.poses[min(int(later), len(self.poses) - 1)]
+            b = self.poses[min(int(later) + 1, len(self.poses) - 1)]
+            pose = interpolate_pose(a, b, later - int(later))
+            cast = self.renderer.cast(self.K, pose, self.width, self.height)
+        incidence = incidence_angles(cast["rays"], cast["normal"], cast["hit"]).reshape(shape)
+        depth = sensor.degrade_depth(cast["t"].reshape(shape), incidence, self.width / 640.0, rng)
+        return sensor.degrade_color(color, rng), depth
 
     def render_labels(self, i: int) -> dict[str, np.ndarray]:
         """Per-pixel ground truth of frame i (H×W int32, -1 = structure or no hit): object_instance,
@@ -205,6 +223,8 @@ class SyntheticScene:
             "objects": len(self.objects),
             "depth_noise": self.depth_noise,
             "pose_noise": self.pose_noise,
+            "sensor": "clean" if self.sensor is None else "kinect",
+            "depth_lag": 0.0 if self.sensor is None else self.sensor.depth_lag,
             "room_size": list(self.room_size),
             "fps": FPS,
         }
@@ -446,14 +466,21 @@ def make_scene(
     num_objects: int | None = None,
     depth_noise: float = 0.0,
     pose_noise: float = 0.0,
+    sensor: str | None = None,
+    depth_lag: float = 0.0,
 ) -> SyntheticScene:
     """Build one procedural room. None picks the kind's default (120 frames at 640×480 for every kind but
-    "small", which is 30 frames at 320×240 with 4 objects). The same arguments give identical output."""
+    "small", which is 30 frames at 320×240 with 4 objects). `sensor="kinect"` renders frames through the
+    depth-camera model of `loaders.synthetic.sensor` (`depth_lag`: depth that many frames behind colour);
+    None keeps the exact renderer. The same arguments give identical output."""
     spec = ROOM_SPECS.get(kind)
     frames = frames if frames is not None else (spec.frames if spec else 120)
     width = width if width is not None else (spec.width if spec else 640)
     height = height if height is not None else (spec.height_px if spec else 480)
     _check_args(kind, seed, frames, width, height, num_objects, depth_noise, pose_noise)
+    sensor_model = make_sensor(sensor, depth_lag)
+    if sensor_model is not None and depth_noise > 0:
+        raise InputError("synthetic depth_noise and sensor=kinect both add depth noise; give only one")
     streams = np.random.SeedSequence([int(seed), ROOM_KINDS.index(kind)]).spawn(5)
     layout_rng, style_rng, texture_rng, camera_rng, light_rng = (np.random.default_rng(s) for s in streams)
     size = (
@@ -483,6 +510,7 @@ def make_scene(
         size,
         float(depth_noise),
         float(pose_noise),
+        sensor_model,
         face_surface,
         textures,
         Lighting.random(light_rng),
