@@ -108,11 +108,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input_arguments(p)
     p.add_argument("--json", action="store_true", help="machine-readable, with every frame's stamp, K and pose")
 
-    from search3d_rec.cli import bench
+    from search3d_rec.cli import bench, eval_fused
     from search3d_rec.eval import synthetic as eval_synthetic
 
     bench.add_arguments(sub.add_parser("bench", help="stage timings, memory and sizes on synthetic rooms"))
-    eval_synthetic.add_arguments(sub.add_parser("eval", help="benchmark the method on procedural rooms with ground truth"))
+    eval_parser = sub.add_parser("eval", help="benchmark the method on procedural rooms with ground truth")
+    eval_synthetic.add_arguments(eval_parser)
+    eval_fused.add_arguments(eval_parser)
     return parser
 
 
@@ -154,9 +156,9 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         return bench.run(args)
     if args.command == "eval":
-        from search3d_rec.eval import synthetic as eval_synthetic
+        from search3d_rec.cli import eval_fused
 
-        return eval_synthetic.run(args)
+        return eval_fused.run(args)
     raise InputError(f"unknown command {args.command!r}")
 
 

@@ -30,3 +30,40 @@ def object_scores(
     recall = float((iou.max(axis=1) >= threshold)[present].mean())
     precision = float((iou.max(axis=0) >= threshold).mean())
     return recall, precision
+
+
+def gt_instances(object_gt: np.ndarray) -> np.ndarray:
+    """Per-vertex instance index 0..G-1 from an object GT encoding (0 = no object → -1)."""
+    ids = np.asarray(object_gt)
+    values, inverse = np.unique(ids, return_inverse=True)
+    instance = inverse.reshape(-1) - (1 if values.size and values[0] == 0 else 0)
+    return np.where(ids > 0, instance, -1)
+
+
+def proposal_counts(
+    gt_instance: np.ndarray, masks: list[np.ndarray], threshold: float = 0.5
+) -> dict[str, int]:
+    """GT objects and proposals, and how many of each are matched at IoU ≥ threshold (pooled over rooms)."""
+    present = np.unique(gt_instance[gt_instance >= 0])
+    if not masks or present.size == 0:
+        return {"gt": int(present.size), "matched_gt": 0, "proposals": len(masks), "matched_proposals": 0}
+    props = ObjectProposals(
+        [np.flatnonzero(m) if m.dtype == bool else np.asarray(m) for m in masks], None, ""
+    )
+    iou = iou_matrix(gt_instance, props.labels(gt_instance.shape[0]))[present]
+    return {
+        "gt": int(present.size),
+        "matched_gt": int(np.count_nonzero(iou.max(axis=1) >= threshold)),
+        "proposals": len(masks),
+        "matched_proposals": int(np.count_nonzero(iou.max(axis=0) >= threshold)),
+    }
+
+
+def proposal_summary(counts: list[dict[str, int]]) -> dict[str, float]:
+    """Pooled class-agnostic recall and precision at IoU 0.5 (`recall50`, `precision50`) of per-room counts."""
+    total = {k: sum(c[k] for c in counts) for k in ("gt", "matched_gt", "proposals", "matched_proposals")}
+    return {
+        "recall50": total["matched_gt"] / total["gt"] if total["gt"] else float("nan"),
+        "precision50": total["matched_proposals"] / total["proposals"] if total["proposals"] else 0.0,
+        **total,
+    }

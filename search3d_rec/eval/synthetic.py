@@ -41,6 +41,7 @@ import numpy as np
 from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.eval.metrics import Prediction, evaluate_instances, nanmean, semantic_scores
+from search3d_rec.eval.proposals import gt_instances, proposal_counts, proposal_summary
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.pipeline import PipelineConfig, limit_frames
 from search3d_rec.scan import GroundTruth, Mesh, Scan
@@ -335,6 +336,7 @@ class RoomEval:
     material_precision: dict[str, dict] = field(default_factory=dict)  # query → precision@k record
     part_iou: dict[str, float] = field(default_factory=dict)  # query → best-match IoU
     counts: dict[str, int] = field(default_factory=dict)
+    proposals: dict[str, int] = field(default_factory=dict)  # class-agnostic matches at IoU 0.5
     seconds: float = 0.0
 
 
@@ -383,6 +385,7 @@ def room_predictions(scan: Scan, encoder, config: PipelineConfig) -> RoomEval:
         counts={"objects": raw.num_objects, "segments": raw.num_segments, "merges": len(merges),
                 "segments after merging": merged.num_segments, "gt parts": oracle.num_segments},
     )
+    room.proposals = proposal_counts(gt_instances(room.object_gt), raw.object_masks())
     for c, text in enumerate(mq.texts):
         record = precision_at_k(merged, material_scores[:, c], np.asarray(gt.material), c)
         if record["relevant"]:
@@ -432,6 +435,7 @@ def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
         "ablation": {name: part_ap(lambda r, name=name: r.part_preds[name]) for name in VARIANTS + EXTRA_VARIANTS},
         "object": object_ap(lambda r: r.object_preds),
         "object_all_ones": object_ap(lambda r: r.object_preds_ones, order="input"),
+        "proposals": proposal_summary([r.proposals for r in rooms]),
         "material": {"miou": material["miou"], "macc": material["macc"],
                      "per_class_iou": dict(zip(gt.material_labels, material["per_class_iou"].tolist(), strict=True))},
         "retrieval": {
@@ -464,8 +468,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
 
-def room_uri(kind: str, seed: int, frames: int | None) -> str:
-    return f"synthetic:{kind}?seed={seed}" + (f"&frames={frames}" if frames else "")
+def room_uri(kind: str, seed: int, frames: int | None, sensor: str = "clean") -> str:
+    return (f"synthetic:{kind}?seed={seed}" + (f"&frames={frames}" if frames else "")
+            + (f"&sensor={sensor}" if sensor != "clean" else ""))
 
 
 def run(args: argparse.Namespace, encoder=None) -> int:
@@ -540,6 +545,8 @@ def table_rows(s: dict) -> list[tuple[str, str, str, str]]:
     rows += [
         ("objects", "AP / AP50 / AP25, score conf.", _triple(s["object"]), _triple(paper["object"], False)),
         ("objects", "AP / AP50 / AP25, confidence 1.0", _triple(s["object_all_ones"]), ""),
+        ("objects", "proposals recall / precision @ IoU 0.5 (class-agnostic)",
+         f"{_pct(s['proposals']['recall50'])} / {_pct(s['proposals']['precision50'])}", ""),
         ("materials", "mIoU / mAcc (object vertices)",
          f"{_pct(s['material']['miou'])} / {_pct(s['material']['macc'])}",
          f"{paper['material']['miou']:.1f} / {paper['material']['macc']:.1f}"),
