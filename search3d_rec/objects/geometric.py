@@ -92,6 +92,28 @@ def merge_floating(
     return merged
 
 
+def thin_components(
+    vertices: np.ndarray, masks: list[np.ndarray], up: np.ndarray, max_width: float, floor: float | None
+) -> list[bool]:
+    """Which components are bare posts or panels standing on the floor: under `max_width` across in some
+    horizontal direction (principal axes of their footprint). Fusion cuts thin legs and side panels off
+    the top they hold up — the joint under a table top is hardly seen — and no piece of furniture is a
+    bare post or board. Without a known floor, any thin component counts."""
+    e = np.cross(up, np.eye(3)[int(np.argmin(np.abs(up)))])
+    e /= np.linalg.norm(e)
+    basis = np.stack([e, np.cross(up, e)], axis=1)
+    out = []
+    for m in masks:
+        pts = vertices[m].astype(np.float64)
+        flat = pts @ basis
+        flat -= flat.mean(axis=0)
+        _, _, vt = np.linalg.svd(flat[:: max(1, len(flat) // 2000)], full_matrices=False)
+        width = float(np.ptp(flat @ vt.T, axis=0).min())
+        grounded = floor is None or float((pts @ up).min()) < floor + max_width
+        out.append(width < max_width and grounded)
+    return out
+
+
 def floating_components(
     vertices: np.ndarray,
     masks: list[np.ndarray],
@@ -124,11 +146,47 @@ def vertex_areas(mesh: Mesh) -> np.ndarray:
     return out
 
 
-def _eroded_cells(points2d: np.ndarray, cell: float) -> set[tuple[int, int]]:
-    """Grid cells holding points whose 8 neighbours hold points too (the surface minus its rim)."""
-    occupied = {tuple(c) for c in np.unique(np.floor(points2d / cell).astype(np.int64), axis=0)}
-    ring = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
-    return {c for c in occupied if all((c[0] + dx, c[1] + dy) in occupied for dx, dy in ring)}
+def inside_hull(points2d: np.ndarray, surface2d: np.ndarray, margin: float) -> np.ndarray:
+    """Which points lie inside the convex hull of the surface points shrunk by `margin` (metres).
+
+    The hull, not the observed cells: a fused table top has no surface under what stands on it (the
+    sensor never saw it), least of all along an edge against the wall."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(surface2d)
+    except (QhullError, ValueError):
+        return np.zeros(len(points2d), bool)
+    # equations: n·x + c <= 0 inside, |n| = 1
+    return np.all(points2d @ hull.equations[:, :2].T + hull.equations[:, 2] <= -margin, axis=1)
+
+
+def support_level(
+    height: np.ndarray, area: np.ndarray, min_area: float, band: float
+) -> tuple[float, float] | None:
+    """(height, half-thickness) of the highest up-facing surface with at least `min_area` m² within
+    ±`band`, from a 1 cm histogram: fused surfaces are noisy and straddle fixed bins. The half-thickness
+    is twice the spread of the surface's heights, at least `band`."""
+    lo = float(height.min())
+    bins = np.floor((height - lo) / 0.01).astype(np.int64)
+    hist = np.bincount(bins, weights=area)
+    half = max(1, int(round(band / 0.01)))
+    padded = np.concatenate([[0.0], np.cumsum(np.pad(hist, half))])
+    window = padded[2 * half + 1 :] - padded[: -2 * half - 1]  # area within ±half bins of each bin
+    peaks = [
+        i
+        for i in range(len(window))
+        if window[i] >= min_area
+        and window[i] >= window[max(i - 1, 0)]
+        and window[i] >= window[min(i + 1, len(window) - 1)]
+    ]
+    if not peaks:
+        return None
+    near = np.abs(bins - peaks[-1]) <= half
+    weight = area[near] + 1e-12  # vertices in no face have no area
+    level = float(np.average(height[near], weights=weight))
+    spread = float(np.sqrt(np.average((height[near] - level) ** 2, weights=weight)))
+    return level, min(max(band, 2 * spread), 2 * band)
 
 
 def split_resting(
@@ -145,24 +203,23 @@ def split_resting(
 ) -> list[np.ndarray]:
     """Split objects standing on the top surface of another (a monitor on a desk) out of one component.
 
-    The support is the highest up-facing level of the component with at least `min_support_area` m². It
-    splits only when everything above that level (+`band`) forms pieces that each stand inside the
-    surface (≥ 95 % of their footprint over its interior: `cell`-sized grid cells whose neighbours all hold
-    surface): so a chair's backrest at the edge of its seat, a bed's headboard or a bookshelf's books
-    never split off. Vertices in the band that face sideways or down and
-    are mesh-connected to a piece (the underside of a monitor's base) go with it.
+    The support is the highest up-facing level of the component with at least `min_support_area` m²
+    (`support_level`). It splits only when every piece of `min_vertices` or more above that level stands
+    inside the surface (≥ 95 % of its footprint within the surface's convex hull shrunk by `cell`): so a
+    chair's backrest at the edge of its seat, a bed's headboard or a bookshelf's books never split off.
+    Smaller pieces inside join their nearest resting piece; smaller ones outside are the support's noisy
+    rim. Vertices in the band that face sideways or down and are mesh-connected to a piece (the underside
+    of a monitor's base) go with it.
     """
     pts = mesh.vertices[mask].astype(np.float64)
     height = pts @ up
     upward = normals[mask] @ up > 0.9
     if not upward.any():
         return [mask]
-    bins = np.floor(height[upward] / (2 * band)).astype(np.int64)
-    level_area = np.bincount(bins - bins.min(), weights=areas[mask][upward])
-    big = np.flatnonzero(level_area >= min_support_area)
-    if big.size == 0:
+    found = support_level(height[upward], areas[mask][upward], min_support_area, band)
+    if found is None:
         return [mask]
-    level = (big[-1] + bins.min() + 0.5) * 2 * band
+    level, band = found
     above, near = height > level + band, np.abs(height - level) <= 2 * band
     surface = upward & near
     candidate = above | (near & ~upward)
@@ -173,19 +230,24 @@ def split_resting(
     e = np.cross(up, np.eye(3)[int(np.argmin(np.abs(up)))])
     e /= np.linalg.norm(e)
     basis = np.stack([e, np.cross(up, e)], axis=1)
-    inner = _eroded_cells(pts[surface] @ basis, cell)
-    resting = []
+    surface2d = pts[surface] @ basis
+    resting, crumbs = [], []
     for piece in pieces:
         top = piece[above[piece]]
         if top.size == 0:
             continue  # the support's own rim
-        cells = np.floor(pts[top] @ basis / cell).astype(np.int64)
-        inside = np.fromiter((tuple(c) in inner for c in cells), bool, cells.shape[0])
-        if inside.mean() < 0.95 or piece.size < min_vertices:
+        inside = inside_hull(pts[top] @ basis, surface2d, cell).mean() >= 0.95
+        if piece.size < min_vertices:
+            if inside:
+                crumbs.append(piece)
+            continue  # a bump of the support's noisy rim stays with it
+        if not inside:
             return [mask]
         resting.append(piece)
     if not resting or sum(p.size for p in resting) > 0.8 * mask.size:
         return [mask]
+    if crumbs:  # fragments of what stands there (a fused lamp's base rim) join their nearest piece
+        resting = merge_floating(pts, resting + crumbs, [False] * len(resting) + [True] * len(crumbs), 0.1)
     taken = np.zeros(mask.size, bool)
     taken[np.concatenate(resting)] = True
     # a piece not standing on the surface (a lamp shade above its pole) joins its nearest piece
@@ -205,6 +267,7 @@ def geometric_objects(
     min_vertices: int = 200,
     min_extent: float = 0.1,
     max_gap: float = 0.3,
+    thin_width: float = 0.1,
     split_on_top: bool = True,
     samples: int = 20000,
     seed: int = 0,
@@ -230,6 +293,9 @@ def geometric_objects(
     up_axis = None if up is None else np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     floating = floating_components(mesh.vertices, masks, planes, structure, up_axis, radius, plane_distance)
     masks = merge_floating(mesh.vertices, masks, floating, max_gap)
+    if up_axis is not None and thin_width > 0:
+        thin = thin_components(mesh.vertices, masks, up_axis, thin_width, floor_height(planes, up_axis))
+        masks = merge_floating(mesh.vertices, masks, thin, max_gap)
     if up_axis is not None and split_on_top and floor_height(planes, up_axis) is not None:
         normals, areas = vertex_normals(mesh), vertex_areas(mesh)
         masks = [
