@@ -153,7 +153,7 @@ def run_pipeline(
 
     # 2 objects
     with timed(timings, "2 objects"):
-        proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
+        proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan)
     if not proposals.masks:
         raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
     counts["objects"] = len(proposals.masks)

@@ -226,7 +226,7 @@ def room_features(scan: Scan, encoder, config: PipelineConfig) -> tuple[Hierarch
         raise InputError(f"{scan.source}: evaluation needs a scene mesh and ground truth (a synthetic room)")
     scan = limit_frames(scan, config.max_frames)
     scan, mesh = cached_frames(scan), scan.mesh
-    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
+    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan)
     if not proposals.masks:
         raise InputError(f"{scan.source}: no object found (objects backend {config.objects!r})")
     predicted = build_hierarchy(mesh, proposals, k=config.segment_k, min_vertices=config.segment_min_vertices,
@@ -463,7 +463,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", default="living_room", help="synthetic room kind")
     p.add_argument("--frames", type=int, default=None, help="frames per room (default: the kind's)")
     p.add_argument("--encoder", default="demo", help="encoder spec (the demo encoder knows the rooms' words)")
-    p.add_argument("--objects", default="geometric", choices=["geometric", "gt"], help="object proposals")
+    p.add_argument("--objects", default="geometric", choices=["geometric", "views", "gt"], help="object proposals")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 

@@ -3,6 +3,8 @@
 * ``geometric`` (default, no weights): remove the structural planes that bound the scene (floor, walls,
   ceiling), split what is left into instances by connectivity (mesh edges plus a small radius), join
   floating pieces to their nearest neighbour and split objects standing on another's top surface.
+* ``views``: 2D regions of sampled frames lifted to the mesh and merged by view consensus across frames
+  (`objects.views`; needs the scan's posed frames).
 * ``masks:PATH``: precomputed masks in the Mask3D / OpenMask3D / Search3D convention, a boolean
   (N_vertices, M) array in a ``.pt``, ``.npy`` or ``.npz`` file, optionally with scores.
 * ``gt``: the scan's ground-truth object instances (oracle experiments, tests).
@@ -16,19 +18,24 @@ from search3d_rec.errors import InputError
 from search3d_rec.objects.geometric import geometric_objects
 from search3d_rec.objects.masks import gt_objects, load_mask_file
 from search3d_rec.objects.proposals import ObjectProposals
-from search3d_rec.scan import GroundTruth, Mesh
+from search3d_rec.scan import GroundTruth, Mesh, Scan
 
-BACKENDS = "geometric | masks:PATH | gt"
+BACKENDS = "geometric | views | masks:PATH | gt"
 
 __all__ = ["BACKENDS", "ObjectProposals", "propose_objects"]
 
 
 def propose_objects(
-    mesh: Mesh, backend: str = "geometric", gt: GroundTruth | None = None, **params
+    mesh: Mesh, backend: str = "geometric", gt: GroundTruth | None = None, scan: Scan | None = None, **params
 ) -> ObjectProposals:
-    """Class-agnostic object masks for `mesh` from the named backend (see module docstring)."""
+    """Class-agnostic object masks for `mesh` from the named backend (see module docstring); `scan`
+    (posed frames) is what the ``views`` backend reads."""
     if backend == "geometric":
         return geometric_objects(mesh, **params)
+    if backend == "views":
+        from search3d_rec.objects.views import views_objects
+
+        return views_objects(mesh, scan, **params)
     if backend.startswith("masks:"):
         return load_mask_file(backend[len("masks:") :], mesh.num_vertices, **params)
     if backend == "gt":

@@ -59,11 +59,18 @@ def cluster_vertices(
 
 
 def merge_floating(
-    vertices: np.ndarray, masks: list[np.ndarray], floating: list[bool], max_gap: float = 0.3
+    vertices: np.ndarray,
+    masks: list[np.ndarray],
+    floating: list[bool],
+    max_gap: float = 0.3,
+    up: np.ndarray | None = None,
+    below_tolerance: float = 0.05,
 ) -> list[np.ndarray]:
     """Join every floating component to the nearest other component within `max_gap` (smallest first):
     things rest on something, so a piece that floats — a lamp shade held above its pole by nothing the
-    mesh shows, a table top whose legs were not scanned — belongs to its closest neighbour."""
+    mesh shows — belongs to its closest neighbour. With `up` given, only what lies below the piece's
+    bottom (+`below_tolerance`) can hold it: a fused table top that lost its legs stays apart from the
+    chair beside it."""
     if len(masks) < 2 or not any(floating):
         return masks
     parent = list(range(len(masks)))
@@ -75,10 +82,15 @@ def merge_floating(
 
     owner = np.concatenate([np.full(m.size, i) for i, m in enumerate(masks)])
     all_idx = np.concatenate(masks)
+    height = None if up is None else vertices[all_idx] @ up
     for i in np.argsort([m.size for m in masks], kind="stable"):
         if not floating[i]:
             continue
         others = owner != i
+        if height is not None:  # what holds it up lies below it
+            others &= height <= float((vertices[masks[i]] @ up).min()) + below_tolerance
+        if not others.any():
+            continue
         dist, nearest = cKDTree(vertices[all_idx[others]]).query(
             vertices[masks[i]], distance_upper_bound=max_gap
         )
@@ -292,7 +304,7 @@ def geometric_objects(
     masks = [m for m in masks if not hugs_structure(mesh.vertices[m], planes, 3 * plane_distance)]
     up_axis = None if up is None else np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     floating = floating_components(mesh.vertices, masks, planes, structure, up_axis, radius, plane_distance)
-    masks = merge_floating(mesh.vertices, masks, floating, max_gap)
+    masks = merge_floating(mesh.vertices, masks, floating, max_gap, up_axis)
     if up_axis is not None and thin_width > 0:
         thin = thin_components(mesh.vertices, masks, up_axis, thin_width, floor_height(planes, up_axis))
         masks = merge_floating(mesh.vertices, masks, thin, max_gap)
