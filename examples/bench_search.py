@@ -16,28 +16,9 @@ import time
 
 import numpy as np
 
-from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.scan import Mesh
+from search3d_rec.eval.bench_fixtures import grid_scene, random_hierarchy, unit_rows
 from search3d_rec.search import SearchIndex
 from search3d_rec.segment_features.merging import merge_segments
-
-
-def unit_rows(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
-    x = rng.standard_normal((n, d), dtype=np.float32)
-    return x / np.linalg.norm(x, axis=1, keepdims=True)
-
-
-def random_hierarchy(rng: np.random.Generator, num_segments: int, dim: int, per_object: int = 10) -> Hierarchy:
-    m = max(1, num_segments // per_object)
-    seg_obj = np.sort(rng.integers(0, m, num_segments)).astype(np.int32)
-    return Hierarchy(
-        object_ids=seg_obj.copy(),
-        segment_ids=np.arange(num_segments, dtype=np.int32),
-        segment_object=seg_obj,
-        num_objects=m,
-        object_features=unit_rows(rng, m, dim),
-        segment_features=unit_rows(rng, num_segments, dim),
-    )
 
 
 def median_ms(repeats: int, fn, *args, **kwargs) -> float:
@@ -66,32 +47,6 @@ def bench_search(repeats: int) -> None:
             obj = median_ms(reps, index.search, t1, ["chair"], target="object")
             batch = median_ms(reps, index.search, t16, q16, target="segment") / 16
             print(f"{n:>9} {dim:>5} {seg:>14.3f} {obj:>13.3f} {batch:>15.3f}")
-
-
-def grid_scene(rng: np.random.Generator, num_segments: int, dim: int = 256, cell: int = 10, block: int = 5):
-    """A flat 1 cm vertex grid cut into cell×cell-vertex square segments (each touches up to 8 others),
-    grouped into objects of block×block segments; features drawn around one direction per object so
-    that most, not all, neighbouring pairs merge."""
-    side = int(np.ceil(np.sqrt(num_segments)))
-    g = np.arange(side * cell)
-    xx, yy = np.meshgrid(g, g, indexing="ij")
-    verts = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=1) * 0.01
-    sx, sy = xx.ravel() // cell, yy.ravel() // cell
-    seg_ids = (sx * side + sy).astype(np.int32)
-    seg_obj = ((np.arange(side * side) // side // block) * (side // block + 1)
-               + (np.arange(side * side) % side) // block)
-    _, seg_obj = np.unique(seg_obj, return_inverse=True)
-    seg_obj = seg_obj.astype(np.int32)
-    # number segments object by object, as the hierarchy does
-    order = np.argsort(seg_obj, kind="stable")
-    new_id = np.empty_like(order)
-    new_id[order] = np.arange(order.size)
-    seg_ids, seg_obj = new_id[seg_ids].astype(np.int32), seg_obj[order]
-    m = int(seg_obj.max()) + 1
-    feats = unit_rows(rng, m, dim)[seg_obj] + 0.07 * rng.standard_normal((seg_obj.size, dim), dtype=np.float32)
-    h = Hierarchy(seg_obj[seg_ids], seg_ids, seg_obj, m,
-                  segment_features=feats / np.linalg.norm(feats, axis=1, keepdims=True))
-    return Mesh(verts.astype(np.float32), np.zeros((0, 3), np.int32)), h
 
 
 def bench_merge(sizes: list[int]) -> None:

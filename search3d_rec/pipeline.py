@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.progress import Progress, timed
@@ -43,6 +44,7 @@ class PipelineConfig:
     object_depth_tol: float = 0.2  # metres, absolute
     segment_depth_rel_tol: float = 0.25  # relative to the sensor depth
     segment_border: int = 10  # px
+    segment_crop_expand: float = 0.1  # a 2D region's crop grows by this fraction of its box per side
     merge: bool = True
     merge_distance: float = 0.07  # metres
     merge_threshold: float | None = None  # None: the encoder's calibrated value (0.13 for SigLIP)
@@ -107,9 +109,111 @@ def _teeing_scan(scan: Scan, recorder) -> Scan:
     return scan.with_reader(read)
 
 
+# ------------------------------------------------------------------------------------------ the steps
+# One function per paper step; `run_pipeline` calls them in order, and the evaluation calls the same ones.
+
+
+def merge_threshold(config: PipelineConfig, encoder) -> float:
+    """The semantic-merging threshold: the config's when set, else the encoder's calibrated value."""
+    return config.merge_threshold if config.merge_threshold is not None else float(encoder.merge_threshold)
+
+
+def step_geometry(scan: Scan, config: PipelineConfig, progress: Progress | None = None) -> tuple[Mesh, str]:
+    """① The scene mesh: the input's own, else TSDF fusion of the frames; (mesh, "given" | "tsdf")."""
+    from search3d_rec import geometry
+
+    if scan.mesh is not None:
+        mesh, source = scan.mesh, "given"
+    else:
+        cb = (progress or Progress(enabled=False)).callback("1 TSDF fusion", len(scan))
+        mesh, source = geometry.fuse_tsdf(scan, voxel_size=config.tsdf_voxel, progress=cb), "tsdf"
+    if mesh.num_vertices == 0:
+        raise InputError(f"{scan.source}: the scene mesh is empty; check the depth and poses (`search3d-rec inspect`)")
+    return mesh, source
+
+
+def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig):
+    """② Class-agnostic object proposals (at least one, else InputError)."""
+    from search3d_rec import objects
+
+    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
+    if not proposals.masks:
+        raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
+    return proposals
+
+
+def step_segments(mesh: Mesh, proposals, config: PipelineConfig) -> Hierarchy:
+    """③ Geometric segments per object: the hierarchy without features."""
+    from search3d_rec.hierarchy import build_hierarchy
+
+    return build_hierarchy(mesh, proposals, k=config.segment_k, min_vertices=config.segment_min_vertices,
+                           cleanup_min=config.cleanup_min_vertices)
+
+
+def sampled_positions(scan: Scan, config: PipelineConfig) -> np.ndarray:
+    """Positions (into `scan.infos`) of the frames used for features: every `frame_step`-th."""
+    from search3d_rec.object_features import views
+
+    return views.sample_positions(len(scan), config.frame_step)
+
+
+def step_object_features(scan: Scan, hierarchy: Hierarchy, positions: np.ndarray, encoder,
+                         config: PipelineConfig, on_crops=None):
+    """④ Top-K views per object → multi-level crops → mean embedding; sets `hierarchy.object_features`
+    and returns the view selection."""
+    from search3d_rec.object_features import encode, views
+
+    selection = views.object_views(scan, hierarchy.object_ids, hierarchy.num_objects, positions,
+                                   depth_tol=config.object_depth_tol, top_k=config.top_k_views)
+    hierarchy.object_features = encode.object_features(scan, selection, encoder, levels=config.crop_levels,
+                                                       ratio=config.crop_ratio, on_crops=on_crops)
+    return selection
+
+
+def step_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy], positions: np.ndarray, encoder,
+                          config: PipelineConfig, on_label_map=None) -> list[np.ndarray]:
+    """⑤ Fused segment features of one or several segmentations of `mesh`, in one pass over the frames.
+
+    Several hierarchies: vertices are grouped into cells of the common refinement (same segment in every
+    hierarchy); a segment feature is a sum over its vertices, so the cells' sums added up per segment are
+    exactly each hierarchy's sums.
+    """
+    from search3d_rec.segment_features import fusion, segments2d
+
+    segmenter = segments2d.get_segmenter(config.segments2d)
+    options = dict(rel_tol=config.segment_depth_rel_tol, border=config.segment_border,
+                   expand=config.segment_crop_expand, on_label_map=on_label_map)
+    if len(hierarchies) == 1:
+        return [fusion.segment_features(scan, mesh, hierarchies[0], positions, encoder, segmenter, **options)]
+    ids = np.stack([np.asarray(h.segment_ids, dtype=np.int64) for h in hierarchies], axis=1)
+    keep = np.flatnonzero((ids >= 0).any(axis=1))
+    cells, cell_of = np.unique(ids[keep], axis=0, return_inverse=True)
+    acc = fusion.fused_sums(scan, mesh.vertices[keep], cell_of.reshape(-1), len(cells), positions, encoder,
+                            segmenter, **options)
+    out = []
+    for j, h in enumerate(hierarchies):
+        owner = cells[:, j]
+        sums = np.zeros((h.num_segments, acc.shape[1]))
+        np.add.at(sums, owner[owner >= 0], acc[owner >= 0])
+        out.append(normalize_rows(sums))
+    return out
+
+
+def step_merging(mesh: Mesh, hierarchy: Hierarchy, encoder, config: PipelineConfig, on_merge=None
+                 ) -> tuple[Hierarchy, list]:
+    """⑤b Semantic merging of neighbouring segments: (merged hierarchy, merge records)."""
+    from search3d_rec.segment_features import merging
+
+    return merging.merge_segments(mesh, hierarchy, threshold=merge_threshold(config, encoder),
+                                  max_distance=config.merge_distance, on_merge=on_merge)
+
+
+# --------------------------------------------------------------------------------------- the sequence
+
+
 def run_pipeline(
     scan: Scan,
-    config: PipelineConfig,
+    config: PipelineConfig | None = None,
     *,
     recorder=None,
     progress: Progress | None = None,
@@ -117,13 +221,14 @@ def run_pipeline(
     encoder=None,
     scene_out: str | None = None,
 ) -> PipelineResult:
-    """Build the hierarchy with features for `scan`, answer `queries`, optionally write the scene file."""
-    from search3d_rec import geometry, objects
-    from search3d_rec.hierarchy import build_hierarchy
-    from search3d_rec.object_features import encode, views
-    from search3d_rec.recorder import NullRecorder
-    from search3d_rec.segment_features import fusion, merging, segments2d
+    """Build the hierarchy with features for `scan`, answer `queries`, optionally write the scene file.
 
+    `config` defaults to `PipelineConfig()`; `encoder` to the config's; `recorder` (any object with the
+    `search3d_rec.recorder.Recorder` methods) receives every intermediate.
+    """
+    from search3d_rec.recorder import NullRecorder
+
+    config = config or PipelineConfig()
     recorder = recorder or NullRecorder()
     progress = progress or Progress(enabled=False)
     queries = list(queries or [])
@@ -136,80 +241,45 @@ def run_pipeline(
     scan = _teeing_scan(scan, recorder)
     counts["frames"] = len(scan)
 
-    # 1 geometry
     with timed(timings, "1 geometry"):
-        if scan.mesh is not None:
-            mesh, source = scan.mesh, "given"
-        else:
-            cb = progress.callback("1 TSDF fusion", len(scan))
-            mesh = geometry.fuse_tsdf(scan, voxel_size=config.tsdf_voxel, progress=cb)
-            source = "tsdf"
-        if mesh.num_vertices == 0:
-            raise InputError(f"{scan.source}: the scene mesh is empty; check the depth and poses (`search3d-rec inspect`)")
+        mesh, source = step_geometry(scan, config, progress)
     counts["vertices"] = mesh.num_vertices
     scan = scan.with_mesh(mesh)
     recorder.on_geometry(mesh, source)
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
-    # 2 objects
     with timed(timings, "2 objects"):
-        proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
-    if not proposals.masks:
-        raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
+        proposals = step_objects(scan, mesh, config)
     counts["objects"] = len(proposals.masks)
 
-    # 3 segments
     with timed(timings, "3 segments"):
-        hierarchy = build_hierarchy(
-            mesh,
-            proposals,
-            k=config.segment_k,
-            min_vertices=config.segment_min_vertices,
-            cleanup_min=config.cleanup_min_vertices,
-        )
+        hierarchy = step_segments(mesh, proposals, config)
     recorder.on_objects(mesh, hierarchy.object_ids)
     recorder.on_stage(2, "objects", timings["2 objects"], {"objects": hierarchy.num_objects})
     recorder.on_segments(mesh, hierarchy)
     counts["segments"] = hierarchy.num_segments
     recorder.on_stage(3, "segments", timings["3 segments"], {"segments": hierarchy.num_segments})
 
-    positions = views.sample_positions(len(scan), config.frame_step)
+    positions = sampled_positions(scan, config)
     counts["sampled frames"] = len(positions)
 
-    # 4 object features
     with timed(timings, "4 object features"):
-        views = views.object_views(
-            scan,
-            hierarchy.object_ids,
-            hierarchy.num_objects,
-            positions,
-            depth_tol=config.object_depth_tol,
-            top_k=config.top_k_views,
-        )
+        selection = step_object_features(scan, hierarchy, positions, encoder, config,
+                                         on_crops=recorder.on_object_crops)
         frame_index = np.asarray([info.index for info in scan.infos], dtype=np.int64)
-        recorder.on_views(frame_index[views.positions], views.pixel_counts,
-                          [frame_index[v] for v in views.top_views])
-        hierarchy.object_features = encode.object_features(
-            scan, views, encoder, levels=config.crop_levels, ratio=config.crop_ratio,
-            on_crops=recorder.on_object_crops,
-        )
+        recorder.on_views(frame_index[selection.positions], selection.pixel_counts,
+                          [frame_index[v] for v in selection.top_views])
     recorder.on_features(mesh, hierarchy, "objects")
-    seen = int(sum(len(v) > 0 for v in views.top_views))
+    seen = int(sum(len(v) > 0 for v in selection.top_views))
     counts["objects seen"] = seen
     recorder.on_stage(4, "object features", timings["4 object features"], {"objects seen": seen})
 
-    # 5 segment features + semantic merging
     with timed(timings, "5 segment features"):
-        segmenter = segments2d.get_segmenter(config.segments2d)
-        hierarchy.segment_features = fusion.segment_features(
-            scan, mesh, hierarchy, positions, encoder, segmenter,
-            rel_tol=config.segment_depth_rel_tol, border=config.segment_border,
-            on_label_map=recorder.on_segments2d,
-        )
+        hierarchy.segment_features = step_segment_features(scan, mesh, [hierarchy], positions, encoder, config,
+                                                           on_label_map=recorder.on_segments2d)[0]
     recorder.on_features(mesh, hierarchy, "segments")
     merges: list = []
     if config.merge:
-        threshold = config.merge_threshold if config.merge_threshold is not None else encoder.merge_threshold
         with timed(timings, "5b merging"):
             step = 0
 
@@ -218,9 +288,7 @@ def run_pipeline(
                 recorder.on_merge(step, record, mesh, segment_ids)
                 step += 1
 
-            hierarchy, merges = merging.merge_segments(
-                mesh, hierarchy, threshold=threshold, max_distance=config.merge_distance, on_merge=on_merge
-            )
+            hierarchy, merges = step_merging(mesh, hierarchy, encoder, config, on_merge=on_merge)
         counts["merges"] = len(merges)
         counts["segments after merging"] = hierarchy.num_segments
         recorder.on_segments(mesh, hierarchy, name="segments_merged")
@@ -249,9 +317,7 @@ def _method_params(config: PipelineConfig, encoder) -> dict:
     params = dataclasses.asdict(config)
     params["encoder_name"] = encoder.name
     params["encoder_dim"] = encoder.dim
-    params["merge_threshold_used"] = (
-        config.merge_threshold if config.merge_threshold is not None else encoder.merge_threshold
-    )
+    params["merge_threshold_used"] = merge_threshold(config, encoder)
     return params
 
 

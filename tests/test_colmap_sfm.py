@@ -5,27 +5,18 @@ Slow (about 15 s on two cores): run with `pytest -m slow tests/test_colmap_sfm.p
 
 from __future__ import annotations
 
-import importlib.util
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from loaders.kiss_icp import absolute_trajectory_error, align_umeyama
+from search3d_rec.cli import colmap_sfm
 
 pytestmark = pytest.mark.slow
 
 FRAMES = 20
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "colmap_from_images.py"
-
-
-def _example():
-    spec = importlib.util.spec_from_file_location("colmap_from_images", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _translation_walk(scene, frames: int) -> list[np.ndarray]:
@@ -65,19 +56,18 @@ def workspace(tmp_path_factory):
         cv2.imwrite(str(root / "images" / name), cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
         cv2.imwrite(str(root / "depth" / name), np.round(depth * 1000).astype(np.uint16))
         truth[name] = scene.poses[i]
-    example = _example()
     start = time.perf_counter()
-    model = example.build_model(root / "images", root, scene.K)
+    model = colmap_sfm.build_model(root / "images", root, scene.K)
     seconds = time.perf_counter() - start
     (root / "sparse" / "0").mkdir(parents=True)
     model.write_binary(str(root / "sparse" / "0"))
-    return root, model, truth, example, seconds
+    return root, model, truth, colmap_sfm, seconds
 
 
 def test_sfm_camera_centres_within_5_cm(workspace):
     root, model, truth, example, seconds = workspace
     assert model.num_reg_images() == FRAMES
-    rmse = example.camera_centre_rmse(model, truth)
+    rmse = colmap_sfm.camera_centre_rmse(model, truth)
     print(f"SfM: {FRAMES} images, {model.num_points3D()} points, {seconds:.1f} s, centre RMSE {rmse * 100:.2f} cm")
     assert rmse < 0.02  # about 0.5 cm measured
 

@@ -9,10 +9,14 @@ import pytest
 from stand_ins import HashEncoder
 
 from loaders import open_scan
+from search3d_rec.cli import eval as cli_eval
+from search3d_rec.eval import ground_truth as gtc
+from search3d_rec.eval import queries, scoring
 from search3d_rec.eval import synthetic as ev
 from search3d_rec.eval.metrics import evaluate_instances
 
 SMALL = "synthetic:small?seed=1"
+VOCAB = cli_eval.synthetic_vocabulary()
 
 @pytest.fixture(scope="module")
 def small():
@@ -22,15 +26,15 @@ def small():
 def test_joint_ids_round_trip(small):
     gt = small.gt
     obj, part = np.array([0, 3, 11]), np.array([0, 7, 2])
-    assert ev.joint_id(0, 0) == 1001 and ev.joint_id(5, 25) == 6026
-    back = ev.split_joint(ev.joint_id(obj, part))
+    assert gtc.joint_id(0, 0) == 1001 and gtc.joint_id(5, 25) == 6026
+    back = gtc.split_joint(gtc.joint_id(obj, part))
     np.testing.assert_array_equal(back[0], obj)
     np.testing.assert_array_equal(back[1], part)
 
-    ids = ev.part_gt_ids(gt)
+    ids = gtc.part_gt_ids(gt)
     on_part = gt.part_instance >= 0
     assert np.all(ids[~on_part] == 0) and np.all(ids[on_part] > 1000 * 1000)
-    o, p = ev.split_joint(ids[on_part] // 1000)
+    o, p = gtc.split_joint(ids[on_part] // 1000)
     np.testing.assert_array_equal(o, gt.object_class[on_part])
     np.testing.assert_array_equal(p, gt.part_class[on_part])
     # one value per GT part instance, instance numbers 1..n within each joint class
@@ -39,22 +43,22 @@ def test_joint_ids_round_trip(small):
         ks = np.unique(ids[ids // 1000 == joint] % 1000)
         np.testing.assert_array_equal(ks, np.arange(1, len(ks) + 1))
 
-    objects = ev.object_gt_ids(gt)
+    objects = gtc.object_gt_ids(gt)
     on_obj = gt.object_instance >= 0
     np.testing.assert_array_equal(objects[on_obj] // 1000 - 1, gt.object_class[on_obj])
     assert len(np.unique(objects[on_obj])) == len(np.unique(gt.object_instance[on_obj]))
 
 
 def test_queries_name_the_catalogue(small):
-    pq = ev.part_queries(small.gt)
+    pq = queries.part_queries(small.gt, VOCAB)
     assert "seat of the chair" in pq.texts and "door of the washing machine" in pq.texts
     assert len(set(pq.class_ids)) == len(pq.class_ids)
-    assert ev.material_queries(small.gt).texts[0] == "wooden"
-    assert "trash can" in ev.object_queries(small.gt).texts
+    assert queries.material_queries(small.gt, VOCAB).texts[0] == "wooden"
+    assert "trash can" in queries.object_queries(small.gt, VOCAB).texts
 
 
 def test_gt_hierarchy_is_the_gt_parts(small):
-    h = ev.gt_hierarchy(small.mesh, small.gt)
+    h = gtc.gt_hierarchy(small.mesh, small.gt)
     gt = small.gt
     assert h.num_objects == len(np.unique(gt.object_instance[gt.object_instance >= 0]))
     assert h.num_segments == len(np.unique(gt.part_instance[gt.part_instance >= 0]))
@@ -68,8 +72,8 @@ def test_gt_hierarchy_is_the_gt_parts(small):
 def _one_hot_oracle(scan):
     """GT hierarchy with one-hot class features and matching text embeddings (perfect features)."""
     gt = scan.gt
-    h = ev.gt_hierarchy(scan.mesh, gt)
-    pq, oq = ev.part_queries(gt), ev.object_queries(gt)
+    h = gtc.gt_hierarchy(scan.mesh, gt)
+    pq, oq = queries.part_queries(gt, VOCAB), queries.object_queries(gt, VOCAB)
     n_obj = len(gt.object_labels)
     dim = n_obj + len(pq.class_ids)
     joint_index = {c: i for i, c in enumerate(pq.class_ids)}
@@ -79,11 +83,11 @@ def _one_hot_oracle(scan):
     seg_feat = np.zeros((h.num_segments, dim), np.float32)
     for s, mask in enumerate(h.segment_masks()):
         v = mask[0]
-        seg_feat[s, n_obj + joint_index[int(ev.joint_id(gt.object_class[v], gt.part_class[v]))]] = 1
+        seg_feat[s, n_obj + joint_index[int(gtc.joint_id(gt.object_class[v], gt.part_class[v]))]] = 1
     h.object_features, h.segment_features = obj_feat, seg_feat
     part_text = np.zeros((len(pq.class_ids), dim), np.float32)
     for i, c in enumerate(pq.class_ids):
-        part_text[i, ev.split_joint(c)[0]] = part_text[i, n_obj + i] = 1
+        part_text[i, gtc.split_joint(c)[0]] = part_text[i, n_obj + i] = 1
     object_text = np.zeros((len(oq.class_ids), dim), np.float32)
     for i, c in enumerate(oq.class_ids):
         object_text[i, c - 1] = 1
@@ -92,33 +96,33 @@ def _one_hot_oracle(scan):
 
 def test_perfect_features_give_ap_one(small):
     h, pq, oq, part_text, object_text = _one_hot_oracle(small)
-    gt_ids = ev.part_gt_ids(small.gt)
+    gt_ids = gtc.part_gt_ids(small.gt)
     for level in ("avg", "segment"):  # "max" ties every part of an object at the object cosine
-        preds = ev.labelled_predictions(h.segment_masks(), ev.class_scores(h, part_text, level), pq.class_ids)
+        preds = scoring.labelled_predictions(h.segment_masks(), scoring.class_scores(h, part_text, level), pq.class_ids)
         res = evaluate_instances([(gt_ids, preds)], pq.class_ids, pq.texts, min_region_size=ev.PART_MIN_REGION)
         assert res.ap == pytest.approx(1.0) and res.ap25 == pytest.approx(1.0), level
     # objects alone cannot tell a chair's seat from its backrest: the hierarchy needs the segment term
-    parent_only = ev.class_scores(h, part_text, "object")[h.segment_object]
-    preds = ev.labelled_predictions(h.segment_masks(), parent_only, pq.class_ids)
+    parent_only = scoring.class_scores(h, part_text, "object")[h.segment_object]
+    preds = scoring.labelled_predictions(h.segment_masks(), parent_only, pq.class_ids)
     res = evaluate_instances([(gt_ids, preds)], pq.class_ids, pq.texts, min_region_size=ev.PART_MIN_REGION)
     assert res.ap < 0.5
-    object_preds = ev.labelled_predictions(h.object_masks(), ev.class_scores(h, object_text, "object"), oq.class_ids)
-    res = evaluate_instances([(ev.object_gt_ids(small.gt), object_preds)], oq.class_ids, oq.texts)
+    object_preds = scoring.labelled_predictions(h.object_masks(), scoring.class_scores(h, object_text, "object"), oq.class_ids)
+    res = evaluate_instances([(gtc.object_gt_ids(small.gt), object_preds)], oq.class_ids, oq.texts)
     assert res.ap == pytest.approx(1.0)
 
 
 def test_perfect_features_give_perfect_retrieval(small):
     h, pq, _, part_text, _ = _one_hot_oracle(small)
-    gt_ids = ev.part_gt_ids(small.gt)
-    scores = ev.class_scores(h, part_text, "avg")
+    gt_ids = gtc.part_gt_ids(small.gt)
+    scores = scoring.class_scores(h, part_text, "avg")
     present = set(np.unique(gt_ids[gt_ids > 0] // 1000).tolist())
-    ious = [ev.best_match_iou(h, scores[:, c], gt_ids, cid) for c, cid in enumerate(pq.class_ids) if cid in present]
+    ious = [scoring.best_match_iou(h, scores[:, c], gt_ids, cid) for c, cid in enumerate(pq.class_ids) if cid in present]
     assert ious and min(ious) == pytest.approx(1.0)
     absent = next(c for c, cid in enumerate(pq.class_ids) if cid not in present)
-    assert np.isnan(ev.best_match_iou(h, scores[:, absent], gt_ids, pq.class_ids[absent]))
+    assert np.isnan(scoring.best_match_iou(h, scores[:, absent], gt_ids, pq.class_ids[absent]))
     # precision@k of a per-segment label against itself: every returned segment is relevant
     labels = np.where(h.segment_ids >= 0, h.segment_object[np.maximum(h.segment_ids, 0)], -1)
-    rec = ev.precision_at_k(h, (h.segment_object == 0).astype(float), labels, 0)
+    rec = scoring.precision_at_k(h, (h.segment_object == 0).astype(float), labels, 0)
     assert rec["precision"] == 1.0 and rec["k"] == min(10, rec["relevant"])
 
 
@@ -129,7 +133,7 @@ def _args(**kw):
 
 
 def test_run_prints_every_row(capsys):
-    assert ev.run(_args(), encoder=HashEncoder()) == 0
+    assert cli_eval.run(_args(), encoder=HashEncoder()) == 0
     out = capsys.readouterr().out
     for metric in ("oracle: GT part segments", "mIoU / mAcc", "precision@10", "best-match IoU",
                    ev.PAPER_SOURCE[:20], *ev.VARIANTS):
@@ -141,7 +145,7 @@ def test_run_prints_every_row(capsys):
 def test_run_json_and_bad_seed(capsys):
     from search3d_rec.errors import InputError
 
-    assert ev.run(_args(json=True), encoder=HashEncoder()) == 0
+    assert cli_eval.run(_args(json=True), encoder=HashEncoder()) == 0
     doc = json.loads(capsys.readouterr().out)
     ours = doc["ours"]
     assert set(ours["ablation"]) == set(ev.VARIANTS + ev.EXTRA_VARIANTS)
@@ -150,7 +154,7 @@ def test_run_json_and_bad_seed(capsys):
     assert 0.0 <= ours["material"]["miou"] <= 1.0
     assert doc["paper"]["oracle"]["ap"] == 49.5
     with pytest.raises(InputError, match="training rooms"):
-        ev.run(_args(seeds=[1000]), encoder=HashEncoder())
+        cli_eval.run(_args(seeds=[1000]), encoder=HashEncoder())
 
 
 @pytest.fixture(scope="module")
@@ -160,7 +164,7 @@ def held_out():
 
     if not DEFAULT_WEIGHTS.is_file():
         pytest.skip("demo encoder weights not present")
-    return ev.evaluate_room(open_scan("synthetic:small?seed=7"), DemoEncoder(device="cpu"))
+    return ev.evaluate_room(open_scan("synthetic:small?seed=7"), DemoEncoder(device="cpu"), VOCAB)
 
 
 def test_material_retrieval_floor(held_out):

@@ -10,22 +10,21 @@ Then encoder throughput and search latency at 1k / 10k / 100k segments (random f
 Wall-clock numbers on a shared machine vary with its load. Loader frames are timed over the first few
 frames; the dense visibility runs on at most `DENSE_VIEWS` views and is extrapolated linearly (every dense
 array is linear in the number of views), as examples/bench_visibility.py does. The dense baseline and the
-search fixtures come from the examples/ scripts of a source checkout; without them those rows are absent.
+search fixtures are `search3d_rec.eval.bench_fixtures`.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import json
 import math
 import resource
 import tempfile
 import time
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
+
+from search3d_rec.cli.common import DEVICES, dumps, render_table
 
 DEFAULT_ROOM = "synthetic"  # living_room seed 0: 120 frames at 640×480, 10 objects
 SCALED_ROOM = "synthetic:living_room?seed=0&frames=240&objects=20"
@@ -37,18 +36,6 @@ SIGLIP_DIM = 1152
 LOADER_FRAMES = 20  # frames timed per loader
 DENSE_VIEWS = 8
 STAGE_NAMES = {"3 segments": "3 segments (Felzenszwalb)", "5b merging": "5b merging (semantic)"}
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-
-
-def load_example(name: str) -> ModuleType | None:
-    """examples/<name>.py imported by path (None when the source checkout's examples/ is absent)."""
-    path = EXAMPLES / f"{name}.py"
-    if not path.is_file():
-        return None
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def peak_rss_mb() -> float:
@@ -107,22 +94,19 @@ def bench_loaders(scan, tmp: Path) -> dict:
 
 def bench_visibility(scan, frame_step: int = 5, top_k: int = 5) -> dict:
     """Top-K view selection of the GT objects: sparse (ours) vs dense (release), time and traced memory."""
-    from search3d_rec.eval.synthetic import gt_hierarchy
+    from search3d_rec.eval.bench_fixtures import dense_top_k, measure
+    from search3d_rec.eval.ground_truth import gt_hierarchy
     from search3d_rec.object_features.views import object_views, sample_positions
 
-    bench_vis = load_example("bench_visibility")
     positions = sample_positions(len(scan), frame_step)
     _, mem = in_memory(scan, int(positions.max()) + 1)
     gt_tree = gt_hierarchy(scan.mesh, scan.gt)
     ids, m = gt_tree.object_ids, gt_tree.num_objects
     object_views(mem, ids, m, positions[:1], top_k=top_k)  # numba compile / cache load
     out = {"views": int(len(positions)), "objects": m}
-    if bench_vis is None:
-        _, out["sparse s"] = _timed(lambda: object_views(mem, ids, m, positions, top_k=top_k))
-        return out
-    _, sparse_s, sparse_b = bench_vis.measure(lambda: object_views(mem, ids, m, positions, top_k=top_k))
+    _, sparse_s, sparse_b = measure(lambda: object_views(mem, ids, m, positions, top_k=top_k))
     nd = min(len(positions), DENSE_VIEWS)
-    _, dense_s, dense_b = bench_vis.measure(lambda: bench_vis.dense_top_k(mem, ids, m, positions[:nd], top_k))
+    _, dense_s, dense_b = measure(lambda: dense_top_k(mem, ids, m, positions[:nd], top_k))
     scale = len(positions) / nd
     out.update({
         "sparse s": sparse_s, "dense s (extrapolated)": dense_s * scale, "dense/sparse time": dense_s * scale / sparse_s,
@@ -218,17 +202,15 @@ def _median_best_ms(repeats: int, fn) -> tuple[float, float]:
 
 def bench_search(dims: list[int], sizes: tuple[int, ...], repeats: int) -> list[dict]:
     """Latency of one embedded query against random hierarchies, segment and object level."""
+    from search3d_rec.eval.bench_fixtures import random_hierarchy, unit_rows
     from search3d_rec.search import SearchIndex
 
-    bench_search_mod = load_example("bench_search")
-    if bench_search_mod is None:
-        return []
     rng = np.random.default_rng(0)
     rows = []
     for dim in dims:
         for n in sizes:
-            index = SearchIndex.from_hierarchy(bench_search_mod.random_hierarchy(rng, n, dim))
-            text = bench_search_mod.unit_rows(rng, 1, dim)
+            index = SearchIndex.from_hierarchy(random_hierarchy(rng, n, dim))
+            text = unit_rows(rng, 1, dim)
             reps = max(3, repeats if n <= 10_000 else repeats // 4)
             seg = _median_best_ms(reps, lambda i=index, t=text: i.search(t, QUERIES[:1], target="segment"))
             obj = _median_best_ms(reps, lambda i=index, t=text: i.search(t, ["chair"], target="object"))
@@ -240,10 +222,11 @@ def bench_search(dims: list[int], sizes: tuple[int, ...], repeats: int) -> list[
 # --------------------------------------------------------------------------------------------- CLI
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="stage timings, memory and sizes on synthetic rooms")
     p.add_argument("--quick", action="store_true", help="the small room only, fewer repeats (a smoke test)")
     p.add_argument("--encoder", default="demo", help="encoder spec for the pipeline runs")
-    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--device", default="auto", choices=DEVICES)
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
 
@@ -273,7 +256,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     dims = sorted({int(encoder.dim)} | (set() if args.quick else {SIGLIP_DIM}))
     report["search"] = bench_search(dims, SEARCH_SIZES[:2] if args.quick else SEARCH_SIZES, 5 if args.quick else 40)
     if args.json:
-        print(json.dumps(report, indent=2, default=float))
+        print(dumps(report))
     else:
         print(format_report(report))
     return 0
@@ -296,7 +279,6 @@ def _fmt(value) -> str:
 
 
 def _table(title: str, columns: list[str], rows: list[list]) -> str:
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title, title_justify="left")
@@ -304,10 +286,7 @@ def _table(title: str, columns: list[str], rows: list[list]) -> str:
         table.add_column(c, justify="left" if i == 0 else "right")
     for row in rows:
         table.add_row(*[_fmt(v) for v in row])
-    console = Console(width=120, record=True)
-    with console.capture() as capture:
-        console.print(table)
-    return capture.get().rstrip()
+    return render_table(table, 120)
 
 
 def format_report(report: dict) -> str:

@@ -1,74 +1,34 @@
-"""Calibrate an encoder's semantic-merging threshold on fused segment features of held-out synthetic rooms.
+"""`search3d-rec calibrate`: an encoder's semantic-merging threshold from held-out synthetic rooms.
 
-Merging (paper step ⑤) compares *fused* segment features — means over many views and 2D regions — whose
-neighbour cosines sit far above those of single crops, so a threshold read off crop pairs merges almost
-everything. Each room's features are computed once; then for every threshold on a grid the segments are
-merged and part AP50 is scored (hierarchical avg search, joint "part of object" queries, as
-`search3d-rec eval synthetic`). The best threshold has the highest mean AP50 (ties: the higher threshold,
-which merges less). The paper's 0.13 is SigLIP's; every other encoder needs its own value.
+Each room's features are computed once; `search3d_rec.eval.calibration` merges and scores part AP50 per
+threshold; the best threshold has the highest mean AP50 (ties: the higher threshold, which merges less).
+The paper's 0.13 is SigLIP's; every other encoder needs its own value. `--write` stores the result, with
+the sweep, in the demo encoder's weights JSON. Seeds must be < 1000 (not training rooms) and should differ
+from the seeds tests and benchmarks report on (0–9).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import logging
+from pathlib import Path
 
 import numpy as np
+
+from search3d_rec.errors import InputError
+from search3d_rec.eval.calibration import THRESHOLDS, best_threshold, neighbour_cosines, sweep
 
 log = logging.getLogger("search3d_rec")
 
 DEFAULT_SEEDS = (500, 501, 502)  # held out: below the training rooms, apart from the reported 0–9
-# Coarse below 0.9, fine above: fused features of neighbouring segments mostly sit above 0.9.
-THRESHOLDS = np.round(np.concatenate([np.arange(0.70, 0.89, 0.02), np.arange(0.90, 1.0001, 0.005)]), 3)
-
-
-def neighbour_cosines(scan, h, max_distance: float = 0.07) -> tuple[np.ndarray, np.ndarray]:
-    """Cosines of neighbouring segment pairs within objects, split into same-part and different-part
-    (a segment's part is the ground-truth part most of its vertices belong to)."""
-    from search3d_rec.eval.synthetic import segment_majority
-    from search3d_rec.segment_features.merging import neighbour_pairs, segment_members
-
-    majority = segment_majority(h, np.asarray(scan.gt.part_instance))
-    members = segment_members(h.segment_ids, h.num_segments)
-    pairs, _ = neighbour_pairs(scan.mesh.vertices, members, h.segment_object, max_distance)
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    f = h.segment_features
-    cos = np.sum(f[pairs[:, 0]] * f[pairs[:, 1]], axis=1)
-    same = majority[pairs[:, 0]] == majority[pairs[:, 1]]
-    return cos[same], cos[~same]
-
-
-def sweep(rooms, encoder, thresholds: np.ndarray, merge_distance: float) -> list[dict]:
-    """Part AP/AP50/AP25 of the merged hierarchy (avg search) per threshold, pooled over the rooms
-    (`rooms`: (scan, hierarchy with features, before merging) pairs)."""
-    from search3d_rec.eval.metrics import evaluate_instances
-    from search3d_rec.eval.synthetic import class_scores, labelled_predictions, part_gt_ids, part_queries
-    from search3d_rec.segment_features.merging import merge_segments
-
-    # The queries, their embeddings and the GT ids do not depend on the threshold: once per room.
-    per_room = []
-    for scan, raw in rooms:
-        pq = part_queries(scan.gt)
-        text = np.asarray(encoder.encode_texts(pq.texts), dtype=np.float32)
-        per_room.append((scan, raw, pq, text, part_gt_ids(scan.gt)))
-    class_ids = sorted({c for _, _, pq, _, _ in per_room for c in pq.class_ids})
-    rows = []
-    for t in thresholds:
-        scenes, segments = [], []
-        for scan, raw, pq, text, gt_ids in per_room:
-            merged, _ = merge_segments(scan.mesh, raw, threshold=float(t), max_distance=merge_distance)
-            preds = labelled_predictions(merged.segment_masks(), class_scores(merged, text, "avg"), pq.class_ids)
-            scenes.append((gt_ids, preds))
-            segments.append(merged.num_segments)
-        result = evaluate_instances(scenes, class_ids, min_region_size=10)
-        rows.append({"threshold": round(float(t), 3), "ap": result.ap, "ap50": result.ap50, "ap25": result.ap25,
-                     "segments": int(np.mean(segments))})
-    return rows
 
 
 def calibrate(encoder, seeds=DEFAULT_SEEDS, kind: str = "living_room", thresholds: np.ndarray = THRESHOLDS
               ) -> dict:
     """{"threshold", "sweep", neighbour-cosine medians, ...} for `encoder` on the rooms `seeds`."""
     from loaders import open_scan
+    from search3d_rec.cli.eval import synthetic_vocabulary
     from search3d_rec.eval.synthetic import room_features
     from search3d_rec.pipeline import PipelineConfig
 
@@ -84,9 +44,47 @@ def calibrate(encoder, seeds=DEFAULT_SEEDS, kind: str = "living_room", threshold
         log.info("seed %d: %d segments, %d same-part and %d different-part neighbour pairs", seed,
                  raw.num_segments, len(s), len(d))
     same, diff = np.concatenate(same), np.concatenate(diff)
-    rows = sweep(rooms, encoder, thresholds, config.merge_distance)
-    best = max(rows, key=lambda r: (round(r["ap50"], 6), r["threshold"]))
+    rows = sweep(rooms, encoder, thresholds, config.merge_distance, synthetic_vocabulary())
+    best = best_threshold(rows)
     return {"threshold": best["threshold"], "seeds": list(seeds), "kind": kind,
             "criterion": "part AP50 (avg), held-out rooms", "same_part_median": float(np.median(same)),
             "different_part_median": float(np.median(diff)), "same_part_p10": float(np.percentile(same, 10)),
             "different_part_p90": float(np.percentile(diff, 90)), "sweep": rows}
+
+
+def add_parser(subparsers) -> None:
+    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS
+
+    p = subparsers.add_parser("calibrate", help="calibrate an encoder's merge threshold on held-out rooms")
+    p.add_argument("--encoder", default="demo")
+    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="demo encoder weights (.pt)")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS))
+    p.add_argument("--kind", default="living_room")
+    p.add_argument("--write", action="store_true", help="store the result in the demo weights' JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from search3d_rec.cli.training.train_demo import write_meta
+    from search3d_rec.encoders import get_encoder
+    from search3d_rec.encoders.demo import DemoEncoder
+
+    if any(s >= 1000 or s < 10 for s in args.seeds):
+        raise InputError("use held-out seeds between 10 and 999 (--seeds)")
+    if args.write and args.encoder != "demo":
+        raise InputError("--write stores into the demo encoder's weights; use it with --encoder demo")
+    encoder = DemoEncoder(args.weights) if args.encoder == "demo" else get_encoder(args.encoder)
+    cal = calibrate(encoder, args.seeds, args.kind)
+    print(f"neighbour cosines  same part: p10 {cal['same_part_p10']:.3f} p50 {cal['same_part_median']:.3f}   "
+          f"different parts: p50 {cal['different_part_median']:.3f} p90 {cal['different_part_p90']:.3f}")
+    for r in cal["sweep"]:
+        print(f"threshold {r['threshold']:.3f}: part AP {100 * r['ap']:.1f}  AP50 {100 * r['ap50']:.1f}  "
+              f"AP25 {100 * r['ap25']:.1f}  segments {r['segments']}")
+    print(f"best threshold: {cal['threshold']:.3f}")
+    if args.write:
+        meta_path = args.weights.with_suffix(".json")
+        meta = json.loads(meta_path.read_text())
+        meta["merge_threshold"] = cal["threshold"]
+        meta["merge_calibration_fused"] = cal
+        write_meta(args.weights, meta)
+        print(f"wrote merge_threshold {cal['threshold']} to {meta_path}")
+    return 0

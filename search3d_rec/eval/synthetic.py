@@ -1,7 +1,7 @@
-"""`search3d-rec eval synthetic`: the method's benchmark tables on procedural rooms with ground truth.
+"""The synthetic benchmark's numbers (`search3d-rec eval synthetic` prints them): procedural rooms with ground truth.
 
-A miniature of the paper's evaluation (Takmaz et al., RA-L 2025), run on rooms of `loaders.synthetic`
-(seeds below `TRAIN_SEED_START`, which the demo encoder never saw):
+A miniature of the paper's evaluation (Takmaz et al., RA-L 2025), run on procedural rooms (seeds the demo
+encoder never saw; the command line opens them and passes the world's `Vocabulary` in):
 
 * **Part AP** with joint "part of object" queries, as MultiScan's open-vocabulary part protocol: one class
   per (object class, part class) pair of the synthetic catalogue, query text "seat of the chair"; every
@@ -29,25 +29,38 @@ features per hierarchy, segment features fused once over the common refinement o
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
+from search3d_rec.eval.ground_truth import gt_hierarchy, object_gt_ids, part_gt_ids
 from search3d_rec.eval.metrics import Prediction, evaluate_instances, nanmean, semantic_scores
+from search3d_rec.eval.queries import QuerySet, Vocabulary, material_queries, object_queries, part_queries
+from search3d_rec.eval.scoring import (
+    best_match_iou,
+    class_scores,
+    labelled_predictions,
+    material_vertex_labels,
+    precision_at_k,
+)
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.pipeline import PipelineConfig, limit_frames
-from search3d_rec.scan import GroundTruth, Mesh, Scan
+from search3d_rec.pipeline import (
+    PipelineConfig,
+    limit_frames,
+    sampled_positions,
+    step_merging,
+    step_object_features,
+    step_objects,
+    step_segment_features,
+    step_segments,
+)
+from search3d_rec.scan import GroundTruth, Scan
 
 PART_MIN_REGION = 10  # MultiScan parts and OV parts
 OBJECT_MIN_REGION = 100
-TOP = 10  # results looked at per retrieval query
 VARIANTS = ("segments", "+ merging", "+ hierarchy (max)", "+ hierarchy (avg)")
 EXTRA_VARIANTS = ("hierarchy (avg), no merging",)  # not in the paper: isolates what merging adds
 
@@ -67,103 +80,6 @@ PAPER = {
 }
 
 
-# ------------------------------------------------------------------------------- ground-truth encodings
-
-
-def joint_id(object_class, part_class):
-    """Joint (object, part) class id, ``(object_class + 1) * 1000 + part_class + 1`` (arrays too)."""
-    return (np.asarray(object_class) + 1) * 1000 + np.asarray(part_class) + 1
-
-
-def split_joint(joint) -> tuple:
-    """(object_class, part_class) of a joint id; the inverse of `joint_id`."""
-    joint = np.asarray(joint)
-    return joint // 1000 - 1, joint % 1000 - 1
-
-
-def _instance_values(labels: np.ndarray, instance: np.ndarray) -> np.ndarray:
-    """Per vertex ``label * 1000 + k`` with k = 1, 2, … per instance within its label; 0 where instance < 0."""
-    out = np.zeros(instance.shape[0], dtype=np.int64)
-    has = np.flatnonzero(instance >= 0)
-    ids, first, inverse = np.unique(instance[has], return_index=True, return_inverse=True)
-    label = np.asarray(labels)[has][first].astype(np.int64)
-    rank = np.zeros(len(ids), dtype=np.int64)
-    seen: dict[int, int] = {}
-    for i, c in enumerate(label.tolist()):
-        seen[c] = seen.get(c, 0) + 1
-        rank[i] = seen[c]
-    if rank.size and rank.max() >= 1000:
-        raise InputError("more than 999 instances of one class; the GT encoding label*1000+k overflows")
-    out[has] = label[inverse] * 1000 + rank[inverse]
-    return out
-
-
-def part_gt_ids(gt: GroundTruth) -> np.ndarray:
-    """Per-vertex OV-part GT, ``joint_id * 1000 + k`` (0 = no part: structure)."""
-    return _instance_values(joint_id(gt.object_class, gt.part_class), gt.part_instance)
-
-
-def object_gt_ids(gt: GroundTruth) -> np.ndarray:
-    """Per-vertex object GT, ``(object_class + 1) * 1000 + k`` (0 = structure)."""
-    return _instance_values(np.asarray(gt.object_class) + 1, gt.object_instance)
-
-
-def gt_hierarchy(mesh: Mesh, gt: GroundTruth) -> Hierarchy:
-    """The oracle tree: GT objects (ascending instance id) whose segments are their GT parts."""
-    inst, part = np.asarray(gt.object_instance), np.asarray(gt.part_instance)
-    if inst.shape != (mesh.num_vertices,):
-        raise InputError(f"ground truth has {inst.shape[0]} vertices, the mesh {mesh.num_vertices}")
-    objects = np.unique(inst[inst >= 0])
-    object_ids = np.where(inst >= 0, np.searchsorted(objects, inst), -1).astype(np.int32)
-    has = part >= 0
-    parts, first = np.unique(part[has], return_index=True)
-    owner = object_ids[has][first]
-    order = np.lexsort((parts, owner))  # segments numbered object by object
-    new_id = np.empty(len(parts), dtype=np.int32)
-    new_id[order] = np.arange(len(parts), dtype=np.int32)
-    segment_ids = np.full(mesh.num_vertices, -1, dtype=np.int32)
-    segment_ids[has] = new_id[np.searchsorted(parts, part[has])]
-    return Hierarchy(object_ids, segment_ids, owner[order].astype(np.int32), len(objects),
-                     params={"object_backend": "gt", "segments": "gt parts"})
-
-
-# ------------------------------------------------------------------------------------------ queries
-
-
-@dataclass(frozen=True)
-class QuerySet:
-    """Query texts and the class id each one stands for (same order)."""
-
-    texts: list[str]
-    class_ids: list[int]
-
-
-def part_queries(gt: GroundTruth) -> QuerySet:
-    """Every (object, part) pair of the synthetic catalogue: "seat of the chair" → its joint id."""
-    from loaders.synthetic import OBJECT_PARTS
-
-    texts, ids = [], []
-    for obj, parts in OBJECT_PARTS.items():
-        for p in parts:
-            texts.append(f"{p} of the {obj}")
-            ids.append(int(joint_id(gt.object_labels.index(obj), gt.part_labels.index(p))))
-    return QuerySet(texts, ids)
-
-
-def object_queries(gt: GroundTruth) -> QuerySet:
-    """Every furniture class of the catalogue ("chair", "washing machine") → object_class + 1."""
-    from loaders.synthetic import OBJECT_PARTS
-
-    return QuerySet(list(OBJECT_PARTS), [gt.object_labels.index(o) + 1 for o in OBJECT_PARTS])
-
-
-def material_queries(gt: GroundTruth) -> QuerySet:
-    """One adjective per material ("wooden", "metal", …, "painted" for plaster) → material index."""
-    from loaders.synthetic import MATERIAL_ADJECTIVES
-
-    return QuerySet([MATERIAL_ADJECTIVES[m] for m in gt.material_labels], list(range(len(gt.material_labels))))
-
-
 # ----------------------------------------------------------------------------------- feature pass
 
 
@@ -180,139 +96,21 @@ def cached_frames(scan: Scan) -> Scan:
     return scan.with_reader(reader)
 
 
-def attach_object_features(scan: Scan, h: Hierarchy, encoder, config: PipelineConfig, positions: np.ndarray) -> None:
-    """Step 4 of the pipeline for `h`: top-K views → multi-level crops → mean embedding per object."""
-    from search3d_rec.object_features import encode, views
-
-    views = views.object_views(scan, h.object_ids, h.num_objects, positions,
-                                    depth_tol=config.object_depth_tol, top_k=config.top_k_views)
-    h.object_features = encode.object_features(scan, views, encoder, levels=config.crop_levels,
-                                                 ratio=config.crop_ratio)
-
-
-def fused_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy], encoder,
-                           config: PipelineConfig, positions: np.ndarray) -> list[np.ndarray]:
-    """Step 5 of the pipeline for several segmentations of one mesh, in one pass over the frames.
-
-    Vertices are grouped into cells of the common refinement (same segment in every hierarchy); the
-    fused sums per cell, added up per segment, are exactly each hierarchy's fused sums.
-    """
-    from search3d_rec.segment_features import fusion, segments2d
-
-    ids = np.stack([np.asarray(h.segment_ids, dtype=np.int64) for h in hierarchies], axis=1)
-    keep = np.flatnonzero((ids >= 0).any(axis=1))
-    cells, cell_of = np.unique(ids[keep], axis=0, return_inverse=True)
-    cell_of = cell_of.reshape(-1)
-    acc = fusion.fused_sums(scan, mesh.vertices[keep], cell_of, len(cells), positions, encoder,
-                              segments2d.get_segmenter(config.segments2d), config.segment_depth_rel_tol,
-                              config.segment_border)
-    out = []
-    for j, h in enumerate(hierarchies):
-        owner = cells[:, j]
-        sums = np.zeros((h.num_segments, acc.shape[1]))
-        np.add.at(sums, owner[owner >= 0], acc[owner >= 0])
-        out.append(normalize_rows(sums))
-    return out
-
-
 def room_features(scan: Scan, encoder, config: PipelineConfig) -> tuple[Hierarchy, Hierarchy]:
-    """(predicted hierarchy before merging, oracle GT-part hierarchy), both with features."""
-    from search3d_rec import objects
-    from search3d_rec.hierarchy import build_hierarchy
-    from search3d_rec.object_features import views
-
+    """(predicted hierarchy before merging, oracle GT-part hierarchy), both with features: the pipeline's
+    steps ②–⑤ (without merging), the segment features of both hierarchies fused in one pass."""
     if scan.mesh is None or scan.gt is None:
         raise InputError(f"{scan.source}: evaluation needs a scene mesh and ground truth (a synthetic room)")
-    scan = limit_frames(scan, config.max_frames)
-    scan, mesh = cached_frames(scan), scan.mesh
-    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
-    if not proposals.masks:
-        raise InputError(f"{scan.source}: no object found (objects backend {config.objects!r})")
-    predicted = build_hierarchy(mesh, proposals, k=config.segment_k, min_vertices=config.segment_min_vertices,
-                                cleanup_min=config.cleanup_min_vertices)
+    scan = cached_frames(limit_frames(scan, config.max_frames))
+    mesh = scan.mesh
+    predicted = step_segments(mesh, step_objects(scan, mesh, config), config)
     oracle = gt_hierarchy(mesh, scan.gt)
-    positions = views.sample_positions(len(scan), config.frame_step)
+    positions = sampled_positions(scan, config)
     for h in (predicted, oracle):
-        attach_object_features(scan, h, encoder, config, positions)
-    predicted.segment_features, oracle.segment_features = fused_segment_features(
-        scan, mesh, [predicted, oracle], encoder, config, positions)
+        step_object_features(scan, h, positions, encoder, config)
+    predicted.segment_features, oracle.segment_features = step_segment_features(
+        scan, mesh, [predicted, oracle], positions, encoder, config)
     return predicted, oracle
-
-
-# ----------------------------------------------------------------------------------------- scoring
-
-
-def class_scores(h: Hierarchy, text: np.ndarray, level: str) -> np.ndarray:
-    """(K, C) score of every object (level "object") or segment ("segment": its cosine alone; "avg" or
-    "max": the hierarchical score) for every class text embedding."""
-    from search3d_rec.search import SearchIndex, normalize
-
-    index = SearchIndex.from_hierarchy(h)
-    text = normalize(text)[0]
-    if level == "object":
-        return index.cosines(text, index.object_matrix, index.object_valid).T
-    if level == "segment":
-        return index.cosines(text, index.segment_matrix, index.segment_valid).T
-    names = [f"class {i}" for i in range(len(text))]
-    results = index.search(text, names, target="segment", mode=level, top=1)
-    return np.stack([r.segment_scores for r in results], axis=1)
-
-
-def labelled_predictions(masks: list[np.ndarray], scores: np.ndarray, class_ids: list[int],
-                         all_ones: bool = False) -> list[Prediction]:
-    """One prediction per mask: the argmax class, confidence = its score (or 1.0)."""
-    best = np.argmax(scores, axis=1) if len(masks) else np.zeros(0, dtype=np.int64)
-    ids = np.asarray(class_ids)
-    return [Prediction(m, int(ids[b]), 1.0 if all_ones else float(scores[i, b]))
-            for i, (m, b) in enumerate(zip(masks, best, strict=True))]
-
-
-def material_vertex_labels(h: Hierarchy, scores: np.ndarray) -> np.ndarray:
-    """Per vertex the argmax material of its segment; -1 outside every segment."""
-    seg_label = np.argmax(scores, axis=1)
-    return np.where(h.segment_ids >= 0, seg_label[np.maximum(h.segment_ids, 0)], -1)
-
-
-def _majority(labels: np.ndarray) -> int:
-    labels = labels[labels >= 0]
-    return int(np.bincount(labels).argmax()) if labels.size else -1
-
-
-def segment_majority(h: Hierarchy, vertex_label: np.ndarray) -> np.ndarray:
-    """(S,) int64: the most common non-negative vertex label of each segment (-1 when it has none)."""
-    return np.array([_majority(vertex_label[m]) for m in h.segment_masks()], dtype=np.int64)
-
-
-def precision_at_k(h: Hierarchy, scores: np.ndarray, vertex_label: np.ndarray, label: int, k: int = TOP) -> dict:
-    """Precision of the k best segments for `label`, a segment counting when its majority vertex label is
-    `label`; k is capped at the number of such segments (none: precision NaN)."""
-    from search3d_rec.search import top_indices
-
-    majority = segment_majority(h, vertex_label)
-    relevant = int(np.count_nonzero(majority == label))
-    if relevant == 0:
-        return {"precision": math.nan, "k": 0, "relevant": 0}
-    kk = min(k, relevant)
-    top = top_indices(scores, kk)
-    return {"precision": float(np.mean(majority[top] == label)), "k": kk, "relevant": relevant}
-
-
-def best_match_iou(h: Hierarchy, scores: np.ndarray, gt_ids: np.ndarray, class_id: int, k: int = TOP) -> float:
-    """Best IoU between any of the k best segments and any GT instance of `class_id` (NaN: none in GT)."""
-    from search3d_rec.search import top_indices
-
-    instances = np.unique(gt_ids[gt_ids // 1000 == class_id])
-    if instances.size == 0:
-        return math.nan
-    best = 0.0
-    for s in top_indices(scores, min(k, h.num_segments)).tolist():
-        seg = h.segment_ids == s
-        for g in instances:
-            gt = gt_ids == g
-            inter = np.count_nonzero(seg & gt)
-            if inter:
-                best = max(best, inter / np.count_nonzero(seg | gt))
-    return float(best)
 
 
 # --------------------------------------------------------------------------------- rooms → metrics
@@ -344,19 +142,16 @@ def _embed(encoder, queries: QuerySet) -> np.ndarray:
     return np.asarray(encoder.encode_texts(queries.texts), dtype=np.float32)
 
 
-def room_predictions(scan: Scan, encoder, config: PipelineConfig) -> RoomEval:
+def room_predictions(scan: Scan, encoder, config: PipelineConfig, vocabulary: Vocabulary) -> RoomEval:
     """One feature pass over a room, then every variant's predictions and the retrieval numbers."""
-    from search3d_rec.segment_features.merging import merge_segments
-
     started = time.perf_counter()
     gt = scan.gt
     if gt is None:
         raise InputError(f"{scan.source}: no ground truth; evaluate on synthetic rooms")
-    pq, oq, mq = part_queries(gt), object_queries(gt), material_queries(gt)
+    pq, oq, mq = (f(gt, vocabulary) for f in (part_queries, object_queries, material_queries))
     part_text, object_text, material_text = _embed(encoder, pq), _embed(encoder, oq), _embed(encoder, mq)
     raw, oracle = room_features(scan, encoder, config)
-    threshold = config.merge_threshold if config.merge_threshold is not None else encoder.merge_threshold
-    merged, merges = merge_segments(scan.mesh, raw, threshold=threshold, max_distance=config.merge_distance)
+    merged, merges = step_merging(scan.mesh, raw, encoder, config)
 
     part_gt = part_gt_ids(gt)
     variants = {"segments": (raw, "segment"), "+ merging": (merged, "segment"),
@@ -400,9 +195,9 @@ def _ap(result) -> dict:
             "per_class": {k: v for k, v in result.per_class.items() if not math.isnan(v["ap"])}}
 
 
-def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
+def summarize(rooms: list[RoomEval], gt: GroundTruth, vocabulary: Vocabulary) -> dict:
     """Benchmark numbers over rooms (AP pooled over all rooms' instances; retrieval averaged)."""
-    pq, oq = part_queries(gt), object_queries(gt)
+    pq, oq = part_queries(gt, vocabulary), object_queries(gt, vocabulary)
 
     def part_ap(preds_of, order: str = "score") -> dict:
         scenes = [(r.part_gt, preds_of(r)) for r in rooms]
@@ -445,139 +240,6 @@ def summarize(rooms: list[RoomEval], gt: GroundTruth) -> dict:
     }
 
 
-def evaluate_room(scan: Scan, encoder, config: PipelineConfig | None = None) -> dict:
+def evaluate_room(scan: Scan, encoder, vocabulary: Vocabulary, config: PipelineConfig | None = None) -> dict:
     """The benchmark numbers of one room (see `summarize`)."""
-    return summarize([room_predictions(scan, encoder, config or PipelineConfig())], scan.gt)
-
-
-# ---------------------------------------------------------------------------------------------- CLI
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", choices=["synthetic"], help="which benchmark")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="room seeds (below 1000)")
-    p.add_argument("--kind", default="living_room", help="synthetic room kind")
-    p.add_argument("--frames", type=int, default=None, help="frames per room (default: the kind's)")
-    p.add_argument("--encoder", default="demo", help="encoder spec (the demo encoder knows the rooms' words)")
-    p.add_argument("--objects", default="geometric", choices=["geometric", "gt"], help="object proposals")
-    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--json", action="store_true", help="print the numbers as JSON")
-
-
-def room_uri(kind: str, seed: int, frames: int | None) -> str:
-    return f"synthetic:{kind}?seed={seed}" + (f"&frames={frames}" if frames else "")
-
-
-def run(args: argparse.Namespace, encoder=None) -> int:
-    """Evaluate the rooms, print the table (or JSON); `encoder` overrides `--encoder` (tests)."""
-    from loaders import open_scan
-    from loaders.synthetic import TRAIN_SEED_START
-
-    bad = [s for s in args.seeds if not 0 <= s < TRAIN_SEED_START]
-    if bad:
-        raise InputError(f"seeds must lie in [0, {TRAIN_SEED_START}) (seeds from {TRAIN_SEED_START} on are the "
-                         f"demo encoder's training rooms); got {bad}")
-    if args.frames is not None and args.frames < 1:
-        raise InputError("--frames must be at least 1")
-    config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
-    if encoder is None:
-        from search3d_rec.encoders import get_encoder
-
-        encoder = get_encoder(args.encoder, device=args.device)
-    quiet = getattr(args, "quiet", False) or args.json
-    rooms, gt = [], None
-    for seed in args.seeds:
-        scan = open_scan(room_uri(args.kind, seed, args.frames))
-        rooms.append(room_predictions(scan, encoder, config))
-        gt = scan.gt
-        if not quiet:
-            print(f"evaluated {scan.source} in {rooms[-1].seconds:.0f} s", file=sys.stderr)
-    summary = summarize(rooms, gt)
-    summary["setup"] = {"kind": args.kind, "seeds": list(args.seeds), "frames": args.frames,
-                        "encoder": getattr(encoder, "name", args.encoder), "objects": args.objects}
-    if args.json:
-        print(json.dumps({"ours": _json_safe(summary), "paper": PAPER, "paper_source": PAPER_SOURCE}, indent=2))
-    else:
-        print(format_table(summary))
-    return 0
-
-
-def _json_safe(value):
-    """NaN → None (JSON has no NaN); numpy scalars → Python."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and math.isnan(value):
-        return None
-    return value
-
-
-def _pct(value: float) -> str:
-    return "–" if value is None or math.isnan(value) else f"{100 * value:.1f}"
-
-
-def _triple(d: dict, percent: bool = True) -> str:
-    keys = [k for k in ("ap", "ap50", "ap25") if k in d]
-    return " / ".join(_pct(d[k]) if percent else f"{d[k]:.1f}" for k in keys)
-
-
-def table_rows(s: dict) -> list[tuple[str, str, str, str]]:
-    """(section, metric, ours, paper) rows of the benchmark table; percentages."""
-    paper = PAPER
-    rows = [
-        ("parts (joint queries)", "AP / AP50 / AP25, seg. + hierarchy (avg), score conf.",
-         _triple(s["part"]), _triple(paper["part"], False)),
-        ("parts (joint queries)", "AP / AP50 / AP25, confidence 1.0", _triple(s["part_all_ones"]), ""),
-        ("parts (joint queries)", "oracle: GT part segments, AP / AP50 / AP25", _triple(s["oracle"]),
-         f"{paper['oracle']['ap']:.1f}"),
-    ]
-    for name in VARIANTS + EXTRA_VARIANTS:
-        rows.append(("ablation (part AP / AP50 / AP25)", name, _triple(s["ablation"][name]),
-                     _triple(paper["ablation"][name], False) if name in paper["ablation"] else ""))
-    rows += [
-        ("objects", "AP / AP50 / AP25, score conf.", _triple(s["object"]), _triple(paper["object"], False)),
-        ("objects", "AP / AP50 / AP25, confidence 1.0", _triple(s["object_all_ones"]), ""),
-        ("materials", "mIoU / mAcc (object vertices)",
-         f"{_pct(s['material']['miou'])} / {_pct(s['material']['macc'])}",
-         f"{paper['material']['miou']:.1f} / {paper['material']['macc']:.1f}"),
-    ]
-    ret = s["retrieval"]
-    rows.append(("retrieval", "material precision@10, mean", _pct(ret["material_precision_at_10_mean"]), ""))
-    for q, v in ret["material_precision_at_10"].items():
-        rows.append(("retrieval", f"  precision@10 {q!r}", _pct(v), ""))
-    rows.append(("retrieval", "part query best-match IoU (top 10), mean", _pct(ret["part_best_match_iou_mean"]), ""))
-    rows.append(("retrieval", "part queries with best-match IoU ≥ 0.5", _pct(ret["part_queries_iou_at_least_0.5"]), ""))
-    for q, v in ret["part_best_match_iou"].items():
-        rows.append(("retrieval", f"  best-match IoU {q!r}", _pct(v), ""))
-    return rows
-
-
-def format_table(s: dict) -> str:
-    """The benchmark as one rich table (percent), the paper's numbers beside ours."""
-    from rich.console import Console
-    from rich.table import Table
-
-    setup = s.get("setup", {})
-    title = (f"Search3D on synthetic {setup.get('kind', '')} rooms, seeds {setup.get('seeds', '')}, "
-             f"encoder {setup.get('encoder', '')}, objects {setup.get('objects', '')} (percent)")
-    table = Table(title=title, title_justify="left")
-    table.add_column("metric")
-    table.add_column("ours", justify="right")
-    table.add_column(PAPER_SOURCE, justify="right")
-    section = None
-    for sec, metric, ours, paper in table_rows(s):
-        if sec != section:
-            if section is not None:
-                table.add_section()
-            table.add_row(f"[bold]{sec}[/bold]", "", "")
-            section = sec
-        table.add_row(metric, ours, paper)
-    console = Console(width=130, record=True)
-    with console.capture() as capture:
-        console.print(table)
-    rooms = ", ".join(f"{r['name']}: {r['objects']} objects, {r['segments']}→{r['segments after merging']} "
-                      f"segments, {r['seconds']:.0f} s" for r in s.get("rooms", []))
-    return capture.get().rstrip() + ("\n" + rooms if rooms else "")
+    return summarize([room_predictions(scan, encoder, config or PipelineConfig(), vocabulary)], scan.gt, vocabulary)

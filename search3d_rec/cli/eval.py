@@ -1,0 +1,147 @@
+"""`search3d-rec eval synthetic`: the method's benchmark tables on procedural rooms with ground truth.
+
+Opens the rooms (seeds below `TRAIN_SEED_START`, which the demo encoder never saw), hands them with the
+world's vocabulary to `search3d_rec.eval.synthetic` and prints its numbers beside the paper's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from search3d_rec.cli.common import DEVICES, dumps, render_table
+from search3d_rec.errors import InputError
+from search3d_rec.eval.queries import Vocabulary
+from search3d_rec.eval.synthetic import (
+    EXTRA_VARIANTS,
+    PAPER,
+    PAPER_SOURCE,
+    VARIANTS,
+    room_predictions,
+    summarize,
+)
+from search3d_rec.pipeline import PipelineConfig
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("eval", help="benchmark the method on procedural rooms with ground truth")
+    p.add_argument("dataset", choices=["synthetic"], help="which benchmark")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="room seeds (below 1000)")
+    p.add_argument("--kind", default="living_room", help="synthetic room kind")
+    p.add_argument("--frames", type=int, default=None, help="frames per room (default: the kind's)")
+    p.add_argument("--encoder", default="demo", help="encoder spec (the demo encoder knows the rooms' words)")
+    p.add_argument("--objects", default="geometric", choices=["geometric", "gt"], help="object proposals")
+    p.add_argument("--device", default="auto", choices=DEVICES)
+    p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+
+
+def synthetic_vocabulary() -> Vocabulary:
+    """The procedural world's words (its object/part catalogue and material adjectives)."""
+    from loaders.synthetic import MATERIAL_ADJECTIVES, OBJECT_PARTS
+
+    return Vocabulary({o: list(p) for o, p in OBJECT_PARTS.items()}, dict(MATERIAL_ADJECTIVES))
+
+
+def room_uri(kind: str, seed: int, frames: int | None) -> str:
+    """The loader URI of one synthetic room."""
+    return f"synthetic:{kind}?seed={seed}" + (f"&frames={frames}" if frames else "")
+
+
+def run(args: argparse.Namespace, encoder=None) -> int:
+    """Evaluate the rooms, print the table (or JSON); `encoder` overrides `--encoder` (tests)."""
+    from loaders import open_scan
+    from loaders.synthetic import TRAIN_SEED_START
+
+    bad = [s for s in args.seeds if not 0 <= s < TRAIN_SEED_START]
+    if bad:
+        raise InputError(f"seeds must lie in [0, {TRAIN_SEED_START}) (seeds from {TRAIN_SEED_START} on are the "
+                         f"demo encoder's training rooms); got {bad}")
+    if args.frames is not None and args.frames < 1:
+        raise InputError("--frames must be at least 1")
+    config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
+    vocabulary = synthetic_vocabulary()
+    if encoder is None:
+        from search3d_rec.encoders import get_encoder
+
+        encoder = get_encoder(args.encoder, device=args.device)
+    quiet = getattr(args, "quiet", False) or args.json
+    rooms, gt = [], None
+    for seed in args.seeds:
+        scan = open_scan(room_uri(args.kind, seed, args.frames))
+        rooms.append(room_predictions(scan, encoder, config, vocabulary))
+        gt = scan.gt
+        if not quiet:
+            print(f"evaluated {scan.source} in {rooms[-1].seconds:.0f} s", file=sys.stderr)
+    summary = summarize(rooms, gt, vocabulary)
+    summary["setup"] = {"kind": args.kind, "seeds": list(args.seeds), "frames": args.frames,
+                        "encoder": getattr(encoder, "name", args.encoder), "objects": args.objects}
+    if args.json:
+        print(dumps({"ours": summary, "paper": PAPER, "paper_source": PAPER_SOURCE}))
+    else:
+        print(format_table(summary))
+    return 0
+
+
+def _pct(value: float) -> str:
+    return "–" if value is None or math.isnan(value) else f"{100 * value:.1f}"
+
+
+def _triple(d: dict, percent: bool = True) -> str:
+    keys = [k for k in ("ap", "ap50", "ap25") if k in d]
+    return " / ".join(_pct(d[k]) if percent else f"{d[k]:.1f}" for k in keys)
+
+
+def table_rows(s: dict) -> list[tuple[str, str, str, str]]:
+    """(section, metric, ours, paper) rows of the benchmark table; percentages."""
+    paper = PAPER
+    rows = [
+        ("parts (joint queries)", "AP / AP50 / AP25, seg. + hierarchy (avg), score conf.",
+         _triple(s["part"]), _triple(paper["part"], False)),
+        ("parts (joint queries)", "AP / AP50 / AP25, confidence 1.0", _triple(s["part_all_ones"]), ""),
+        ("parts (joint queries)", "oracle: GT part segments, AP / AP50 / AP25", _triple(s["oracle"]),
+         f"{paper['oracle']['ap']:.1f}"),
+    ]
+    for name in VARIANTS + EXTRA_VARIANTS:
+        rows.append(("ablation (part AP / AP50 / AP25)", name, _triple(s["ablation"][name]),
+                     _triple(paper["ablation"][name], False) if name in paper["ablation"] else ""))
+    rows += [
+        ("objects", "AP / AP50 / AP25, score conf.", _triple(s["object"]), _triple(paper["object"], False)),
+        ("objects", "AP / AP50 / AP25, confidence 1.0", _triple(s["object_all_ones"]), ""),
+        ("materials", "mIoU / mAcc (object vertices)",
+         f"{_pct(s['material']['miou'])} / {_pct(s['material']['macc'])}",
+         f"{paper['material']['miou']:.1f} / {paper['material']['macc']:.1f}"),
+    ]
+    ret = s["retrieval"]
+    rows.append(("retrieval", "material precision@10, mean", _pct(ret["material_precision_at_10_mean"]), ""))
+    for q, v in ret["material_precision_at_10"].items():
+        rows.append(("retrieval", f"  precision@10 {q!r}", _pct(v), ""))
+    rows.append(("retrieval", "part query best-match IoU (top 10), mean", _pct(ret["part_best_match_iou_mean"]), ""))
+    rows.append(("retrieval", "part queries with best-match IoU ≥ 0.5", _pct(ret["part_queries_iou_at_least_0.5"]), ""))
+    for q, v in ret["part_best_match_iou"].items():
+        rows.append(("retrieval", f"  best-match IoU {q!r}", _pct(v), ""))
+    return rows
+
+
+def format_table(s: dict) -> str:
+    """The benchmark as one rich table (percent), the paper's numbers beside ours."""
+    from rich.table import Table
+
+    setup = s.get("setup", {})
+    title = (f"Search3D on synthetic {setup.get('kind', '')} rooms, seeds {setup.get('seeds', '')}, "
+             f"encoder {setup.get('encoder', '')}, objects {setup.get('objects', '')} (percent)")
+    table = Table(title=title, title_justify="left")
+    table.add_column("metric")
+    table.add_column("ours", justify="right")
+    table.add_column(PAPER_SOURCE, justify="right")
+    section = None
+    for sec, metric, ours, paper in table_rows(s):
+        if sec != section:
+            if section is not None:
+                table.add_section()
+            table.add_row(f"[bold]{sec}[/bold]", "", "")
+            section = sec
+        table.add_row(metric, ours, paper)
+    rooms = ", ".join(f"{r['name']}: {r['objects']} objects, {r['segments']}→{r['segments after merging']} "
+                      f"segments, {r['seconds']:.0f} s" for r in s.get("rooms", []))
+    return render_table(table, 130) + ("\n" + rooms if rooms else "")

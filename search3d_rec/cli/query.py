@@ -1,0 +1,49 @@
+"""`search3d-rec query`: answer text queries on a saved scene file (no images needed)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from search3d_rec.cli.common import DEVICES, LEVELS, MODES, config_option, pipeline_config, print_results
+from search3d_rec.errors import InputError
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("query", help="answer text queries on a saved scene file (no images needed)")
+    p.add_argument("scene", help="a .s3d scene file written by `run`")
+    p.add_argument("--query", action="append", default=[], required=True, help="a text query (repeatable)")
+    p.add_argument("--out", default="", help="Rerun recording of the answers")
+    p.add_argument("--encoder", default=None, help="encoder spec (default: the one the scene was built with)")
+    config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+    config_option(p, "--level", "level", "query level", choices=LEVELS)
+    config_option(p, "--mode", "search_mode", "segment score (see `run --help`)", choices=MODES)
+    config_option(p, "--top", "top", "results per query", type=int)
+    p.add_argument("--json", action="store_true", help="machine-readable results")
+
+
+def run(args: argparse.Namespace) -> int:
+    from search3d_rec.encoders import get_encoder
+    from search3d_rec.pipeline import answer_queries
+    from search3d_rec.scenefile import check_encoder, load_scene
+
+    if not os.path.exists(args.scene):
+        raise InputError(f"scene file {args.scene} not found; write one with `search3d-rec run INPUT --scene-out {args.scene}`")
+    config = pipeline_config(args, encoder="auto")
+    scene = load_scene(args.scene)
+    encoder = get_encoder(args.encoder or scene.encoder_name, device=config.device)
+    check_encoder(scene, encoder)
+    for q in args.query:
+        encoder.check_query(q)
+    recorder = None
+    if args.out:
+        from recorders.rerun import RerunRecorder
+
+        recorder = RerunRecorder(args.out)
+        recorder.on_geometry(scene.mesh, "scene file")
+    results = answer_queries(scene.hierarchy, encoder, args.query, level=config.level, mode=config.search_mode,
+                             top=config.top, mesh=scene.mesh, recorder=recorder)
+    if recorder is not None:
+        recorder.close()
+    print_results(results, args.json)
+    return 0

@@ -1,0 +1,94 @@
+"""`search3d-rec run`: build the hierarchy of a recording, record every step to Rerun, answer queries."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from search3d_rec.cli.common import (
+    DEVICES,
+    LEVELS,
+    MODES,
+    add_input_arguments,
+    config_option,
+    open_input,
+    pipeline_config,
+    print_results,
+)
+from search3d_rec.errors import InputError
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("run", help="build the hierarchy, record every step to Rerun, answer queries")
+    add_input_arguments(p)
+    p.add_argument("--query", action="append", default=[], help="a text query (repeatable)")
+    p.add_argument("--out", default="run.rrd", help="Rerun recording to write ('' for none)")
+    p.add_argument("--scene-out", default="scene.s3d", help="scene file to write ('' for none)")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--spawn", action="store_true", help="open the Rerun viewer")
+    view.add_argument("--serve", action="store_true", help="serve the recording on 127.0.0.1 for a viewer")
+    p.add_argument("--port", type=int, default=9876, help="port for --serve")
+    config_option(p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo")
+    config_option(p, "--objects", "objects", "geometric | masks:PATH | gt")
+    config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
+    config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
+    config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
+    config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+    config_option(p, "--level", "level", "query level", choices=LEVELS)
+    config_option(p, "--mode", "search_mode", "segment score: mean (paper) or max of the object and segment "
+                  "cosines, or the segment's alone", choices=MODES)
+    p.add_argument("--no-merge", dest="merge", action="store_const", const=False, default=None,
+                   help="skip semantic merging (ablation)")
+    config_option(p, "--top", "top", "results per query", type=int)
+    p.add_argument("--json", action="store_true", help="print the query results as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from search3d_rec.pipeline import prepare_encoder, run_pipeline
+    from search3d_rec.progress import Progress
+    from search3d_rec.recorder import NullRecorder
+
+    if args.frame_step is not None and args.frame_step < 1:
+        raise InputError("--frame-step must be at least 1")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError("--max-frames must be at least 1")
+    config = pipeline_config(args)
+    started = time.perf_counter()
+    encoder = prepare_encoder(config, args.query)  # fail fast on an unusable encoder or query
+    scan = open_input(args)
+    recorder = NullRecorder()
+    if args.out or args.spawn or args.serve:
+        from recorders.rerun import RerunRecorder
+
+        recorder = RerunRecorder(args.out or None, serve=args.serve, spawn=args.spawn, port=args.port)
+    with Progress(enabled=not args.quiet) as progress:
+        result = run_pipeline(scan, config, recorder=recorder, progress=progress, queries=args.query,
+                              encoder=encoder, scene_out=args.scene_out or None)
+    recorder.close()
+    if args.json or not args.quiet:
+        print_results(result.query_results, args.json)
+    if not args.json and not args.quiet:
+        print(format_summary(result, args, time.perf_counter() - started))
+    if args.serve:
+        print("serving on 127.0.0.1 — press Ctrl+C to stop", file=sys.stderr)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def format_summary(result, args: argparse.Namespace, seconds: float) -> str:
+    """Stage timings, counts and the written files."""
+    lines = [f"done in {seconds:.1f} s"]
+    for name, value in result.timings.items():
+        lines.append(f"  {name:<28} {value:7.2f} s")
+    for name, value in result.counts.items():
+        lines.append(f"  {name:<28} {value}")
+    if args.out:
+        lines.append(f"recording: {args.out}")
+    if args.scene_out:
+        lines.append(f"scene:     {args.scene_out}")
+    return "\n".join(lines)
