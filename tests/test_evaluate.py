@@ -123,3 +123,21 @@ def test_assign_labels_argmax_and_conventions():
     assert labels.tolist() == [0, 1] and conf[0] == pytest.approx(1.0) and conf[1] < 1.0
     _, ones = assign_labels(f, t, all_ones=True)
     assert ones.tolist() == [1.0, 1.0]
+
+
+def test_integer_masks_are_masks_or_refused():
+    """A uint8 0/1 column (as many mask files store them) scores like the boolean mask; vertex indices
+    still work; a per-vertex integer array with other values is refused instead of scored as indices."""
+    from search3d_rec.errors import InputError
+
+    gt = _gt((1, 1, 0, 200))
+    boolean = evaluate_instances([(gt, [Prediction(_mask(0, 200), 1, 0.3)])], [1])
+    as_uint8 = evaluate_instances([(gt, [Prediction(_mask(0, 200).astype(np.uint8), 1, 0.3)])], [1])
+    as_indices = evaluate_instances([(gt, [Prediction(np.arange(0, 200), 1, 0.3)])], [1])
+    assert boolean.ap == pytest.approx(1.0)
+    assert as_uint8.ap == pytest.approx(boolean.ap) and as_indices.ap == pytest.approx(boolean.ap)
+    labels = np.where(_mask(0, 200), 7, 0).astype(np.int32)
+    with pytest.raises(InputError, match="other than 0/1"):
+        evaluate_instances([(gt, [Prediction(labels, 1, 0.3)])], [1])
+    with pytest.raises(InputError, match="indices must lie"):
+        evaluate_instances([(gt, [Prediction(np.array([5, 1000]), 1, 0.3)])], [1])

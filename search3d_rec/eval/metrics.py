@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from search3d_rec.errors import InputError
+
 AP_OVERLAPS = np.arange(0.5, 0.95, 0.05)  # 0.50 … 0.90 (9 values)
 ALL_OVERLAPS = np.append(AP_OVERLAPS, 0.25)
 
@@ -69,13 +71,27 @@ class _Pred:
 
 
 def _as_bool_mask(mask: np.ndarray, n: int) -> np.ndarray:
+    """A prediction's (n,) boolean vertex mask from a boolean mask, a 0/1 integer mask of length n, or an
+    array of vertex indices. An integer array of length n holding only 0 and 1 is read as a mask; an
+    integer array of length n with other values is ambiguous (indices or labels?) and refused."""
     mask = np.asarray(mask)
     if mask.dtype == bool:
         if mask.shape != (n,):
-            raise ValueError(f"prediction mask has {mask.shape[0]} entries, ground truth {n}")
+            raise InputError(f"prediction mask has {mask.shape[0]} entries, ground truth {n}")
         return mask
+    if not np.issubdtype(mask.dtype, np.integer):
+        raise InputError(f"prediction mask must be boolean, 0/1 or vertex indices (integers), got {mask.dtype}")
+    if mask.shape == (n,) and n > 0:
+        values = np.unique(mask)
+        if np.isin(values, (0, 1)).all():
+            return mask.astype(bool)
+        raise InputError(f"prediction mask has {n} integer entries (one per vertex) but values other than 0/1; "
+                         "pass a boolean mask, a 0/1 mask or an array of vertex indices of another length")
+    mask = mask.reshape(-1).astype(np.int64)
+    if mask.size and (mask.min() < 0 or mask.max() >= n):
+        raise InputError(f"prediction vertex indices must lie in [0, {n - 1}]")
     out = np.zeros(n, dtype=bool)
-    out[mask.astype(np.int64)] = True
+    out[mask] = True
     return out
 
 
