@@ -63,8 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # noqa: BLE001 - the last line of defence: no tracebacks for users
         if debug:
             raise
-        print(f"search3d-rec: internal error: {type(err).__name__}: {_one_line(str(err))} "
-              "(rerun with --debug for the traceback)", file=sys.stderr)
+        print(
+            f"search3d-rec: internal error: {type(err).__name__}: {_one_line(str(err))} "
+            "(rerun with --debug for the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

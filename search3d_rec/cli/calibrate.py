@@ -11,45 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 from pathlib import Path
 
-import numpy as np
-
+from search3d_rec.cli.training.merge_calibration import DEFAULT_SEEDS, calibrate
 from search3d_rec.errors import InputError
-from search3d_rec.eval.calibration import THRESHOLDS, best_threshold, neighbour_cosines, sweep
-
-log = logging.getLogger("search3d_rec")
-
-DEFAULT_SEEDS = (500, 501, 502)  # held out: below the training rooms, apart from the reported 0–9
-
-
-def calibrate(encoder, seeds=DEFAULT_SEEDS, kind: str = "living_room", thresholds: np.ndarray = THRESHOLDS
-              ) -> dict:
-    """{"threshold", "sweep", neighbour-cosine medians, ...} for `encoder` on the rooms `seeds`."""
-    from loaders import open_scan
-    from search3d_rec.cli.eval import synthetic_vocabulary
-    from search3d_rec.eval.synthetic import room_features
-    from search3d_rec.pipeline import PipelineConfig
-
-    config = PipelineConfig()
-    rooms, same, diff = [], [], []
-    for seed in seeds:
-        scan = open_scan(f"synthetic:{kind}?seed={seed}")
-        raw, _ = room_features(scan, encoder, config)
-        rooms.append((scan, raw))
-        s, d = neighbour_cosines(scan, raw, config.merge_distance)
-        same.append(s)
-        diff.append(d)
-        log.info("seed %d: %d segments, %d same-part and %d different-part neighbour pairs", seed,
-                 raw.num_segments, len(s), len(d))
-    same, diff = np.concatenate(same), np.concatenate(diff)
-    rows = sweep(rooms, encoder, thresholds, config.merge_distance, synthetic_vocabulary())
-    best = best_threshold(rows)
-    return {"threshold": best["threshold"], "seeds": list(seeds), "kind": kind,
-            "criterion": "part AP50 (avg), held-out rooms", "same_part_median": float(np.median(same)),
-            "different_part_median": float(np.median(diff)), "same_part_p10": float(np.percentile(same, 10)),
-            "different_part_p90": float(np.percentile(diff, 90)), "sweep": rows}
 
 
 def add_parser(subparsers) -> None:
@@ -74,11 +39,15 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--write stores into the demo encoder's weights; use it with --encoder demo")
     encoder = DemoEncoder(args.weights) if args.encoder == "demo" else get_encoder(args.encoder)
     cal = calibrate(encoder, args.seeds, args.kind)
-    print(f"neighbour cosines  same part: p10 {cal['same_part_p10']:.3f} p50 {cal['same_part_median']:.3f}   "
-          f"different parts: p50 {cal['different_part_median']:.3f} p90 {cal['different_part_p90']:.3f}")
+    print(
+        f"neighbour cosines  same part: p10 {cal['same_part_p10']:.3f} p50 {cal['same_part_median']:.3f}   "
+        f"different parts: p50 {cal['different_part_median']:.3f} p90 {cal['different_part_p90']:.3f}"
+    )
     for r in cal["sweep"]:
-        print(f"threshold {r['threshold']:.3f}: part AP {100 * r['ap']:.1f}  AP50 {100 * r['ap50']:.1f}  "
-              f"AP25 {100 * r['ap25']:.1f}  segments {r['segments']}")
+        print(
+            f"threshold {r['threshold']:.3f}: part AP {100 * r['ap']:.1f}  AP50 {100 * r['ap50']:.1f}  "
+            f"AP25 {100 * r['ap25']:.1f}  segments {r['segments']}"
+        )
     print(f"best threshold: {cal['threshold']:.3f}")
     if args.write:
         meta_path = args.weights.with_suffix(".json")

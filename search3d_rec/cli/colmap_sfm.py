@@ -22,8 +22,13 @@ def build_model(image_dir: Path, work_dir: Path, K: np.ndarray | None = None):
     if K is not None:  # known intrinsics: fix them (COLMAP pixel centres are OpenCV's + 0.5)
         reader.camera_model = "PINHOLE"
         reader.camera_params = f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"
-    pycolmap.extract_features(database, image_dir, camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=reader, device=pycolmap.Device.cpu)
+    pycolmap.extract_features(
+        database,
+        image_dir,
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        device=pycolmap.Device.cpu,
+    )
     pycolmap.match_exhaustive(database, device=pycolmap.Device.cpu)
     options = pycolmap.IncrementalPipelineOptions()
     if K is not None:
@@ -62,7 +67,9 @@ class Workspace:
     seconds: float
 
 
-def colmap_workspace(scan, workspace: str | Path, frames: int = 20, free_intrinsics: bool = False) -> Workspace:
+def colmap_workspace(
+    scan, workspace: str | Path, frames: int = 20, free_intrinsics: bool = False
+) -> Workspace:
     """Write workspace/images/*.png, workspace/depth/*.png (metric depth, uint16 mm, so that the COLMAP
     loader can align the model's scale) and workspace/sparse/0 (the largest reconstruction) for `frames`
     evenly spaced frames of `scan`; the folder appears only when complete."""

@@ -43,15 +43,24 @@ def loader_options(args: argparse.Namespace) -> dict:
 
 def add_input_arguments(p: argparse.ArgumentParser) -> None:
     """The positional input and the options that pick and configure its loader."""
-    p.add_argument("input", help="a scan folder, an .mcap file or rosbag2 folder, a COLMAP model, or 'synthetic[:kind?seed=..]'")
+    p.add_argument(
+        "input",
+        help="a scan folder, an .mcap file or rosbag2 folder, a COLMAP model, or 'synthetic[:kind?seed=..]'",
+    )
     p.add_argument("--loader", help="force a loader by name instead of detecting it from the input")
     p.add_argument("--rgb-topic", dest="rgb_topic", help="MCAP: colour image topic")
     p.add_argument("--depth-topic", dest="depth_topic", help="MCAP: depth image topic")
     p.add_argument("--camera-info-topic", dest="camera_info_topic", help="MCAP: camera info topic")
     p.add_argument("--world-frame", dest="world_frame", help="MCAP: TF frame to express poses in")
-    p.add_argument("--pose-topic", dest="pose_topic", help="MCAP: PoseStamped/Odometry topic when there is no TF")
-    p.add_argument("--poses", choices=["input", "kiss-icp"], default="input",
-                   help="where camera poses come from (kiss-icp: estimate them from depth)")
+    p.add_argument(
+        "--pose-topic", dest="pose_topic", help="MCAP: PoseStamped/Odometry topic when there is no TF"
+    )
+    p.add_argument(
+        "--poses",
+        choices=["input", "kiss-icp"],
+        default="input",
+        help="where camera poses come from (kiss-icp: estimate them from depth)",
+    )
     p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="any other loader option (repeatable)")
 
 
@@ -78,8 +87,14 @@ def result_json(result) -> dict:
         "query": result.query,
         "target": result.target,
         "hits": [
-            {"rank": h.rank, "kind": h.kind, "id": int(h.id), "object_id": int(h.object_id),
-             "score": round(float(h.score), 6), "label": h.label}
+            {
+                "rank": h.rank,
+                "kind": h.kind,
+                "id": int(h.id),
+                "object_id": int(h.object_id),
+                "score": round(float(h.score), 6),
+                "label": h.label,
+            }
             for h in result.hits
         ],
     }
@@ -131,6 +146,9 @@ def pipeline_config(args: argparse.Namespace, **fixed):
 
     from search3d_rec.pipeline import PipelineConfig
 
-    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(PipelineConfig)
-             if getattr(args, f.name, None) is not None}
+    given = {
+        f.name: getattr(args, f.name)
+        for f in dataclasses.fields(PipelineConfig)
+        if getattr(args, f.name, None) is not None
+    }
     return PipelineConfig(**{**given, **fixed})

@@ -55,8 +55,10 @@ def run(args: argparse.Namespace, encoder=None) -> int:
 
     bad = [s for s in args.seeds if not 0 <= s < TRAIN_SEED_START]
     if bad:
-        raise InputError(f"seeds must lie in [0, {TRAIN_SEED_START}) (seeds from {TRAIN_SEED_START} on are the "
-                         f"demo encoder's training rooms); got {bad}")
+        raise InputError(
+            f"seeds must lie in [0, {TRAIN_SEED_START}) (seeds from {TRAIN_SEED_START} on are the "
+            f"demo encoder's training rooms); got {bad}"
+        )
     if args.frames is not None and args.frames < 1:
         raise InputError("--frames must be at least 1")
     config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
@@ -74,8 +76,13 @@ def run(args: argparse.Namespace, encoder=None) -> int:
         if not quiet:
             print(f"evaluated {scan.source} in {rooms[-1].seconds:.0f} s", file=sys.stderr)
     summary = summarize(rooms, gt, vocabulary)
-    summary["setup"] = {"kind": args.kind, "seeds": list(args.seeds), "frames": args.frames,
-                        "encoder": getattr(encoder, "name", args.encoder), "objects": args.objects}
+    summary["setup"] = {
+        "kind": args.kind,
+        "seeds": list(args.seeds),
+        "frames": args.frames,
+        "encoder": getattr(encoder, "name", args.encoder),
+        "objects": args.objects,
+    }
     if args.json:
         print(dumps({"ours": summary, "paper": PAPER, "paper_source": PAPER_SOURCE}))
     else:
@@ -96,28 +103,54 @@ def table_rows(s: dict) -> list[tuple[str, str, str, str]]:
     """(section, metric, ours, paper) rows of the benchmark table; percentages."""
     paper = PAPER
     rows = [
-        ("parts (joint queries)", "AP / AP50 / AP25, seg. + hierarchy (avg), score conf.",
-         _triple(s["part"]), _triple(paper["part"], False)),
+        (
+            "parts (joint queries)",
+            "AP / AP50 / AP25, seg. + hierarchy (avg), score conf.",
+            _triple(s["part"]),
+            _triple(paper["part"], False),
+        ),
         ("parts (joint queries)", "AP / AP50 / AP25, confidence 1.0", _triple(s["part_all_ones"]), ""),
-        ("parts (joint queries)", "oracle: GT part segments, AP / AP50 / AP25", _triple(s["oracle"]),
-         f"{paper['oracle']['ap']:.1f}"),
+        (
+            "parts (joint queries)",
+            "oracle: GT part segments, AP / AP50 / AP25",
+            _triple(s["oracle"]),
+            f"{paper['oracle']['ap']:.1f}",
+        ),
     ]
     for name in VARIANTS + EXTRA_VARIANTS:
-        rows.append(("ablation (part AP / AP50 / AP25)", name, _triple(s["ablation"][name]),
-                     _triple(paper["ablation"][name], False) if name in paper["ablation"] else ""))
+        rows.append(
+            (
+                "ablation (part AP / AP50 / AP25)",
+                name,
+                _triple(s["ablation"][name]),
+                _triple(paper["ablation"][name], False) if name in paper["ablation"] else "",
+            )
+        )
     rows += [
         ("objects", "AP / AP50 / AP25, score conf.", _triple(s["object"]), _triple(paper["object"], False)),
         ("objects", "AP / AP50 / AP25, confidence 1.0", _triple(s["object_all_ones"]), ""),
-        ("materials", "mIoU / mAcc (object vertices)",
-         f"{_pct(s['material']['miou'])} / {_pct(s['material']['macc'])}",
-         f"{paper['material']['miou']:.1f} / {paper['material']['macc']:.1f}"),
+        (
+            "materials",
+            "mIoU / mAcc (object vertices)",
+            f"{_pct(s['material']['miou'])} / {_pct(s['material']['macc'])}",
+            f"{paper['material']['miou']:.1f} / {paper['material']['macc']:.1f}",
+        ),
     ]
     ret = s["retrieval"]
     rows.append(("retrieval", "material precision@10, mean", _pct(ret["material_precision_at_10_mean"]), ""))
     for q, v in ret["material_precision_at_10"].items():
         rows.append(("retrieval", f"  precision@10 {q!r}", _pct(v), ""))
-    rows.append(("retrieval", "part query best-match IoU (top 10), mean", _pct(ret["part_best_match_iou_mean"]), ""))
-    rows.append(("retrieval", "part queries with best-match IoU ≥ 0.5", _pct(ret["part_queries_iou_at_least_0.5"]), ""))
+    rows.append(
+        ("retrieval", "part query best-match IoU (top 10), mean", _pct(ret["part_best_match_iou_mean"]), "")
+    )
+    rows.append(
+        (
+            "retrieval",
+            "part queries with best-match IoU ≥ 0.5",
+            _pct(ret["part_queries_iou_at_least_0.5"]),
+            "",
+        )
+    )
     for q, v in ret["part_best_match_iou"].items():
         rows.append(("retrieval", f"  best-match IoU {q!r}", _pct(v), ""))
     return rows
@@ -128,8 +161,10 @@ def format_table(s: dict) -> str:
     from rich.table import Table
 
     setup = s.get("setup", {})
-    title = (f"Search3D on synthetic {setup.get('kind', '')} rooms, seeds {setup.get('seeds', '')}, "
-             f"encoder {setup.get('encoder', '')}, objects {setup.get('objects', '')} (percent)")
+    title = (
+        f"Search3D on synthetic {setup.get('kind', '')} rooms, seeds {setup.get('seeds', '')}, "
+        f"encoder {setup.get('encoder', '')}, objects {setup.get('objects', '')} (percent)"
+    )
     table = Table(title=title, title_justify="left")
     table.add_column("metric")
     table.add_column("ours", justify="right")
@@ -142,6 +177,9 @@ def format_table(s: dict) -> str:
             table.add_row(f"[bold]{sec}[/bold]", "", "")
             section = sec
         table.add_row(metric, ours, paper)
-    rooms = ", ".join(f"{r['name']}: {r['objects']} objects, {r['segments']}→{r['segments after merging']} "
-                      f"segments, {r['seconds']:.0f} s" for r in s.get("rooms", []))
+    rooms = ", ".join(
+        f"{r['name']}: {r['objects']} objects, {r['segments']}→{r['segments after merging']} "
+        f"segments, {r['seconds']:.0f} s"
+        for r in s.get("rooms", [])
+    )
     return render_table(table, 130) + ("\n" + rooms if rooms else "")

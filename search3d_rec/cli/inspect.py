@@ -10,7 +10,9 @@ from search3d_rec.cli.common import add_input_arguments, dumps, loader_options, 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("inspect", help="show what the loader sees, without running anything")
     add_input_arguments(p)
-    p.add_argument("--json", action="store_true", help="machine-readable, with every frame's stamp, K and pose")
+    p.add_argument(
+        "--json", action="store_true", help="machine-readable, with every frame's stamp, K and pose"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,8 +37,10 @@ def format_mcap(d: dict) -> str:
     """The MCAP topics table and the auto-detected topic choice."""
     lines = ["MCAP topics:"]
     for topic in d.get("topics", []):
-        lines.append(f"  {topic.get('topic')}  {topic.get('type')}  {topic.get('count')} msgs"
-                     f"  {topic.get('rate_hz') or 0:.1f} Hz")
+        lines.append(
+            f"  {topic.get('topic')}  {topic.get('type')}  {topic.get('count')} msgs"
+            f"  {topic.get('rate_hz') or 0:.1f} Hz"
+        )
     chosen = d.get("chosen") or d.get("auto_detected") or {}
     if chosen:
         lines.append("auto-detected: " + ", ".join(f"{k}={v}" for k, v in chosen.items()))

@@ -28,7 +28,9 @@ def run(args: argparse.Namespace) -> int:
     from search3d_rec.scenefile import check_encoder, load_scene
 
     if not os.path.exists(args.scene):
-        raise InputError(f"scene file {args.scene} not found; write one with `search3d-rec run INPUT --scene-out {args.scene}`")
+        raise InputError(
+            f"scene file {args.scene} not found; write one with `search3d-rec run INPUT --scene-out {args.scene}`"
+        )
     config = pipeline_config(args, encoder="auto")
     scene = load_scene(args.scene)
     encoder = get_encoder(args.encoder or scene.encoder_name, device=config.device)
@@ -41,8 +43,16 @@ def run(args: argparse.Namespace) -> int:
 
         recorder = RerunRecorder(args.out)
         recorder.on_geometry(scene.mesh, "scene file")
-    results = answer_queries(scene.hierarchy, encoder, args.query, level=config.level, mode=config.search_mode,
-                             top=config.top, mesh=scene.mesh, recorder=recorder)
+    results = answer_queries(
+        scene.hierarchy,
+        encoder,
+        args.query,
+        level=config.level,
+        mode=config.search_mode,
+        top=config.top,
+        mesh=scene.mesh,
+        recorder=recorder,
+    )
     if recorder is not None:
         recorder.close()
     print_results(results, args.json)

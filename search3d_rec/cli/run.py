@@ -29,17 +29,30 @@ def add_parser(subparsers) -> None:
     view.add_argument("--spawn", action="store_true", help="open the Rerun viewer")
     view.add_argument("--serve", action="store_true", help="serve the recording on 127.0.0.1 for a viewer")
     p.add_argument("--port", type=int, default=9876, help="port for --serve")
-    config_option(p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo")
+    config_option(
+        p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo"
+    )
     config_option(p, "--objects", "objects", "geometric | masks:PATH | gt")
     config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
     config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
     config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
     config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
     config_option(p, "--level", "level", "query level", choices=LEVELS)
-    config_option(p, "--mode", "search_mode", "segment score: mean (paper) or max of the object and segment "
-                  "cosines, or the segment's alone", choices=MODES)
-    p.add_argument("--no-merge", dest="merge", action="store_const", const=False, default=None,
-                   help="skip semantic merging (ablation)")
+    config_option(
+        p,
+        "--mode",
+        "search_mode",
+        "segment score: mean (paper) or max of the object and segment cosines, or the segment's alone",
+        choices=MODES,
+    )
+    p.add_argument(
+        "--no-merge",
+        dest="merge",
+        action="store_const",
+        const=False,
+        default=None,
+        help="skip semantic merging (ablation)",
+    )
     config_option(p, "--top", "top", "results per query", type=int)
     p.add_argument("--json", action="store_true", help="print the query results as JSON")
 
@@ -63,8 +76,15 @@ def run(args: argparse.Namespace) -> int:
 
         recorder = RerunRecorder(args.out or None, serve=args.serve, spawn=args.spawn, port=args.port)
     with Progress(enabled=not args.quiet) as progress:
-        result = run_pipeline(scan, config, recorder=recorder, progress=progress, queries=args.query,
-                              encoder=encoder, scene_out=args.scene_out or None)
+        result = run_pipeline(
+            scan,
+            config,
+            recorder=recorder,
+            progress=progress,
+            queries=args.query,
+            encoder=encoder,
+            scene_out=args.scene_out or None,
+        )
     recorder.close()
     if args.json or not args.quiet:
         print_results(result.query_results, args.json)

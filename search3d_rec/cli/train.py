@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     if args.render_only:
         return 0
     meta = build(tcfg, mcfg, args.out, data, render_s=time.time() - t0)
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) in {time.time() - t0:.0f} s; "
-          f"merge_threshold {meta['merge_threshold']}")
+    print(
+        f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) in {time.time() - t0:.0f} s; "
+        f"merge_threshold {meta['merge_threshold']}"
+    )
     return 0

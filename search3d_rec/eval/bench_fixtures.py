@@ -20,7 +20,9 @@ def unit_rows(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
     return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
-def random_hierarchy(rng: np.random.Generator, num_segments: int, dim: int, per_object: int = 10) -> Hierarchy:
+def random_hierarchy(
+    rng: np.random.Generator, num_segments: int, dim: int, per_object: int = 10
+) -> Hierarchy:
     """A hierarchy of `num_segments` one-vertex segments in objects of about `per_object`, random unit
     features (the search benchmark's input; only the feature matrices matter there)."""
     m = max(1, num_segments // per_object)
@@ -45,8 +47,9 @@ def grid_scene(rng: np.random.Generator, num_segments: int, dim: int = 256, cell
     verts = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], axis=1) * 0.01
     sx, sy = xx.ravel() // cell, yy.ravel() // cell
     seg_ids = (sx * side + sy).astype(np.int32)
-    seg_obj = ((np.arange(side * side) // side // block) * (side // block + 1)
-               + (np.arange(side * side) % side) // block)
+    seg_obj = (np.arange(side * side) // side // block) * (side // block + 1) + (
+        np.arange(side * side) % side
+    ) // block
     _, seg_obj = np.unique(seg_obj, return_inverse=True)
     seg_obj = seg_obj.astype(np.int32)
     # number segments object by object, as the hierarchy does
@@ -55,9 +58,16 @@ def grid_scene(rng: np.random.Generator, num_segments: int, dim: int = 256, cell
     new_id[order] = np.arange(order.size)
     seg_ids, seg_obj = new_id[seg_ids].astype(np.int32), seg_obj[order]
     m = int(seg_obj.max()) + 1
-    feats = unit_rows(rng, m, dim)[seg_obj] + 0.07 * rng.standard_normal((seg_obj.size, dim), dtype=np.float32)
-    h = Hierarchy(seg_obj[seg_ids], seg_ids, seg_obj, m,
-                  segment_features=feats / np.linalg.norm(feats, axis=1, keepdims=True))
+    feats = unit_rows(rng, m, dim)[seg_obj] + 0.07 * rng.standard_normal(
+        (seg_obj.size, dim), dtype=np.float32
+    )
+    h = Hierarchy(
+        seg_obj[seg_ids],
+        seg_ids,
+        seg_obj,
+        m,
+        segment_features=feats / np.linalg.norm(feats, axis=1, keepdims=True),
+    )
     return Mesh(verts.astype(np.float32), np.zeros((0, 3), np.int32)), h
 
 
@@ -68,7 +78,11 @@ def build_scene(num_objects: int, num_views: int, W: int, H: int, seed: int = 0)
     rng = np.random.default_rng(seed)
     room = o3d.geometry.TriangleMesh.create_box(10, 8, 3).subdivide_midpoint(6)
     room.triangles = o3d.utility.Vector3iVector(np.asarray(room.triangles)[:, ::-1])  # face inwards
-    verts, faces, ids = [np.asarray(room.vertices)], [np.asarray(room.triangles)], [np.full(len(room.vertices), -1)]
+    verts, faces, ids = (
+        [np.asarray(room.vertices)],
+        [np.asarray(room.triangles)],
+        [np.full(len(room.vertices), -1)],
+    )
     offset = len(room.vertices)
     for o in range(num_objects):
         size = rng.uniform(0.2, 0.8, 3)

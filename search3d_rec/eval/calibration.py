@@ -34,7 +34,9 @@ def neighbour_cosines(scan, h: Hierarchy, max_distance: float = 0.07) -> tuple[n
     return cos[same], cos[~same]
 
 
-def sweep(rooms, encoder, thresholds: np.ndarray, merge_distance: float, vocabulary: Vocabulary) -> list[dict]:
+def sweep(
+    rooms, encoder, thresholds: np.ndarray, merge_distance: float, vocabulary: Vocabulary
+) -> list[dict]:
     """Part AP/AP50/AP25 of the merged hierarchy (avg search) per threshold, pooled over the rooms
     (`rooms`: (scan, hierarchy with features, before merging) pairs)."""
     # The queries, their embeddings and the GT ids do not depend on the threshold: once per room.
@@ -49,12 +51,21 @@ def sweep(rooms, encoder, thresholds: np.ndarray, merge_distance: float, vocabul
         scenes, segments = [], []
         for scan, raw, pq, text, gt_ids in per_room:
             merged, _ = merge_segments(scan.mesh, raw, threshold=float(t), max_distance=merge_distance)
-            preds = labelled_predictions(merged.segment_masks(), class_scores(merged, text, "avg"), pq.class_ids)
+            preds = labelled_predictions(
+                merged.segment_masks(), class_scores(merged, text, "avg"), pq.class_ids
+            )
             scenes.append((gt_ids, preds))
             segments.append(merged.num_segments)
         result = evaluate_instances(scenes, class_ids, min_region_size=10)
-        rows.append({"threshold": round(float(t), 3), "ap": result.ap, "ap50": result.ap50, "ap25": result.ap25,
-                     "segments": int(np.mean(segments))})
+        rows.append(
+            {
+                "threshold": round(float(t), 3),
+                "ap": result.ap,
+                "ap50": result.ap50,
+                "ap25": result.ap25,
+                "segments": int(np.mean(segments)),
+            }
+        )
     return rows
 
 

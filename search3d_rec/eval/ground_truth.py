@@ -64,7 +64,10 @@ def gt_hierarchy(mesh: Mesh, gt: GroundTruth) -> Hierarchy:
     new_id[order] = np.arange(len(parts), dtype=np.int32)
     segment_ids = np.full(mesh.num_vertices, -1, dtype=np.int32)
     segment_ids[has] = new_id[np.searchsorted(parts, part[has])]
-    return Hierarchy(object_ids, segment_ids, owner[order].astype(np.int32), len(objects),
-                     params={"object_backend": "gt", "segments": "gt parts"})
-
-
+    return Hierarchy(
+        object_ids,
+        segment_ids,
+        owner[order].astype(np.int32),
+        len(objects),
+        params={"object_backend": "gt", "segments": "gt parts"},
+    )

@@ -28,13 +28,16 @@ def class_scores(h: Hierarchy, text: np.ndarray, level: str) -> np.ndarray:
     return np.stack([r.segment_scores for r in results], axis=1)
 
 
-def labelled_predictions(masks: list[np.ndarray], scores: np.ndarray, class_ids: list[int],
-                         all_ones: bool = False) -> list[Prediction]:
+def labelled_predictions(
+    masks: list[np.ndarray], scores: np.ndarray, class_ids: list[int], all_ones: bool = False
+) -> list[Prediction]:
     """One prediction per mask: the argmax class, confidence = its score (or 1.0)."""
     best = np.argmax(scores, axis=1) if len(masks) else np.zeros(0, dtype=np.int64)
     ids = np.asarray(class_ids)
-    return [Prediction(m, int(ids[b]), 1.0 if all_ones else float(scores[i, b]))
-            for i, (m, b) in enumerate(zip(masks, best, strict=True))]
+    return [
+        Prediction(m, int(ids[b]), 1.0 if all_ones else float(scores[i, b]))
+        for i, (m, b) in enumerate(zip(masks, best, strict=True))
+    ]
 
 
 def material_vertex_labels(h: Hierarchy, scores: np.ndarray) -> np.ndarray:
@@ -53,7 +56,9 @@ def segment_majority(h: Hierarchy, vertex_label: np.ndarray) -> np.ndarray:
     return np.array([_majority(vertex_label[m]) for m in h.segment_masks()], dtype=np.int64)
 
 
-def precision_at_k(h: Hierarchy, scores: np.ndarray, vertex_label: np.ndarray, label: int, k: int = TOP) -> dict:
+def precision_at_k(
+    h: Hierarchy, scores: np.ndarray, vertex_label: np.ndarray, label: int, k: int = TOP
+) -> dict:
     """Precision of the k best segments for `label`, a segment counting when its majority vertex label is
     `label`; k is capped at the number of such segments (none: precision NaN)."""
     majority = segment_majority(h, vertex_label)
@@ -65,7 +70,9 @@ def precision_at_k(h: Hierarchy, scores: np.ndarray, vertex_label: np.ndarray, l
     return {"precision": float(np.mean(majority[top] == label)), "k": kk, "relevant": relevant}
 
 
-def best_match_iou(h: Hierarchy, scores: np.ndarray, gt_ids: np.ndarray, class_id: int, k: int = TOP) -> float:
+def best_match_iou(
+    h: Hierarchy, scores: np.ndarray, gt_ids: np.ndarray, class_id: int, k: int = TOP
+) -> float:
     """Best IoU between any of the k best segments and any GT instance of `class_id` (NaN: none in GT)."""
     instances = np.unique(gt_ids[gt_ids // 1000 == class_id])
     if instances.size == 0:

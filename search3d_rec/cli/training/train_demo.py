@@ -283,7 +283,7 @@ def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None 
           ) -> dict:
     """Render (unless `data` is given), train, calibrate the merge threshold on fused segment features of
     held-out rooms (`merge_calibration`), save `out` (+ .json)."""
-    from search3d_rec.cli.calibrate import calibrate
+    from search3d_rec.cli.training.merge_calibration import calibrate
 
     torch.set_num_threads(max(1, min(torch.get_num_threads(), 2 * tcfg.workers)))
     world = World.load()
