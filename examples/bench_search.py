@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from search3d_rec.eval.bench_fixtures import grid_scene, random_hierarchy, unit_rows
-from search3d_rec.search import SearchIndex
+from search3d_rec.retrieval import SearchIndex
 from search3d_rec.segment_features.merging import merge_segments
 
 

@@ -25,6 +25,8 @@ FORMAT_VERSION = 1
 
 @dataclass
 class Hierarchy:
+    """The scene tree: per-vertex object and segment ids, each segment's object, and their features."""
+
     object_ids: np.ndarray  # (N,) int32 per mesh vertex, -1 = no object
     segment_ids: np.ndarray  # (N,) int32 per mesh vertex, -1 = no segment; global ids 0..S-1
     segment_object: np.ndarray  # (S,) int32: the object each segment belongs to

@@ -55,6 +55,8 @@ class PipelineConfig:
 
 @dataclass
 class PipelineResult:
+    """What `run_pipeline` returns: the posed scan, its mesh, the hierarchy, merges, answers, timings."""
+
     scan: Scan
     mesh: Mesh
     hierarchy: Hierarchy
@@ -342,7 +344,7 @@ def write_scene(result: PipelineResult, path: str, encoder) -> None:
 def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: str = "auto",
                    mode: str = "avg", top: int = 10, mesh: Mesh | None = None, recorder=None) -> list:
     """Encode the queries and run the hierarchical search; each result is also sent to the recorder."""
-    from search3d_rec.search import Searcher
+    from search3d_rec.retrieval import Searcher
 
     searcher = Searcher(hierarchy, encoder, mode=mode, top=top)
     results = searcher.search(queries, target=level)

@@ -20,6 +20,8 @@ from search3d_rec.scan import Frame, Mesh, Scan
 
 @runtime_checkable
 class Recorder(Protocol):
+    """What the pipeline reports to: one `on_<event>` call per intermediate (see the module docstring)."""
+
     def on_scan(self, scan: Scan) -> None:
         """Input: given mesh (static), ground truth (static, AnnotationContext), camera trajectory."""
 

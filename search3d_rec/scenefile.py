@@ -45,6 +45,8 @@ _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed entry times: same content, same bytes
 
 @dataclass
 class SceneFile:
+    """A loaded scene file: mesh, hierarchy with features, the encoder it was built with, parameters."""
+
     mesh: Mesh
     hierarchy: Hierarchy
     encoder_name: str

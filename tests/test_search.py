@@ -3,7 +3,7 @@ import pytest
 
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.search import (
+from search3d_rec.retrieval import (
     ZERO_FEATURE_SCORE,
     Searcher,
     auto_level,

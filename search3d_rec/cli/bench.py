@@ -203,7 +203,7 @@ def _median_best_ms(repeats: int, fn) -> tuple[float, float]:
 def bench_search(dims: list[int], sizes: tuple[int, ...], repeats: int) -> list[dict]:
     """Latency of one embedded query against random hierarchies, segment and object level."""
     from search3d_rec.eval.bench_fixtures import random_hierarchy, unit_rows
-    from search3d_rec.search import SearchIndex
+    from search3d_rec.retrieval import SearchIndex
 
     rng = np.random.default_rng(0)
     rows = []

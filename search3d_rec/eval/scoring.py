@@ -9,7 +9,7 @@ import numpy as np
 
 from search3d_rec.eval.metrics import Prediction
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.search import SearchIndex, normalize, top_indices
+from search3d_rec.retrieval import SearchIndex, normalize, top_indices
 
 TOP = 10  # results looked at per retrieval query
 

@@ -35,6 +35,8 @@ Classifier = Callable[[str], str]
 
 @dataclass
 class Hit:
+    """One ranked answer: an object or a segment, its owning object and its score."""
+
     rank: int  # 0-based
     kind: str  # "object" | "segment"
     id: int  # object id or segment id
@@ -45,6 +47,8 @@ class Hit:
 
 @dataclass
 class QueryResult:
+    """The answer to one query: ranked hits and the scores of every object and segment."""
+
     query: str
     target: str  # "object" | "segment"
     object_scores: np.ndarray  # (M,) float32 cos(t, f_obj)
