@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 
@@ -61,10 +62,8 @@ def normalize(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float32)
     if not np.isfinite(x).all():
         raise InputError("features or query embeddings contain NaN/inf; rebuild the scene or check the encoder")
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    valid = norm[..., 0] > 0
-    out = np.divide(x, norm, out=np.zeros_like(x), where=norm > 0)
-    return np.ascontiguousarray(out), valid
+    out = normalize_rows(x)
+    return out, out.any(axis=-1)
 
 
 # Attribute words (materials, finishes, colours): such queries describe parts as much as objects, so

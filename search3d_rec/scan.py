@@ -76,6 +76,20 @@ class Mesh:
     def num_vertices(self) -> int:
         return int(self.vertices.shape[0])
 
+    def vertex_normals(self) -> np.ndarray:
+        """(N, 3) float64 area-weighted unit vertex normals from the face winding (zero for vertices in no
+        face). The one vertex-normal rule of the method; only `parts.py` keeps its own running-mean normals,
+        on purpose, to stay bit-exact with ScanNet's segmentator."""
+        v = self.vertices.astype(np.float64)
+        f = self.faces
+        face_normal = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        n = np.zeros_like(v)
+        for corner in range(3):
+            for axis in range(3):
+                n[:, axis] += np.bincount(f[:, corner], weights=face_normal[:, axis], minlength=len(v))
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
 
 @dataclass
 class GroundTruth:

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from search3d_rec import __version__
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Mesh
@@ -73,18 +74,6 @@ def _to_json(header: dict) -> bytes:
         return json.dumps(header, default=_json_default, indent=1, sort_keys=True).encode()
     except (TypeError, ValueError) as err:
         raise InputError(f"scene parameters cannot be saved ({err}); pass plain numbers, strings, lists, dicts") from None
-
-
-def _unit16(x: np.ndarray) -> np.ndarray:
-    x = np.asarray(x, dtype=np.float32)
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return np.divide(x, norm, out=np.zeros_like(x), where=norm > 0).astype(np.float16)
-
-
-def _unit32(x: np.ndarray) -> np.ndarray:
-    x = np.asarray(x, dtype=np.float32)
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return np.divide(x, norm, out=np.zeros_like(x), where=norm > 0)
 
 
 def _merge_arrays(merges: list[MergeRecord]) -> dict[str, np.ndarray]:
@@ -155,9 +144,9 @@ def save_scene(
     if h.object_scores is not None:
         arrays["object_scores"] = np.asarray(h.object_scores, np.float32)
     if h.object_features is not None:
-        arrays["object_features"] = _unit16(h.object_features)
+        arrays["object_features"] = normalize_rows(h.object_features, np.float16)
     if h.segment_features is not None:
-        arrays["segment_features"] = _unit16(h.segment_features)
+        arrays["segment_features"] = normalize_rows(h.segment_features, np.float16)
     if merges:
         arrays.update(_merge_arrays(merges))
     problem = _check_shapes(arrays, int(h.num_objects), int(encoder_dim))
@@ -242,8 +231,8 @@ def load_scene(path: str | os.PathLike) -> SceneFile:
         segment_object=arrays["segment_object"].astype(np.int32),
         num_objects=num_objects,
         object_scores=arrays["object_scores"].astype(np.float32) if "object_scores" in arrays else None,
-        object_features=_unit32(arrays["object_features"]) if "object_features" in arrays else None,
-        segment_features=_unit32(arrays["segment_features"]) if "segment_features" in arrays else None,
+        object_features=normalize_rows(arrays["object_features"]) if "object_features" in arrays else None,
+        segment_features=normalize_rows(arrays["segment_features"]) if "segment_features" in arrays else None,
         params=copy.deepcopy(header.get("hierarchy_params", params)),
         segment_ids_raw=arrays["segment_ids_raw"].astype(np.int32) if "segment_ids_raw" in arrays else None,
     )

@@ -124,7 +124,11 @@ class Encoder(ABC):
 
 
 def _unit(emb: torch.Tensor) -> np.ndarray:
-    """Row-wise L2 normalisation in float32, returned as numpy."""
+    """Row-wise L2 normalisation in float32, returned as numpy.
+
+    Stays in torch (on the encoder's device, before the copy to the host) rather than using
+    `search3d_rec.arrays.normalize_rows`: a model's embedding is never all-zero, and the scene's arrays are
+    normalised once more with `normalize_rows` where zero rows matter (fused sums, the scene file)."""
     emb = emb.detach().float()
     emb = emb / emb.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     return emb.cpu().numpy().astype(np.float32, copy=False)

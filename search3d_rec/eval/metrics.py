@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 
 AP_OVERLAPS = np.arange(0.5, 0.95, 0.05)  # 0.50 … 0.90 (9 values)
@@ -269,10 +270,8 @@ def assign_labels(mask_features: np.ndarray, text_features: np.ndarray, all_ones
 
     OpenMask3D and Open3DIS give every mask confidence 1.0; both conventions are supported.
     """
-    f = np.asarray(mask_features, dtype=np.float32)
-    t = np.asarray(text_features, dtype=np.float32)
-    f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
-    t = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    f = normalize_rows(mask_features)
+    t = normalize_rows(text_features)
     sims = f @ t.T
     labels = np.argmax(sims, axis=1)
     conf = np.ones(len(labels)) if all_ones else sims[np.arange(len(labels)), labels]

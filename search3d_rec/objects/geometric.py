@@ -17,7 +17,6 @@ from search3d_rec.objects.planes import (
     hugs_structure,
     sample_surface,
     structure_vertices,
-    vertex_normals,
 )
 from search3d_rec.objects.proposals import ObjectProposals
 from search3d_rec.parts import submesh_faces
@@ -231,7 +230,7 @@ def geometric_objects(
     floating = floating_components(mesh.vertices, masks, planes, structure, up_axis, radius, plane_distance)
     masks = merge_floating(mesh.vertices, masks, floating, max_gap)
     if up_axis is not None and split_on_top and floor_height(planes, up_axis) is not None:
-        normals, areas = vertex_normals(mesh), vertex_areas(mesh)
+        normals, areas = mesh.vertex_normals(), vertex_areas(mesh)
         masks = [
             p for m in masks for p in split_resting(mesh, m, up_axis, normals, areas, radius, min_vertices)
         ]

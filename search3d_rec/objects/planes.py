@@ -133,18 +133,6 @@ def find_structure_planes(
     return planes
 
 
-def vertex_normals(mesh: Mesh) -> np.ndarray:
-    """Area-weighted vertex normals from the face winding, unit length (zero for vertices in no face)."""
-    v = mesh.vertices.astype(np.float64)
-    f = mesh.faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for i in range(3):
-        np.add.at(n, f[:, i], fn)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
-
-
 def structure_vertices(
     mesh: Mesh, planes: list[Plane], distance: float = 0.03, min_facing: float = 0.5
 ) -> np.ndarray:
@@ -157,7 +145,7 @@ def structure_vertices(
     """
     out = np.zeros(mesh.num_vertices, dtype=bool)
     v = mesh.vertices.astype(np.float64)
-    normals = vertex_normals(mesh)
+    normals = mesh.vertex_normals()
     no_normal = ~normals.any(axis=1)
     for p in planes:
         if not p.structural:
