@@ -4,6 +4,8 @@ over it at the end, removed if writing fails (a crash never leaves a half-writte
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -11,13 +13,35 @@ from typing import IO
 
 
 @contextmanager
-def atomic_output(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
-    """A file (binary by default, `mode="w"` for text) that appears at `path` only when the block completes."""
+def atomic_output(path: str | os.PathLike, mode: str = "wb", permissions: int | None = None) -> Iterator[IO]:
+    """A file (binary by default, `mode="w"` for text) that appears at `path` only when the block completes.
+
+    `permissions` (e.g. 0o644 for a file meant to be shared) is set on the file before it appears;
+    None keeps what `open` gives under the process's umask.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, mode) as f:
             yield f
+        if permissions is not None:
+            os.chmod(tmp, permissions)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+@contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """A folder, filled inside the block, that replaces `path` (and whatever was there) only when the
+    block completes; on failure the temporary folder is removed and `path` is left as it was."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp
+        if path.exists():
+            shutil.rmtree(path)
+        tmp.rename(path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -8,14 +8,14 @@ object in order of their smallest vertex index.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
+from search3d_rec.jsonable import to_jsonable
 from search3d_rec.objects.proposals import ObjectProposals
 from search3d_rec.parts import SEARCH3D_CLEANUP_MIN, SEARCH3D_K, SEARCH3D_MIN_VERTICES, segment_object_stages
 from search3d_rec.scan import Mesh
@@ -155,7 +155,7 @@ def save_hierarchy(path: str | Path, h: Hierarchy) -> Path:
     arrays: dict[str, np.ndarray] = {
         "format_version": np.array(FORMAT_VERSION),
         "num_objects": np.array(h.num_objects),
-        "params_json": np.array(json.dumps(h.params, sort_keys=True)),
+        "params_json": np.array(json.dumps(to_jsonable(h.params, strict=False), sort_keys=True)),
     }
     for name in _ARRAYS:
         value = getattr(h, name)
@@ -166,14 +166,8 @@ def save_hierarchy(path: str | Path, h: Hierarchy) -> Path:
         if value is not None:
             arrays[name] = np.asarray(value, dtype=np.float16)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as fh:
+        np.savez_compressed(fh, **arrays)
     return path
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from search3d_rec.jsonable import to_jsonable
 from search3d_rec.scan import Scan
 
 
@@ -61,21 +62,6 @@ def _ground_truth(scan: Scan) -> dict | None:
     }
 
 
-def _json_value(value):
-    """Metadata as JSON-ready values (arrays → lists, other objects → str)."""
-    if isinstance(value, dict):
-        return {str(k): _json_value(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_value(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if value is None or isinstance(value, bool | int | float | str):
-        return value
-    return str(value)
-
-
 def describe_scan(scan: Scan, per_frame: bool = False) -> dict:
     """Counts and metadata of a scan (JSON-serialisable); `per_frame` adds index/timestamp/K/pose lists."""
     posed = sum(i.cam_to_world is not None for i in scan.infos)
@@ -92,7 +78,7 @@ def describe_scan(scan: Scan, per_frame: bool = False) -> dict:
         "mesh": _mesh(scan),
         "ground_truth": _ground_truth(scan),
         "skipped_frames": len(scan.skipped_frames),
-        "metadata": _json_value(scan.metadata),
+        "metadata": to_jsonable(scan.metadata, strict=False),
     }
     if per_frame:
         out["per_frame"] = [

@@ -10,14 +10,13 @@ the C++; the union-find loops are compiled with numba.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
 from search3d_rec.scan import Mesh
 
@@ -309,12 +308,6 @@ def write_segs_json(
         "segIndices": [int(x) for x in np.asarray(labels).reshape(-1)],
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path, "w") as fh:
+        json.dump(doc, fh)
     return path

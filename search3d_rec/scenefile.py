@@ -23,7 +23,6 @@ import copy
 import io
 import json
 import os
-import tempfile
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -33,8 +32,10 @@ import numpy as np
 
 from search3d_rec import __version__
 from search3d_rec.arrays import normalize_rows
+from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.jsonable import to_jsonable
 from search3d_rec.scan import Mesh
 from search3d_rec.segment_features.merging import MergeRecord
 
@@ -59,19 +60,9 @@ class SceneFile:
     format_version: int = FORMAT_VERSION
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
 def _to_json(header: dict) -> bytes:
     try:
-        return json.dumps(header, default=_json_default, indent=1, sort_keys=True).encode()
+        return json.dumps(to_jsonable(header), indent=1, sort_keys=True).encode()
     except (TypeError, ValueError) as err:
         raise InputError(f"scene parameters cannot be saved ({err}); pass plain numbers, strings, lists, dicts") from None
 
@@ -125,7 +116,7 @@ def save_scene(
     provenance: dict,
     merges: list[MergeRecord] | None = None,
 ) -> None:
-    """Write a scene file atomically (temporary name in the same folder, then os.replace)."""
+    """Write a scene file atomically (`atomic_output`: temporary name in the same folder, then renamed)."""
     path = Path(path)
     if not path.parent.is_dir():
         raise InputError(f"{path}: folder {path.parent} does not exist; create it or choose another --scene-out")
@@ -168,20 +159,13 @@ def save_scene(
         header["hierarchy_params"] = h.params
     header_bytes = _to_json(header)
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
-            zf.writestr(zipfile.ZipInfo(HEADER, _ZIP_TIME), header_bytes, zipfile.ZIP_DEFLATED)
-            for name in sorted(arrays):
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-                zf.writestr(zipfile.ZipInfo(f"{name}.npy", _ZIP_TIME), buf.getvalue(), zipfile.ZIP_DEFLATED)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a scene file is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # a scene file is meant to be shared: readable by everyone, whatever the umask
+    with atomic_output(path, permissions=0o644) as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        zf.writestr(zipfile.ZipInfo(HEADER, _ZIP_TIME), header_bytes, zipfile.ZIP_DEFLATED)
+        for name in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            zf.writestr(zipfile.ZipInfo(f"{name}.npy", _ZIP_TIME), buf.getvalue(), zipfile.ZIP_DEFLATED)
 
 
 def _read_header(zf: zipfile.ZipFile, path: str) -> dict:

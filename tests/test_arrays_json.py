@@ -37,3 +37,28 @@ def test_to_jsonable_strict_refuses_unknown_objects():
     with pytest.raises(TypeError, match="object is not JSON"):
         to_jsonable({"x": object()})
     assert to_jsonable({"x": object()}, strict=False)["x"].startswith("<object")
+
+
+def test_atomic_output_permissions_and_atomic_dir(tmp_path):
+    """A shared output gets the asked permissions; a folder appears whole or not at all."""
+    import os
+
+    import pytest
+
+    from search3d_rec.atomic import atomic_dir, atomic_output
+
+    target = tmp_path / "scene.bin"
+    with atomic_output(target, permissions=0o640) as f:
+        f.write(b"x")
+    assert target.read_bytes() == b"x" and (os.stat(target).st_mode & 0o777) == 0o640
+
+    folder = tmp_path / "ws"
+    with atomic_dir(folder) as tmp:
+        (tmp / "a.txt").write_text("1")
+        assert not folder.exists()
+    assert (folder / "a.txt").read_text() == "1"
+    with pytest.raises(RuntimeError), atomic_dir(folder) as tmp:
+        (tmp / "b.txt").write_text("2")
+        raise RuntimeError("writer failed")
+    assert sorted(p.name for p in folder.iterdir()) == ["a.txt"]  # the old folder is untouched
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary left

@@ -4,13 +4,14 @@ COLMAP workspace that the COLMAP loader reads back, with the scan's metric depth
 from __future__ import annotations
 
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from search3d_rec.atomic import atomic_dir
 
 
 def build_model(image_dir: Path, work_dir: Path, K: np.ndarray | None = None):
@@ -75,24 +76,21 @@ def colmap_workspace(
     evenly spaced frames of `scan`; the folder appears only when complete."""
     positions = np.linspace(0, len(scan) - 1, min(frames, len(scan))).round().astype(int)
     out = Path(workspace)
-    tmp = Path(tempfile.mkdtemp(prefix=".colmap-", dir=out.parent if out.parent.exists() else None))
-    (tmp / "images").mkdir()
-    (tmp / "depth").mkdir()
-    reference = {}
-    for position in positions:
-        frame = scan[int(position)]
-        name = f"{frame.index:06d}.png"
-        cv2.imwrite(str(tmp / "images" / name), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
-        cv2.imwrite(str(tmp / "depth" / name), np.round(frame.depth * 1000).astype(np.uint16))
-        if frame.cam_to_world is not None:
-            reference[name] = frame.cam_to_world
-    start = time.perf_counter()
-    model = build_model(tmp / "images", tmp, None if free_intrinsics else scan.infos[0].K)
-    seconds = time.perf_counter() - start
-    (tmp / "sparse" / "0").mkdir(parents=True)
-    model.write_binary(str(tmp / "sparse" / "0"))
-    shutil.rmtree(tmp / "sparse_all", ignore_errors=True)
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
+    with atomic_dir(out) as tmp:
+        (tmp / "images").mkdir()
+        (tmp / "depth").mkdir()
+        reference = {}
+        for position in positions:
+            frame = scan[int(position)]
+            name = f"{frame.index:06d}.png"
+            cv2.imwrite(str(tmp / "images" / name), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(tmp / "depth" / name), np.round(frame.depth * 1000).astype(np.uint16))
+            if frame.cam_to_world is not None:
+                reference[name] = frame.cam_to_world
+        start = time.perf_counter()
+        model = build_model(tmp / "images", tmp, None if free_intrinsics else scan.infos[0].K)
+        seconds = time.perf_counter() - start
+        (tmp / "sparse" / "0").mkdir(parents=True)
+        model.write_binary(str(tmp / "sparse" / "0"))
+        shutil.rmtree(tmp / "sparse_all", ignore_errors=True)
     return Workspace(out, model, len(positions), reference, seconds)
