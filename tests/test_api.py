@@ -59,3 +59,26 @@ def test_notebook_example_runs(capsys):
     notebook_api.main(["--room", "synthetic:small?seed=1&frames=6"])
     out = capsys.readouterr().out
     assert "objects" in out and "'table' → object" in out
+
+
+def test_segment_crop_expansion_is_a_config_parameter_stored_in_the_scene(tmp_path):
+    from search3d_rec import PipelineConfig, load_scene, run_pipeline
+
+    encoder = HashEncoder()
+    scan = open_scan("synthetic:small?seed=1&frames=6")
+    base = run_pipeline(scan, PipelineConfig(merge=False), encoder=encoder)
+    wide = run_pipeline(scan, PipelineConfig(merge=False, segment_crop_expand=0.4), encoder=encoder,
+                        scene_out=str(tmp_path / "w.s3d"))
+    assert not np.allclose(base.hierarchy.segment_features, wide.hierarchy.segment_features)
+    assert load_scene(tmp_path / "w.s3d").params["segment_crop_expand"] == 0.4
+
+
+def test_cli_options_override_the_config_only_when_given():
+    from search3d_rec.cli import build_parser
+    from search3d_rec.cli.common import pipeline_config
+    from search3d_rec.pipeline import PipelineConfig
+
+    parser = build_parser()
+    assert pipeline_config(parser.parse_args(["run", "synthetic"])) == PipelineConfig()
+    args = parser.parse_args(["run", "synthetic", "--frame-step", "2", "--no-merge", "--mode", "max"])
+    assert pipeline_config(args) == PipelineConfig(frame_step=2, merge=False, search_mode="max")

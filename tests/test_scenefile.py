@@ -7,9 +7,9 @@ import pytest
 from search3d_rec import scenefile
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.retrieval import search
 from search3d_rec.scan import Mesh
 from search3d_rec.scenefile import check_encoder, load_scene, save_scene
-from search3d_rec.retrieval import search
 from search3d_rec.segment_features.merging import MergeRecord
 
 
