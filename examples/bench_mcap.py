@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from loaders import open_scan
-from loaders.mcap_export import export_mcap
+from loaders.export.mcap import export_mcap
 from search3d_rec.scan import FrameInfo, Scan
 
 
@@ -55,7 +55,7 @@ def rss_mb() -> float:
 
 def read_back(path: str) -> dict:
     """Index and read every frame; peak RSS at three points."""
-    from loaders.mcap import open_mcap
+    from loaders.mcap.reader import open_mcap
 
     out = {"rss_start_mb": rss_mb()}
     t = time.perf_counter()

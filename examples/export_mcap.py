@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 
 from loaders import open_scan
-from loaders.mcap import describe_mcap
-from loaders.mcap_export import export_mcap
+from loaders.export.mcap import export_mcap
+from loaders.mcap.describe import describe_mcap
 
 
 def main() -> None:

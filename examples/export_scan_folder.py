@@ -15,7 +15,7 @@ import sys
 import time
 
 from loaders import open_scan
-from loaders.export import export_scan_folder
+from loaders.export.scan_folder import export_scan_folder
 from search3d_rec.errors import InputError
 from search3d_rec.inspect import describe_scan, format_description
 

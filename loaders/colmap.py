@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loaders.registry import register
+from loaders.spec import LoaderSpec
 from search3d_rec.errors import FrameReadError, InputError
 from search3d_rec.scan import FrameInfo, Mesh, Scan
 
@@ -33,7 +33,13 @@ _IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 
 def find_model_dir(root: Path) -> Path | None:
     """The sparse model folder inside a workspace (or the folder itself)."""
-    for candidate in (root, root / "sparse", root / "sparse" / "0", root / "dense" / "sparse", root / "dense" / "0" / "sparse"):
+    for candidate in (
+        root,
+        root / "sparse",
+        root / "sparse" / "0",
+        root / "dense" / "sparse",
+        root / "dense" / "0" / "sparse",
+    ):
         if any((candidate / f).exists() for f in _MODEL_FILES):
             return candidate
     sparse = root / "sparse"
@@ -75,8 +81,10 @@ def camera_intrinsics(camera) -> tuple[np.ndarray, np.ndarray | None, bool]:
         fx, fy, cx, cy = p[:4]
         extra = p[4:]
     else:
-        raise InputError(f"COLMAP camera model {name} is not supported; undistort the images first "
-                         "(colmap image_undistorter) and load the dense workspace")
+        raise InputError(
+            f"COLMAP camera model {name} is not supported; undistort the images first "
+            "(colmap image_undistorter) and load the dense workspace"
+        )
     K = np.array([[fx, 0, cx - 0.5], [0, fy, cy - 0.5], [0, 0, 1.0]])
     if name in ("SIMPLE_PINHOLE", "PINHOLE") or not np.any(extra):
         return K, None, False
@@ -104,8 +112,12 @@ def _undistort_maps(K: np.ndarray, D: np.ndarray, fisheye: bool, size: tuple[int
 def _find_image_dir(root: Path, model_dir: Path, image_dir: str | None) -> Path:
     if image_dir:
         return Path(image_dir)
-    for candidate in (model_dir.parent / "images", model_dir.parent.parent / "images", root / "images",
-                      root / "dense" / "images"):
+    for candidate in (
+        model_dir.parent / "images",
+        model_dir.parent.parent / "images",
+        root / "images",
+        root / "dense" / "images",
+    ):
         if candidate.is_dir():
             return candidate
     raise InputError(f"{root}: no images/ folder next to the COLMAP model; pass --opt image_dir=PATH")
@@ -148,8 +160,14 @@ def _read_user_depth(path: Path, depth_scale: float) -> np.ndarray:
     return depth
 
 
-def estimate_scale(points_world: np.ndarray, poses_w2c: list[np.ndarray], Ks: list[np.ndarray],
-                   depths: list[np.ndarray], max_points: int = 4000, seed: int = 0) -> tuple[float, float, int]:
+def estimate_scale(
+    points_world: np.ndarray,
+    poses_w2c: list[np.ndarray],
+    Ks: list[np.ndarray],
+    depths: list[np.ndarray],
+    max_points: int = 4000,
+    seed: int = 0,
+) -> tuple[float, float, int]:
     """(median metric/model ratio, relative spread of per-image medians, samples) from sparse points.
 
     Each image's sparse points are projected with its model pose; the ratio of the depth image's value at
@@ -177,14 +195,15 @@ def estimate_scale(points_world: np.ndarray, poses_w2c: list[np.ndarray], Ks: li
             per_image.append(float(np.median(ratios)))
             total += len(ratios)
     if not per_image:
-        raise InputError("cannot align the COLMAP model to the depth: no sparse point projects onto valid depth")
+        raise InputError(
+            "cannot align the COLMAP model to the depth: no sparse point projects onto valid depth"
+        )
     medians = np.asarray(per_image)
     scale = float(np.median(medians))
     q75, q25 = np.percentile(medians, [75, 25])
     return scale, float((q75 - q25) / scale), total
 
 
-@register("colmap", _detect, "a COLMAP model or workspace (cameras/images/points3D) + images + depth", priority=5)
 def open_colmap(
     uri: str,
     image_dir: str | None = None,
@@ -217,8 +236,17 @@ def open_colmap(
             continue
         color_path = images_folder / im.name
         if depth_kind == "mvs":
-            depth_path = next((p for p in (depth_folder / f"{im.name}.geometric.bin",
-                                           depth_folder / f"{im.name}.photometric.bin") if p.exists()), None)
+            depth_path = next(
+                (
+                    p
+                    for p in (
+                        depth_folder / f"{im.name}.geometric.bin",
+                        depth_folder / f"{im.name}.photometric.bin",
+                    )
+                    if p.exists()
+                ),
+                None,
+            )
         else:
             depth_path = _user_depth_file(depth_folder, im.name)
         if not color_path.exists() or depth_path is None:
@@ -228,23 +256,32 @@ def open_colmap(
         w2c = np.vstack([np.asarray(cw.matrix(), dtype=np.float64), [0, 0, 0, 1]])
         camera = rec.cameras[im.camera_id]
         K, D, fisheye = camera_intrinsics(camera)
-        entries.append((im.name, color_path, depth_path, w2c, K, D, fisheye, int(camera.width), int(camera.height)))
+        entries.append(
+            (im.name, color_path, depth_path, w2c, K, D, fisheye, int(camera.width), int(camera.height))
+        )
     if skipped:
         log.warning("COLMAP: skipped %d image(s): %s", len(skipped), "; ".join(skipped[:10]))
     if not entries:
         raise InputError(f"{root}: no registered image has both a colour image and depth")
 
-    read_depth = (lambda p: read_colmap_depth(p)) if depth_kind == "mvs" else (lambda p: _read_user_depth(p, depth_scale))
+    read_depth = (
+        (lambda p: read_colmap_depth(p))
+        if depth_kind == "mvs"
+        else (lambda p: _read_user_depth(p, depth_scale))
+    )
     spread, samples = 0.0, 0
     if scale is None:
         if depth_kind == "user":
             points = np.asarray([p.xyz for p in rec.points3D.values()], dtype=np.float64)
             if len(points) == 0:
-                raise InputError(f"{model_dir}: the model has no 3D points to align the depth scale; pass --opt scale=S")
+                raise InputError(
+                    f"{model_dir}: the model has no 3D points to align the depth scale; pass --opt scale=S"
+                )
             step = max(1, len(entries) // 20)  # 20 images are plenty for a median
             sample = entries[::step]
-            scale, spread, samples = estimate_scale(points, [e[3] for e in sample], [e[4] for e in sample],
-                                                    [read_depth(e[2]) for e in sample])
+            scale, spread, samples = estimate_scale(
+                points, [e[3] for e in sample], [e[4] for e in sample], [read_depth(e[2]) for e in sample]
+            )
             if spread > max_scale_spread:
                 raise InputError(
                     f"{root}: depth and COLMAP model disagree on scale (median {scale:.4f}, spread {spread:.1%} > "
@@ -289,8 +326,14 @@ def open_colmap(
         infos,
         read_pixels,
         mesh=mesh,
-        metadata={"colmap_model": str(model_dir), "depth": depth_kind, "scale": scale,
-                  "scale_spread": spread, "scale_samples": samples, "skipped": len(skipped)},
+        metadata={
+            "colmap_model": str(model_dir),
+            "depth": depth_kind,
+            "scale": scale,
+            "scale_spread": spread,
+            "scale_samples": samples,
+            "skipped": len(skipped),
+        },
         loader="colmap",
         pose_source="colmap",
     )
@@ -311,3 +354,14 @@ def _load_mesh(root: Path, model_dir: Path, scale: float) -> Mesh | None:
 
 def _short(err: Exception) -> str:
     return " ".join(str(err).split())[:200]
+
+
+LOADERS = (
+    LoaderSpec(
+        "colmap",
+        _detect,
+        open_colmap,
+        "a COLMAP model or workspace (cameras/images/points3D) + images + depth",
+        5,
+    ),
+)

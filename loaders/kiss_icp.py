@@ -8,25 +8,56 @@ usual advice, clips the far walls of a living room and left too few structural p
 rooms: 30–60 cm drift against 1 cm at 6 m), voxel 0.04 m — set explicitly, because KISS-ICP derives it from max_range only inside `load_config` — and a
 lower adaptive threshold (initial 0.3 m, min motion 0.02 m) instead of the LiDAR defaults.
 
-MCAP logs that carry a `sensor_msgs/PointCloud2` LiDAR topic are posed from the LiDAR instead
-(`lidar_poses_for_scan`, which `estimate_poses` prefers for such scans): KISS-ICP runs on the scans with
-`LIDAR_SETTINGS` (max range 25 m, voxel 0.1 m set explicitly, deskew only when the cloud has per-point
-times), and each camera pose is the LiDAR pose interpolated at the camera stamp (lerp + slerp, never
-extrapolated) composed with the LiDAR → camera transform from TF.
+Scans with a LiDAR are posed from it instead when `estimate_poses` is given a `LidarSource` (the sweeps
+and the LiDAR → camera mount; an MCAP log provides one, `loaders.mcap.lidar.scan_lidar`): KISS-ICP runs
+on the sweeps with `LIDAR_SETTINGS` (max range 25 m, voxel 0.1 m set explicitly, deskew only when the
+cloud has per-point times), and each camera pose is the LiDAR pose interpolated at the camera stamp
+(lerp + slerp, never extrapolated) composed with the LiDAR → camera transform. This module reads no
+file format itself.
 """
 
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 import numpy as np
 
+from loaders.tf_tree import TfBuffer, TfLookupError
 from search3d_rec.errors import FrameReadError, InputError
-from search3d_rec.scan import Scan
+from search3d_rec.scan import FrameInfo, Scan
 
 log = logging.getLogger("search3d_rec")
+
+LIDAR_POSE_SOURCE = "kiss-icp lidar"
+ODOMETRY_FRAME = "kiss_icp_odom"  # the world of LiDAR-odometry poses: the first registered sweep's frame
+
+Sweep = tuple[int, np.ndarray, np.ndarray | None]  # (stamp ns, (N, 3) points in the LiDAR frame, times)
+
+
+class LidarSource(Protocol):
+    """What LiDAR odometry needs from a recording: its sweeps and the LiDAR's mount on the camera."""
+
+    @property
+    def name(self) -> str:
+        """The sensor's name in messages and in the pose source (an MCAP log: the topic)."""
+
+    @property
+    def frame_id(self) -> str:
+        """The LiDAR's frame ('' when the recording names none)."""
+
+    @property
+    def count(self) -> int:
+        """How many sweeps the recording holds."""
+
+    def sweeps(self, bad: Counter) -> Iterable[Sweep]:
+        """The sweeps in time order; unreadable ones are counted in `bad` by reason and left out."""
+
+    def lidar_to_camera(self, stamp: int) -> np.ndarray:
+        """T_lidar_camera at `stamp` (4×4); raises TfLookupError when the mount is unknown then."""
 
 
 @dataclass(frozen=True)
@@ -60,7 +91,7 @@ LIDAR_SETTINGS = KissIcpSettings(
 
 def backproject(depth: np.ndarray, K: np.ndarray, stride: int = 2) -> np.ndarray:
     """(N, 3) float64 points in the camera frame from the valid pixels of a depth image."""
-    v, u = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride]
+    v, u = np.mgrid[0 : depth.shape[0] : stride, 0 : depth.shape[1] : stride]
     z = depth[v, u].astype(np.float64)
     valid = np.isfinite(z) & (z > 0)
     z, u, v = z[valid], u[valid], v[valid]
@@ -91,20 +122,20 @@ def estimate_poses(
     initial_pose: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
     lidar_settings: KissIcpSettings | None = None,
+    lidar: LidarSource | None = None,
 ) -> Scan:
     """The scan with KISS-ICP poses; frames with too few depth points are skipped and counted.
 
-    MCAP scans with a PointCloud2 LiDAR topic (`scan.metadata["lidar_topics"]`) are posed from the LiDAR
-    (`lidar_poses_for_scan`); all others from their depth images. Either way the first frame keeps its
-    input pose when it has one (else `initial_pose`, else identity / the first LiDAR scan's frame)."""
+    With a `lidar` source (`loaders.mcap.lidar.scan_lidar` gives one for MCAP logs with a PointCloud2
+    topic) the poses come from LiDAR odometry (`lidar_poses`), else from the depth images. Either way the
+    first frame keeps its input pose when it has one (else `initial_pose`, else identity / the first
+    LiDAR sweep's frame). A scan its loader already posed from its LiDAR is returned as it is."""
     if len(scan) == 0:
         raise InputError(f"{scan.source}: no frames to estimate poses from")
-    if scan.loader == "mcap" and scan.metadata.get("lidar_topics"):
-        if scan.pose_source.startswith(LIDAR_POSE_SOURCE) and initial_pose is None:
-            return scan  # the loader already posed it from the LiDAR
-        posed = lidar_poses_for_scan(
-            scan.source, scan, scan.metadata.get("lidar_topic"), lidar_settings, initial_pose
-        )
+    if initial_pose is None and scan.pose_source.startswith(LIDAR_POSE_SOURCE):
+        return scan  # the loader already posed it from the LiDAR
+    if lidar is not None:
+        posed = lidar_poses(scan, lidar, lidar_settings, initial_pose)
         return posed if initial_pose is not None else _keep_first_pose(scan, posed)
     settings = settings or KissIcpSettings()
     if initial_pose is None:
@@ -124,7 +155,9 @@ def estimate_poses(
             skipped.append(f"{info.name or info.index}: under 100 valid depth points")
             continue
         odometry.register_frame(points, np.array([]))
-        infos.append(replace(info, cam_to_world=initial_pose @ np.asarray(odometry.last_pose, dtype=np.float64)))
+        infos.append(
+            replace(info, cam_to_world=initial_pose @ np.asarray(odometry.last_pose, dtype=np.float64))
+        )
         if progress is not None:
             progress(position + 1, len(scan))
     if skipped:
@@ -134,9 +167,6 @@ def estimate_poses(
     posed = scan.with_infos(infos, pose_source="kiss-icp")
     posed.metadata = {**scan.metadata, "kiss_icp": settings.__dict__ | {"skipped": len(skipped)}}
     return posed
-
-
-LIDAR_POSE_SOURCE = "kiss-icp lidar"
 
 
 def _keep_first_pose(original: Scan, posed: Scan) -> Scan:
@@ -174,31 +204,73 @@ def lidar_odometry(
     return stamps, poses, skipped
 
 
-def lidar_poses_for_scan(
-    mcap_path: str,
+def lidar_camera_poses(
+    lidar: LidarSource, infos: list[FrameInfo], settings: KissIcpSettings = LIDAR_SETTINGS
+) -> tuple[list[FrameInfo], dict[str, int]]:
+    """`infos` with cam_to_world = LiDAR odometry pose at the frame stamp (interpolated, never
+    extrapolated) ∘ T_lidar_camera, and the counts of frames left out (by reason)."""
+    bad: Counter = Counter()
+    stamps, poses, skipped_scans = lidar_odometry(lidar.sweeps(bad), settings)
+    dropped = sum(bad.values()) + len(skipped_scans)
+    if dropped:
+        reasons = [*(f"{n} {why}" for why, n in bad.items()), *skipped_scans[:5]]
+        log.warning(
+            "%s: LiDAR odometry skipped %d of %d scan(s): %s",
+            lidar.name,
+            dropped,
+            lidar.count,
+            "; ".join(reasons),
+        )
+    if not stamps:
+        raise InputError(f"{lidar.name}: no LiDAR scan could be registered; check the PointCloud2 messages")
+    odometry = TfBuffer()
+    frame = lidar.frame_id or ODOMETRY_FRAME + "_lidar"
+    for stamp, T in zip(stamps, poses, strict=True):
+        odometry.add_matrix(ODOMETRY_FRAME, frame, stamp, T)
+    out, skipped = [], Counter()
+    for info in infos:
+        try:
+            T_odom_lidar = odometry.lookup(ODOMETRY_FRAME, frame, info.timestamp)
+        except TfLookupError:
+            skipped["outside the LiDAR odometry's time range"] += 1
+            continue
+        try:
+            T_lidar_camera = lidar.lidar_to_camera(info.timestamp)
+        except TfLookupError:
+            skipped["no TF from the LiDAR to the camera"] += 1
+            continue
+        out.append(replace(info, cam_to_world=T_odom_lidar @ T_lidar_camera))
+    if not out:
+        raise InputError(
+            f"LiDAR odometry on {lidar.name} covers none of the {len(infos)} frames "
+            f"({', '.join(f'{n} {why}' for why, n in skipped.items())}; scans {stamps[0] / 1e9:.3f}–"
+            f"{stamps[-1] / 1e9:.3f} s); check the LiDAR stamps and its TF"
+        )
+    return out, dict(skipped)
+
+
+def lidar_poses(
     scan: Scan,
-    lidar_topic: str | None = None,
+    lidar: LidarSource,
     settings: KissIcpSettings | None = None,
     initial_pose: np.ndarray | None = None,
 ) -> Scan:
-    """`scan` (opened from the MCAP log at `mcap_path`) with camera poses from KISS-ICP LiDAR odometry on
-    its PointCloud2 topic (`lidar_topic`, or the log's LiDAR topic): in the first LiDAR scan's frame, or
-    left-multiplied by `initial_pose`. Frames outside the LiDAR's time range are skipped and counted."""
-    from loaders import mcap
-
-    index = mcap.index_for(mcap_path)
-    camera = scan.metadata.get("camera_frame") or mcap.make_plan(index, {}).color.frame_id
-    topic = mcap.pick_lidar_topic(index, lidar_topic, camera)
-    infos, skipped = mcap.lidar_camera_poses(index, topic, camera, scan.infos, settings or LIDAR_SETTINGS)
+    """`scan` with camera poses from KISS-ICP LiDAR odometry on `lidar`'s sweeps: in the first sweep's
+    frame, or left-multiplied by `initial_pose`. Frames outside the LiDAR's time range are skipped and
+    counted."""
+    infos, skipped = lidar_camera_poses(lidar, scan.infos, settings or LIDAR_SETTINGS)
     if skipped:
         log.warning(
             "%s: LiDAR poses for %d of %d frame(s); left out: %s",
-            scan.name, len(infos), len(scan.infos), ", ".join(f"{n} {why}" for why, n in skipped.items()),
+            scan.name,
+            len(infos),
+            len(scan.infos),
+            ", ".join(f"{n} {why}" for why, n in skipped.items()),
         )
     if initial_pose is not None:
         infos = [replace(i, cam_to_world=np.asarray(initial_pose) @ i.cam_to_world) for i in infos]
-    posed = scan.with_infos(infos, pose_source=f"{LIDAR_POSE_SOURCE} ({topic.topic})")
-    posed.metadata = {**scan.metadata, "lidar_topic": topic.topic, "lidar_frame": topic.frame_id}
+    posed = scan.with_infos(infos, pose_source=f"{LIDAR_POSE_SOURCE} ({lidar.name})")
+    posed.metadata = {**scan.metadata, "lidar_topic": lidar.name, "lidar_frame": lidar.frame_id}
     posed.metadata["skipped"] = {**scan.metadata.get("skipped", {}), **skipped}
     return posed
 
@@ -218,7 +290,9 @@ def align_umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = Fal
     return R, t, s
 
 
-def absolute_trajectory_error(estimated: np.ndarray, reference: np.ndarray, with_scale: bool = False) -> float:
+def absolute_trajectory_error(
+    estimated: np.ndarray, reference: np.ndarray, with_scale: bool = False
+) -> float:
     """ATE: RMSE (m) of camera centres after the best rigid (or similarity) alignment."""
     est = np.asarray([T[:3, 3] for T in estimated])
     ref = np.asarray([T[:3, 3] for T in reference])

@@ -1,35 +1,51 @@
-"""The loader registry: each input format registers a name, a detector and what it expects.
+"""The loader registry: each input format has a name, a detector and what it expects.
 
 Like kiss-icp's datasets/ folder: `open_scan` picks the first loader whose detector accepts the input
-(highest priority first), or the one the user names. Loader modules keep heavy imports inside functions so
-that detection stays cheap.
+(highest priority first), or the one the user names. The built-in loader modules are listed here by name
+and imported on first use; each declares its formats in a module-level `LOADERS` tuple of `LoaderSpec`, so
+no loader imports the registry (no import cycle). Other code can add a format with `register`. Loader
+modules keep heavy imports inside functions so that detection stays cheap.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from importlib import import_module
 
+from loaders.spec import LoaderSpec
 from search3d_rec.errors import InputError
 from search3d_rec.scan import Scan
 
-
-@dataclass(frozen=True)
-class LoaderSpec:
-    name: str
-    detect: Callable[[str], bool]
-    open: Callable[..., Scan]
-    expects: str  # one phrase: what the input looks like
-    priority: int = 0
-
+# The modules that declare the built-in formats (in `LOADERS`), imported when a loader is first looked up.
+BUILTIN_MODULES = (
+    "loaders.synthetic",
+    "loaders.scan_folder.scannet",
+    "loaders.scan_folder.threerscan",
+    "loaders.scan_folder.redwood",
+    "loaders.scan_folder.tum",
+    "loaders.mcap.reader",
+    "loaders.colmap",
+)
 
 _LOADERS: dict[str, LoaderSpec] = {}
+_builtins_loaded = False
+
+
+def _load_builtins() -> None:
+    global _builtins_loaded
+    if _builtins_loaded:
+        return
+    for module_name in BUILTIN_MODULES:
+        for spec in import_module(module_name).LOADERS:
+            _LOADERS.setdefault(spec.name, spec)
+    _builtins_loaded = True
 
 
 def register(name: str, detect: Callable[[str], bool], expects: str, priority: int = 0):
-    """Decorator for a loader function `open(path_or_uri, **options) -> Scan`."""
+    """Decorator that adds a format from outside `loaders/`: `open(path_or_uri, **options) -> Scan`."""
 
     def wrap(fn: Callable[..., Scan]) -> Callable[..., Scan]:
+        _load_builtins()
         _LOADERS[name] = LoaderSpec(name, detect, fn, expects, priority)
         return fn
 
@@ -38,6 +54,7 @@ def register(name: str, detect: Callable[[str], bool], expects: str, priority: i
 
 def loaders() -> list[LoaderSpec]:
     """All registered loaders, in detection order."""
+    _load_builtins()
     return sorted(_LOADERS.values(), key=lambda s: (-s.priority, s.name))
 
 
@@ -46,6 +63,7 @@ def supported_inputs() -> str:
 
 
 def find_loader(uri: str, loader: str | None = None) -> LoaderSpec:
+    _load_builtins()
     if loader:
         if loader not in _LOADERS:
             raise InputError(f"unknown loader {loader!r}; choose one of: {', '.join(sorted(_LOADERS))}")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from loaders import loaders, open_scan
-from loaders.export import export_scan_folder
+from loaders.export.scan_folder import export_scan_folder
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan
 

@@ -8,25 +8,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from loaders.kiss_icp import (
-    LIDAR_POSE_SOURCE,
-    absolute_trajectory_error,
-    estimate_poses,
-    lidar_poses_for_scan,
-)
-from loaders.mcap import describe_mcap, open_mcap
-from loaders.mcap_decode import pointcloud2_points, pointcloud2_xyz
-from loaders.mcap_export import (
-    BASE_TO_CAMERA_LINK,
-    BASE_TO_LIDAR,
-    CAMERA_LINK_TO_OPTICAL,
-    LidarSpec,
-    Ros2LogWriter,
-    export_mcap,
-    ros_camera_info,
-    ros_image,
-    ros_pointcloud2,
-)
+from loaders.export.lidar_sim import LidarSpec
+from loaders.export.mcap import export_mcap
+from loaders.export.rig import BASE_TO_CAMERA_LINK, BASE_TO_LIDAR, CAMERA_LINK_TO_OPTICAL
+from loaders.export.ros2_messages import Ros2LogWriter, ros_camera_info, ros_image, ros_pointcloud2
+from loaders.kiss_icp import LIDAR_POSE_SOURCE, absolute_trajectory_error, estimate_poses
+from loaders.mcap.describe import describe_mcap
+from loaders.mcap.lidar import lidar_poses_for_scan, scan_lidar
+from loaders.mcap.pointcloud import pointcloud2_points, pointcloud2_xyz
+from loaders.mcap.reader import open_mcap
 from search3d_rec.errors import InputError
 
 START_NS = 1_700_000_000 * 1_000_000_000  # export_mcap's default first stamp
@@ -169,7 +159,7 @@ def test_lidar_only_log_is_posed_by_lidar_odometry(room, tmp_path, caplog):
 def test_estimate_poses_prefers_the_lidar_of_a_tf_posed_log(room, tmp_path):
     scan = open_mcap(str(export_mcap(room.with_infos(room.infos[:30]), tmp_path / "both.mcap", lidar=True)))
     assert scan.pose_source.startswith("tf") and scan.metadata["lidar_topics"] == ["/lidar/points"]
-    posed = estimate_poses(scan)
+    posed = estimate_poses(scan, lidar=scan_lidar(scan))
     assert posed.pose_source == f"{LIDAR_POSE_SOURCE} (/lidar/points)" and len(posed) == 30
     tf_poses = [i.cam_to_world for i in scan.infos]
     np.testing.assert_allclose(posed.infos[0].cam_to_world, tf_poses[0], atol=1e-9)  # anchored like depth odometry

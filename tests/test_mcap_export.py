@@ -4,8 +4,12 @@ import numpy as np
 import pytest
 
 from loaders import open_scan
-from loaders.mcap import build_index, describe_mcap, open_mcap
-from loaders.mcap_export import OPTICAL, depth_to_mm, export_mcap
+from loaders.export.codecs import depth_to_mm
+from loaders.export.mcap import export_mcap
+from loaders.export.rig import OPTICAL
+from loaders.mcap.describe import describe_mcap
+from loaders.mcap.index import build_index
+from loaders.mcap.reader import open_mcap
 from search3d_rec.errors import InputError
 
 START = 1_700_000_000 * 1_000_000_000

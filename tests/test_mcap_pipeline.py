@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from loaders import open_scan
-from loaders.export import export_scan_folder
-from loaders.mcap_export import export_mcap
+from loaders.export.mcap import export_mcap
+from loaders.export.scan_folder import export_scan_folder
 from search3d_rec.geometry import fuse_tsdf
 from search3d_rec.hierarchy import build_hierarchy
 from search3d_rec.objects import propose_objects

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from loaders import find_loader, open_scan
-from loaders.tum import TUM_INTRINSICS, associate
+from loaders.scan_folder.tum import TUM_INTRINSICS, associate
 from search3d_rec.errors import FrameReadError, InputError
 from search3d_rec.scan import scale_intrinsics
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from urllib.parse import parse_qsl
 
-from loaders.registry import register
+from loaders.spec import LoaderSpec
 from loaders.synthetic.catalog import (
     COLORS,
     MATERIAL_ADJECTIVES,
@@ -96,18 +96,23 @@ def _options_to_args(options: dict) -> dict:
     return args
 
 
-@register(
-    "synthetic",
-    detect=is_synthetic_uri,
-    priority=100,
-    expects="'synthetic' or 'synthetic:<kind>?seed=0&frames=120&width=640&height=480&objects=N' "
-    f"(kinds: {', '.join(ROOM_KINDS)})",
-)
 def open_synthetic(uri: str = "synthetic", **options) -> Scan:
     """Open a synthetic room as a lazily rendered Scan; **options override the URI's query values."""
     args = parse_uri(uri)
     args.update({k: v for k, v in _options_to_args(options).items() if v is not None})
     return make_scene(**args).scan(source=str(uri))
+
+
+LOADERS = (
+    LoaderSpec(
+        "synthetic",
+        is_synthetic_uri,
+        open_synthetic,
+        "'synthetic' or 'synthetic:<kind>?seed=0&frames=120&width=640&height=480&objects=N' "
+        f"(kinds: {', '.join(ROOM_KINDS)})",
+        100,
+    ),
+)
 
 
 __all__ = [

@@ -261,7 +261,11 @@ def albedo_sample(lat, material, pattern, r, g, b, x, y, z, fp):
     # On dark colours a multiplicative texture vanishes (black leather would look like black plastic);
     # real dark surfaces show their grain as lighter sheen, so part of the contrast is added instead.
     lift = 0.8 * max(1.0 - (r + g + b) / 0.9, 0.0) * abs(t - 1.0)
-    return min(max(r * t + lift, 0.0), 1.0), min(max(g * t + lift, 0.0), 1.0), min(max(b * t + lift, 0.0), 1.0)
+    return (
+        min(max(r * t + lift, 0.0), 1.0),
+        min(max(g * t + lift, 0.0), 1.0),
+        min(max(b * t + lift, 0.0), 1.0),
+    )
 
 
 @numba.njit(cache=True, fastmath=True)  # once per scene (vertex colours): serial compiles faster

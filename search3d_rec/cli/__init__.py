@@ -166,8 +166,9 @@ def _open_input(args: argparse.Namespace):
     scan = open_scan(args.input, loader=args.loader, **_loader_options(args))
     if args.poses == "kiss-icp":
         from loaders.kiss_icp import estimate_poses
+        from loaders.mcap.lidar import scan_lidar
 
-        scan = estimate_poses(scan)
+        scan = estimate_poses(scan, lidar=scan_lidar(scan))
     return scan
 
 
@@ -177,7 +178,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     scan = _open_input(args)
     description = describe_scan(scan, per_frame=args.json)
     if scan.loader == "mcap":
-        from loaders.mcap import describe_mcap
+        from loaders.mcap.describe import describe_mcap
 
         description["mcap"] = describe_mcap(args.input, **_loader_options(args))
     if args.json:

@@ -84,8 +84,8 @@ def _read_all(scan) -> int:
 def bench_loaders(scan, tmp: Path) -> dict:
     """frames/s of the synthetic renderer and of the scan-folder and MCAP writers and readers."""
     from loaders import open_scan
-    from loaders.export import export_scan_folder
-    from loaders.mcap_export import export_mcap
+    from loaders.export.mcap import export_mcap
+    from loaders.export.scan_folder import export_scan_folder
 
     n = min(len(scan), LOADER_FRAMES)
     scan.read_pixels(scan.infos[0])  # the renderer's first call builds its caches

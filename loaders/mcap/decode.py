@@ -356,140 +356,26 @@ def pose_of(msg) -> tuple[int, str, str, np.ndarray]:
     return stamp_ns(msg), msg.header.frame_id, clean_frame(getattr(msg, "child_frame_id", "")), T
 
 
-# --- geometry ----------------------------------------------------------------------------------
+# --- messages ----------------------------------------------------------------------------------
 
 
-def undistort_maps(K: np.ndarray, D: np.ndarray, model: str, size: tuple[int, int], new_K: np.ndarray):
-    """(map1, map2) for cv2.remap that undistort an image of `size` (W, H) into the pinhole `new_K`."""
-    D = np.asarray(D, dtype=np.float64)
-    if model in ("equidistant", "kannala_brandt", "fisheye"):
-        return cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), new_K, size, cv2.CV_32FC1)
-    if model in ("plumb_bob", "rational_polynomial", ""):
-        return cv2.initUndistortRectifyMap(K, D, None, new_K, size, cv2.CV_32FC1)
-    raise InputError(
-        f"unsupported distortion model {model!r}; supported: plumb_bob, rational_polynomial, equidistant"
-    )
+class MessageDecoders:
+    """ROS 2 (CDR) and protobuf message decoders for one file (schema ids are per file), cached per schema."""
 
+    def __init__(self) -> None:
+        from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+        from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 
-def remap(image: np.ndarray, maps, nearest: bool) -> np.ndarray:
-    """Apply undistortion maps; depth uses nearest neighbour so edges never blend."""
-    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return cv2.remap(image, maps[0], maps[1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        self._factories = (Ros2Decoders(), ProtobufDecoders())
+        self._cache: dict[int, object] = {}
 
-
-def resize_to(image: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarray:
-    """Resize to (W, H) (no-op when already that size)."""
-    if (image.shape[1], image.shape[0]) == tuple(size):
-        return image
-    return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
-
-
-def register_depth(
-    depth: np.ndarray,
-    K_depth: np.ndarray,
-    K_target: np.ndarray,
-    T_target_depth: np.ndarray,
-    size: tuple[int, int],
-) -> np.ndarray:
-    """Reproject a depth image into another pinhole camera (W, H = size), keeping the nearest surface.
-
-    Each depth pixel covers the box between its projected corners (as librealsense's align does), so
-    sub-pixel shifts and upsampling leave no holes.
-    """
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    R, t = T_target_depth[:3, :3], T_target_depth[:3, 3:4]
-
-    def corner(offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = (u + offset - K_depth[0, 2]) / K_depth[0, 0] * z
-        y = (v + offset - K_depth[1, 2]) / K_depth[1, 1] * z
-        p = R @ np.stack([x, y, z]) + t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return (
-                np.floor(K_target[0, 0] * p[0] / p[2] + K_target[0, 2] + 0.5),
-                np.floor(K_target[1, 1] * p[1] / p[2] + K_target[1, 2] + 0.5),
-                p[2],
+    def decode(self, schema, message_encoding: str, data: bytes):
+        fn = self._cache.get(schema.id)
+        if fn is None:
+            fn = next(
+                (d for fac in self._factories if (d := fac.decoder_for(message_encoding, schema))), None
             )
-
-    u0, v0, z0 = corner(-0.5)
-    u1, v1, z1 = corner(0.5)
-    ok = (z0 > 1e-6) & (z1 > 1e-6) & np.isfinite(u0 + u1 + v0 + v1)
-    u0, v0, u1, v1 = (np.clip(a[ok], -1, max(size)).astype(np.int64) for a in (u0, v0, u1, v1))
-    zt = (0.5 * (z0 + z1))[ok].astype(np.float32)
-    u0, u1 = np.minimum(u0, u1), np.maximum(u0, u1)
-    v0, v1 = np.minimum(v0, v1), np.maximum(v0, v1)
-    out = np.full(size[1] * size[0], np.inf, dtype=np.float32)
-    span_u = int(min((u1 - u0).max(initial=0), 8))
-    span_v = int(min((v1 - v0).max(initial=0), 8))
-    for dv in range(span_v + 1):
-        for du in range(span_u + 1):
-            uu, vv = u0 + du, v0 + dv
-            hit = (uu <= u1) & (vv <= v1) & (uu >= 0) & (uu < size[0]) & (vv >= 0) & (vv < size[1])
-            np.minimum.at(out, vv[hit] * size[0] + uu[hit], zt[hit])
-    out[~np.isfinite(out)] = 0.0
-    return out.reshape(size[1], size[0])
-
-
-# --- point clouds ------------------------------------------------------------------------------
-
-_POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-POINT_TIME_FIELDS = ("t", "time", "timestamp", "time_stamp", "offset_time")  # per-point times, by driver
-
-
-def _field_dtype(msg, names: list[str]) -> np.dtype:
-    """Structured dtype of one point holding the named fields at their offsets (itemsize point_step)."""
-    order = ">" if msg.is_bigendian else "<"
-    fields = {f.name: f for f in msg.fields}
-    formats = []
-    for name in names:
-        code = _POINTFIELD_DTYPES.get(int(fields[name].datatype))
-        if code is None:
-            raise ValueError(f"PointCloud2 field {name!r} has unknown datatype {fields[name].datatype}")
-        if int(fields[name].offset) + np.dtype(code).itemsize > int(msg.point_step):
-            raise ValueError(
-                f"PointCloud2 field {name!r} (offset {fields[name].offset}) overruns point_step {msg.point_step}"
-            )
-        formats.append(order + code)
-    return np.dtype(
-        {
-            "names": names,
-            "formats": formats,
-            "offsets": [int(fields[n].offset) for n in names],
-            "itemsize": int(msg.point_step),
-        }
-    )
-
-
-def pointcloud2_arrays(msg, names: list[str]) -> dict[str, np.ndarray]:
-    """The named fields of every point of a sensor_msgs/PointCloud2 (rows of `row_step` bytes, points of
-    `point_step` bytes, fields at their offsets, either byte order), as float64 arrays."""
-    missing = [n for n in names if n not in {f.name for f in msg.fields}]
-    if missing:
-        raise ValueError(f"PointCloud2 has no {', '.join(missing)} field(s)")
-    height, width = int(msg.height), int(msg.width)
-    point_step, row_step = int(msg.point_step), int(msg.row_step)
-    if width * point_step > row_step:
-        raise ValueError(f"PointCloud2 width {width} × point_step {point_step} exceeds row_step {row_step}")
-    data = np.frombuffer(msg.data, np.uint8)
-    if len(data) < height * row_step:
-        raise ValueError(f"PointCloud2 data has {len(data)} bytes, expected {height} × {row_step}")
-    rows = data[: height * row_step].reshape(height, row_step)[:, : width * point_step]
-    points = np.ascontiguousarray(rows).view(_field_dtype(msg, names)).ravel()
-    return {n: points[n].astype(np.float64) for n in names}
-
-
-def pointcloud2_points(msg) -> tuple[np.ndarray, np.ndarray | None]:
-    """((N, 3) float64 x, y, z; per-point times or None) of a PointCloud2, points with a non-finite
-    coordinate dropped (NaN marks missing returns in clouds that are not dense)."""
-    names = ["x", "y", "z"]
-    time_field = next((n for n in POINT_TIME_FIELDS if n in {f.name for f in msg.fields}), None)
-    arrays = pointcloud2_arrays(msg, names + ([time_field] if time_field else []))
-    xyz = np.stack([arrays[n] for n in names], axis=1)
-    keep = np.isfinite(xyz).all(axis=1)
-    times = arrays[time_field][keep] if time_field else None
-    return xyz[keep], times
-
-
-def pointcloud2_xyz(msg) -> np.ndarray:
-    """(N, 3) float32 x, y, z of a sensor_msgs/PointCloud2, non-finite points dropped."""
-    return pointcloud2_points(msg)[0].astype(np.float32)
+            if fn is None:
+                raise ValueError(f"no decoder for {schema.name} ({message_encoding})")
+            self._cache[schema.id] = fn
+        return fn(data)

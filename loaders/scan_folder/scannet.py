@@ -10,7 +10,7 @@ millimetres) with unpadded ids; frames are paired by id, never by sorted positio
 Colour is resized to the depth resolution and its K scaled per axis. Invalid poses (ScanNet writes all
 `-inf` rows) and frames missing a file are skipped and counted. The mesh (`<scene>_vh_clean_2.ply`,
 `<scene>.ply`, or the single `*.ply` of the folder) is read in file vertex order. Folders written by
-`loaders.export.export_scan_folder` also carry `scan_info.json` (name, timestamps) and `<name>_gt.npz`
+`loaders.export.scan_folder.export_scan_folder` also carry `scan_info.json` (name, timestamps) and `<name>_gt.npz`
 (per-vertex ground truth), which are read back when present.
 """
 
@@ -21,8 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loaders.registry import register
-from loaders.scan_folder import (
+from loaders.scan_folder.common import (
     DEFAULT_FPS,
     IMAGE_EXTS,
     FolderReader,
@@ -40,6 +39,7 @@ from loaders.scan_folder import (
     single_file,
     synthetic_stamp,
 )
+from loaders.spec import LoaderSpec
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan, is_valid_pose, scale_intrinsics
 
@@ -61,12 +61,13 @@ def detect_openmask3d(uri: str) -> bool:
     d = as_dir(uri)
     intr = d / "intrinsic" if d else None
     return bool(
-        d and _has_frame_dirs(d) and (intr / "intrinsic_color.txt").is_file()
+        d
+        and _has_frame_dirs(d)
+        and (intr / "intrinsic_color.txt").is_file()
         and not (intr / "intrinsic_depth.txt").is_file()
     )
 
 
-@register("scannet", detect_scannet, "ScanNet SensReader export folder (pose/ color/ depth/ intrinsic/)", 10)
 def open_scannet(
     path: str,
     intrinsics: str = "color",
@@ -82,11 +83,20 @@ def open_scannet(
     if intrinsics not in ("color", "depth"):
         raise InputError(f"intrinsics must be 'color' or 'depth', got {intrinsics!r}")
     name = "intrinsic_color.txt" if intrinsics == "color" else "intrinsic_depth.txt"
-    return _open_family(folder, "scannet", name, None if intrinsics == "color" else "depth", depth_scale,
-                        stride, max_frames, fps, load_mesh, f"{folder.name}_vh_clean_2.ply")
+    return _open_family(
+        folder,
+        "scannet",
+        name,
+        None if intrinsics == "color" else "depth",
+        depth_scale,
+        stride,
+        max_frames,
+        fps,
+        load_mesh,
+        f"{folder.name}_vh_clean_2.ply",
+    )
 
 
-@register("openmask3d", detect_openmask3d, "OpenMask3D processed scene (pose/ color/ depth/ intrinsic_color.txt)", 10)
 def open_openmask3d(
     path: str,
     intrinsic_resolution: tuple[int, int] | None = None,
@@ -103,8 +113,18 @@ def open_openmask3d(
     if intrinsic_resolution is not None:
         w, h = parse_numbers(intrinsic_resolution, 2, "intrinsic_resolution (W, H)")
         res = (int(w), int(h))
-    return _open_family(folder, "openmask3d", "intrinsic_color.txt", res, depth_scale, stride, max_frames,
-                        fps, load_mesh, f"{folder.name}.ply")
+    return _open_family(
+        folder,
+        "openmask3d",
+        "intrinsic_color.txt",
+        res,
+        depth_scale,
+        stride,
+        max_frames,
+        fps,
+        load_mesh,
+        f"{folder.name}.ply",
+    )
 
 
 def _open_family(
@@ -164,14 +184,27 @@ def _open_family(
         "skipped_at_open": skips.count,
     }
     if info_json:
-        metadata["exported_from"] = {k: info_json.get(k) for k in ("loader", "source", "pose_source", "metadata")}
-    scan = Scan(info_json.get("name", folder.name), str(folder), infos, FolderReader(paths, depth_scale),
-                mesh=mesh, gt=gt, metadata=metadata, loader=layout, pose_source=f"{layout} pose/*.txt")
+        metadata["exported_from"] = {
+            k: info_json.get(k) for k in ("loader", "source", "pose_source", "metadata")
+        }
+    scan = Scan(
+        info_json.get("name", folder.name),
+        str(folder),
+        infos,
+        FolderReader(paths, depth_scale),
+        mesh=mesh,
+        gt=gt,
+        metadata=metadata,
+        loader=layout,
+        pose_source=f"{layout} pose/*.txt",
+    )
     scan.skipped_frames.extend(skips.messages())
     return scan
 
 
-def _delivered_K(K: np.ndarray, k_resolution, color_wh: tuple[int, int], depth_wh: tuple[int, int]) -> np.ndarray:
+def _delivered_K(
+    K: np.ndarray, k_resolution, color_wh: tuple[int, int], depth_wh: tuple[int, int]
+) -> np.ndarray:
     """K scaled per axis from the resolution it refers to (colour, depth or given) to the depth size."""
     if k_resolution is None:
         src_wh = color_wh
@@ -180,8 +213,10 @@ def _delivered_K(K: np.ndarray, k_resolution, color_wh: tuple[int, int], depth_w
     else:
         src_wh = k_resolution
         if (src_wh[0] < src_wh[1]) != (color_wh[0] < color_wh[1]):
-            raise InputError(f"intrinsic_resolution is (W, H); {src_wh} looks swapped for {color_wh[0]}x{color_wh[1]} "
-                             f"colour images, pass ({src_wh[1]}, {src_wh[0]})")
+            raise InputError(
+                f"intrinsic_resolution is (W, H); {src_wh} looks swapped for {color_wh[0]}x{color_wh[1]} "
+                f"colour images, pass ({src_wh[1]}, {src_wh[0]})"
+            )
     return scale_intrinsics(K, src_wh, depth_wh)
 
 
@@ -221,5 +256,25 @@ def _read_gt(folder: Path, mesh: Mesh) -> GroundTruth | None:
         arrays = {k: z[k].astype(np.int32) for k in GT_ARRAYS}
         labels = {k: [str(s) for s in z[k].tolist()] for k in GT_LABELS}
     if any(a.shape != (mesh.num_vertices,) for a in arrays.values()):
-        raise InputError(f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan")
+        raise InputError(
+            f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan"
+        )
     return GroundTruth(**arrays, **labels)
+
+
+LOADERS = (
+    LoaderSpec(
+        "scannet",
+        detect_scannet,
+        open_scannet,
+        "ScanNet SensReader export folder (pose/ color/ depth/ intrinsic/)",
+        10,
+    ),
+    LoaderSpec(
+        "openmask3d",
+        detect_openmask3d,
+        open_openmask3d,
+        "OpenMask3D processed scene (pose/ color/ depth/ intrinsic_color.txt)",
+        10,
+    ),
+)

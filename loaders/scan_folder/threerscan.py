@@ -14,8 +14,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from loaders.registry import register
-from loaders.scan_folder import (
+from loaders.scan_folder.common import (
     DEFAULT_FPS,
     FolderReader,
     K_from_4x4,
@@ -29,6 +28,7 @@ from loaders.scan_folder import (
     select,
     synthetic_stamp,
 )
+from loaders.spec import LoaderSpec
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, Scan, is_valid_pose, scale_intrinsics
 
@@ -73,7 +73,6 @@ def _depth_intrinsics(info: dict[str, str], seq: Path) -> tuple:
     return K_from_4x4([M[0:4], M[4:8], M[8:12], M[12:16]]), wh
 
 
-@register("3rscan", detect_3rscan, "3RScan scan or sequence/ folder (frame-XXXXXX.color.jpg, _info.txt)", 10)
 def open_3rscan(
     path: str,
     depth_scale: float | None = None,
@@ -124,7 +123,26 @@ def open_3rscan(
         "timestamps": f"synthesised from frame ids at {fps:g} Hz",
         "skipped_at_open": skips.count,
     }
-    scan = Scan(scan_dir.name, str(root), infos, FolderReader(paths, scale), mesh=mesh, metadata=metadata,
-                loader="3rscan", pose_source="3rscan frame-*.pose.txt")
+    scan = Scan(
+        scan_dir.name,
+        str(root),
+        infos,
+        FolderReader(paths, scale),
+        mesh=mesh,
+        metadata=metadata,
+        loader="3rscan",
+        pose_source="3rscan frame-*.pose.txt",
+    )
     scan.skipped_frames.extend(skips.messages())
     return scan
+
+
+LOADERS = (
+    LoaderSpec(
+        "3rscan",
+        detect_3rscan,
+        open_3rscan,
+        "3RScan scan or sequence/ folder (frame-XXXXXX.color.jpg, _info.txt)",
+        10,
+    ),
+)

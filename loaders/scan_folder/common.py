@@ -1,11 +1,5 @@
-"""Scan folders on disk → `Scan`: the shared pieces, and the registration of every folder layout.
-
-The layouts live in their own modules (imported at the bottom, which registers them):
-
-* `loaders.scannet`    ScanNet SensReader export and the OpenMask3D processed layout
-* `loaders.threerscan` 3RScan `sequence/` folders
-* `loaders.redwood`    Redwood / Open3D RGB-D folders with `.log` trajectories
-* `loaders.tum`        TUM RGB-D sequences
+"""Scan folders on disk: the pieces every folder layout shares (paths, text files, images, frame indexing,
+meshes).
 
 Every layout indexes its frames in one pass without reading pixels (only the first frame is probed for
 its size), skips frames with a missing file or an invalid pose (one warning line says how many and which),
@@ -206,8 +200,14 @@ class Skips:
 
     def report(self, layout: str, folder: Path, kept: int) -> None:
         if self.count:
-            log.warning("%s %s: skipped %d of %d frame(s): %s", layout, folder.name, self.count,
-                        self.count + kept, self.summary())
+            log.warning(
+                "%s %s: skipped %d of %d frame(s): %s",
+                layout,
+                folder.name,
+                self.count,
+                self.count + kept,
+                self.summary(),
+            )
 
 
 def select(ids: list, stride: int = 1, max_frames: int | None = None) -> list:
@@ -276,9 +276,3 @@ def _load_obj(path: Path) -> Mesh:
         c = np.array(colors, dtype=np.float64)
         rgb = np.clip(np.round(c * 255.0 if c.max() <= 1.0 else c), 0, 255).astype(np.uint8)
     return Mesh(np.array(vertices), np.array(faces, dtype=np.int64).reshape(-1, 3), rgb)
-
-
-# Importing the layout modules registers them (they import the helpers above).
-from loaders import redwood, scannet, threerscan, tum  # noqa: E402
-
-__all__ = ["redwood", "scannet", "threerscan", "tum"]

@@ -5,7 +5,7 @@ Layout (ids are `FrameInfo.index` when unique, else positions; names unpadded):
 ```
 out_dir/
   color/<i>.jpg | <i>.png    RGB (PNG is lossless: exact round trip)
-  depth/<i>.png              uint16 millimetres, 0 = invalid (depth beyond 65.535 m is written as 0)
+  depth/<i>.png              uint16 millimetres, 0 = invalid (`codecs.depth_to_mm`: beyond 65.535 m → 0)
   pose/<i>.txt               4×4 camera-to-world, full precision; all -inf when the frame has no pose
   intrinsic/intrinsic_color.txt, intrinsic_depth.txt, extrinsic_color.txt, extrinsic_depth.txt (4×4)
   <name>.ply                 mesh, binary PLY, vertex order kept, vertex colours when present
@@ -22,14 +22,15 @@ import json
 import logging
 import os
 import re
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from loaders.scannet import GT_ARRAYS, GT_LABELS, SCAN_INFO
+from loaders.export.codecs import depth_mm_and_dropped
+from loaders.scan_folder.scannet import GT_ARRAYS, GT_LABELS, SCAN_INFO
+from search3d_rec.atomic import atomic_dir
 from search3d_rec.errors import FrameReadError, InputError
+from search3d_rec.jsonable import to_jsonable
 from search3d_rec.scan import GroundTruth, Mesh, Scan
 
 log = logging.getLogger("search3d_rec")
@@ -74,17 +75,6 @@ def _matrix_text(M: np.ndarray) -> str:
     return "\n".join(" ".join(f"{v:.17g}" for v in row) for row in np.asarray(M, dtype=np.float64)) + "\n"
 
 
-def _json_safe(metadata: dict) -> dict:
-    out = {}
-    for key, value in metadata.items():
-        try:
-            json.dumps(value)
-        except (TypeError, ValueError):
-            continue
-        out[str(key)] = value
-    return out
-
-
 def _frame_ids(scan: Scan) -> list[int]:
     ids = [int(info.index) for info in scan.infos]
     return ids if len(set(ids)) == len(ids) and min(ids, default=0) >= 0 else list(range(len(scan)))
@@ -94,7 +84,9 @@ def _write_frames(scan: Scan, root: Path, ext: str, jpeg_quality: int) -> dict[s
     """Colour, depth and pose files; returns {id: timestamp ns} of the frames written."""
     import cv2
 
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if ext == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    params = (
+        [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if ext == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    )
     stamps: dict[str, int] = {}
     skipped: list[str] = []
     far = 0
@@ -105,12 +97,11 @@ def _write_frames(scan: Scan, root: Path, ext: str, jpeg_quality: int) -> dict[s
             skipped.append(str(err))
             continue
         bgr = cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR)
-        mm = np.round(np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0) * 1000.0)
-        far += int((mm > 65535).sum())
-        mm[(mm > 65535) | (mm < 0)] = 0
+        mm, beyond = depth_mm_and_dropped(frame.depth)
+        far += beyond
         if not cv2.imwrite(str(root / "color" / f"{i}.{ext}"), bgr, params):
             raise InputError(f"could not write {root / 'color'}; check free space and permissions")
-        cv2.imwrite(str(root / "depth" / f"{i}.png"), mm.astype(np.uint16))
+        cv2.imwrite(str(root / "depth" / f"{i}.png"), mm)
         pose = frame.cam_to_world if frame.cam_to_world is not None else np.full((4, 4), -np.inf)
         (root / "pose" / f"{i}.txt").write_text(_matrix_text(pose))
         stamps[str(i)] = int(frame.timestamp)
@@ -135,19 +126,10 @@ def _write_intrinsics(scan: Scan, root: Path) -> None:
 
 def _prepare_target(out: Path, overwrite: bool) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise InputError(f"{out} exists and is not empty; choose another folder or allow overwriting (overwrite=True)")
+        raise InputError(
+            f"{out} exists and is not empty; choose another folder or allow overwriting (overwrite=True)"
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
-
-
-def _swap_in(tmp: Path, out: Path) -> None:
-    """Rename the finished temp folder to `out` (replacing an old one only once the new one is complete)."""
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def export_scan_folder(
@@ -170,9 +152,7 @@ def export_scan_folder(
         raise InputError(f"scan {scan.name!r} has no frames to export")
     out = Path(out_dir)
     _prepare_target(out, overwrite)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        tmp.chmod(0o755)
+    with atomic_dir(out) as tmp:
         for sub in ("color", "depth", "pose", "intrinsic"):
             (tmp / sub).mkdir()
         stamps = _write_frames(scan, tmp, color_format, jpeg_quality)
@@ -190,11 +170,7 @@ def export_scan_folder(
             "loader": scan.loader,
             "pose_source": scan.pose_source,
             "timestamps": stamps,
-            "metadata": _json_safe(scan.metadata),
+            "metadata": to_jsonable(scan.metadata, strict=False),
         }
         (tmp / SCAN_INFO).write_text(json.dumps(info, indent=1))
-        _swap_in(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

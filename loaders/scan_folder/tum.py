@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loaders.registry import register
-from loaders.scan_folder import (
+from loaders.scan_folder.common import (
     FolderReader,
     K_from_values,
     Skips,
@@ -31,6 +30,7 @@ from loaders.scan_folder import (
     require_paths,
     select,
 )
+from loaders.spec import LoaderSpec
 from loaders.timesync import associate as associate_stamps
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, Scan, scale_intrinsics
@@ -131,11 +131,12 @@ def _intrinsics(d: Path, intrinsics) -> tuple[np.ndarray, str]:
     if isinstance(intrinsics, str) and intrinsics in TUM_INTRINSICS:
         return K_from_values(*TUM_INTRINSICS[intrinsics]), intrinsics
     if isinstance(intrinsics, str) and not re.search(r"\d", intrinsics):
-        raise InputError(f"unknown TUM intrinsics {intrinsics!r}; use {', '.join(TUM_INTRINSICS)} or (fx, fy, cx, cy)")
+        raise InputError(
+            f"unknown TUM intrinsics {intrinsics!r}; use {', '.join(TUM_INTRINSICS)} or (fx, fy, cx, cy)"
+        )
     return K_from_values(*parse_numbers(intrinsics, 4, "TUM intrinsics (fx, fy, cx, cy)")), "given"
 
 
-@register("tum", detect_tum, "TUM RGB-D sequence folder (rgb.txt, depth.txt, groundtruth.txt)", 5)
 def open_tum(
     path: str,
     intrinsics=None,
@@ -156,7 +157,9 @@ def open_tum(
         raise InputError(f"{d}: rgb.txt/depth.txt hold a bad timestamp ({err})") from None
     matched = dict(associate(np.array(rgb_ns) / 1e9, np.array(depth_ns) / 1e9, max_dt))
     gt_file = d / "groundtruth.txt"
-    gt_t, gt_v, bad_gt = _read_groundtruth(gt_file) if gt_file.is_file() else (np.zeros(0), np.zeros((0, 7)), 0)
+    gt_t, gt_v, bad_gt = (
+        _read_groundtruth(gt_file) if gt_file.is_file() else (np.zeros(0), np.zeros((0, 7)), 0)
+    )
     K0, k_source = _intrinsics(d, intrinsics)
 
     skips, keep = Skips(), []
@@ -191,7 +194,21 @@ def open_tum(
         "skipped_at_open": skips.count,
     }
     posed = sum(T is not None for T in poses)
-    scan = Scan(d.name, str(d), infos, FolderReader(paths, depth_scale), metadata=metadata, loader="tum",
-                pose_source="tum groundtruth.txt" if posed else "")
+    scan = Scan(
+        d.name,
+        str(d),
+        infos,
+        FolderReader(paths, depth_scale),
+        metadata=metadata,
+        loader="tum",
+        pose_source="tum groundtruth.txt" if posed else "",
+    )
     scan.skipped_frames.extend(skips.messages())
     return scan
+
+
+LOADERS = (
+    LoaderSpec(
+        "tum", detect_tum, open_tum, "TUM RGB-D sequence folder (rgb.txt, depth.txt, groundtruth.txt)", 5
+    ),
+)

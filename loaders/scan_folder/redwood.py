@@ -21,8 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loaders.registry import register
-from loaders.scan_folder import (
+from loaders.scan_folder.common import (
     DEFAULT_FPS,
     IMAGE_EXTS,
     FolderReader,
@@ -34,6 +33,7 @@ from loaders.scan_folder import (
     select,
     synthetic_stamp,
 )
+from loaders.spec import LoaderSpec
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, Scan, is_valid_pose, scale_intrinsics
 
@@ -56,7 +56,9 @@ def read_log(path: Path) -> dict[int, np.ndarray]:
     """Redwood `.log`: {frame id: 4×4 camera-to-world} (blocks of an `id id n` line + 4 matrix rows)."""
     lines = [ln.split() for ln in path.read_text().splitlines() if ln.strip()]
     if len(lines) % 5:
-        raise InputError(f"{path} is not a Redwood .log file (expected blocks of 5 lines, got {len(lines)} lines)")
+        raise InputError(
+            f"{path} is not a Redwood .log file (expected blocks of 5 lines, got {len(lines)} lines)"
+        )
     poses: dict[int, np.ndarray] = {}
     for b in range(0, len(lines), 5):
         try:
@@ -77,7 +79,9 @@ def read_camera_json(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
         K = np.array(data["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
         return K, (int(data["width"]), int(data["height"]))
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"{path} is not an Open3D camera JSON ({err}); pass intrinsic= another file") from None
+        raise InputError(
+            f"{path} is not an Open3D camera JSON ({err}); pass intrinsic= another file"
+        ) from None
 
 
 def _pairs(d: Path, color_dir: Path) -> list[tuple[int, Path | None, Path | None]]:
@@ -92,8 +96,12 @@ def _pairs(d: Path, color_dir: Path) -> list[tuple[int, Path | None, Path | None
             depth, color = d / parts[0], d / parts[1]
             out.append((k, color if color.is_file() else None, depth if depth.is_file() else None))
         return out
-    colors = {int(p.stem): p for p in color_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.stem.isdigit()}
-    depths = {int(p.stem): p for p in (d / "depth").iterdir() if p.suffix.lower() == ".png" and p.stem.isdigit()}
+    colors = {
+        int(p.stem): p for p in color_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.stem.isdigit()
+    }
+    depths = {
+        int(p.stem): p for p in (d / "depth").iterdir() if p.suffix.lower() == ".png" and p.stem.isdigit()
+    }
     return [(i, colors.get(i), depths.get(i)) for i in sorted(set(colors) | set(depths))]
 
 
@@ -120,7 +128,6 @@ def _trajectory(d: Path, trajectory: str | None) -> tuple[dict[int, np.ndarray] 
     return None, ""
 
 
-@register("redwood", detect_redwood, "Redwood/Open3D RGB-D folder (color/ depth/ trajectory.log)", 5)
 def open_redwood(
     path: str,
     trajectory: str | None = None,
@@ -166,7 +173,25 @@ def open_redwood(
         "timestamps": f"synthesised from frame ids at {fps:g} Hz",
         "skipped_at_open": skips.count,
     }
-    scan = Scan(d.name, str(d), infos, FolderReader(paths, depth_scale), metadata=metadata, loader="redwood",
-                pose_source=f"redwood {pose_file}" if pose_file else "")
+    scan = Scan(
+        d.name,
+        str(d),
+        infos,
+        FolderReader(paths, depth_scale),
+        metadata=metadata,
+        loader="redwood",
+        pose_source=f"redwood {pose_file}" if pose_file else "",
+    )
     scan.skipped_frames.extend(skips.messages())
     return scan
+
+
+LOADERS = (
+    LoaderSpec(
+        "redwood",
+        detect_redwood,
+        open_redwood,
+        "Redwood/Open3D RGB-D folder (color/ depth/ trajectory.log)",
+        5,
+    ),
+)
