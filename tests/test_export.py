@@ -135,3 +135,50 @@ def test_example_script(tmp_path, monkeypatch, capsys):
     assert done.value.code == 0
     assert "wrote 2 frames" in capsys.readouterr().out
     assert len(open_scan(str(tmp_path / "ex"))) == 2
+
+
+def test_depth_to_mm_has_one_rule():
+    from loaders.export.codecs import depth_mm_and_dropped, depth_to_mm
+
+    depth = np.array([1.2344, 1.2346, 0.0004, 0.0, -1.0, np.nan, np.inf, -np.inf, 65.535, 65.5356], np.float32)
+    np.testing.assert_array_equal(depth_to_mm(depth), [1234, 1235, 0, 0, 0, 0, 0, 0, 65535, 0])
+    assert depth_to_mm(depth).dtype == np.uint16
+    ranged, dropped = depth_mm_and_dropped(np.array([[2.0, 2.0006], [np.inf, 0.5]]), max_m=2.0)
+    np.testing.assert_array_equal(ranged, [[2000, 0], [0, 500]])
+    assert dropped == 1  # the real depth beyond the range; inf is invalid, not far
+    assert depth_mm_and_dropped(depth)[1] == 1
+
+
+def test_scan_folder_depth_follows_the_rule(tmp_path, caplog):
+    import cv2
+
+    from loaders.export.codecs import depth_to_mm
+
+    scan = hand_made_scan(1)
+    color, depth = _pixels(0)
+    depth[1, :3] = (70.0, np.nan, -0.5)
+    scan._read_pixels = lambda info: (color, depth)
+    with caplog.at_level("WARNING", logger="search3d_rec"):
+        out = export_scan_folder(scan, tmp_path / "out")
+    written = cv2.imread(str(out / "depth" / "0.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(written, depth_to_mm(depth))
+    assert written[1, :3].tolist() == [0, 0, 0]
+    assert any("1 depth pixel(s) beyond 65.535 m" in r.message for r in caplog.records)
+
+
+def test_atomic_dir_replaces_only_when_complete(tmp_path):
+    from search3d_rec.atomic import atomic_dir
+
+    out = tmp_path / "out"
+    with atomic_dir(out) as tmp:
+        (tmp / "a.txt").write_text("first")
+        assert not out.exists()
+    assert (out / "a.txt").read_text() == "first"
+    with pytest.raises(RuntimeError), atomic_dir(out) as tmp:
+        (tmp / "a.txt").write_text("second")
+        raise RuntimeError("failed half-way")
+    assert (out / "a.txt").read_text() == "first" and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    with atomic_dir(out) as tmp:
+        (tmp / "b.txt").write_text("third")
+    assert sorted(p.name for p in out.iterdir()) == ["b.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
