@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from search3d_rec.errors import FrameReadError, InputError
-from search3d_rec.scan import FrameInfo, Mesh
+from search3d_rec.scan import FrameInfo, Mesh, Scan
 
 log = logging.getLogger("search3d_rec")
 
@@ -234,6 +234,15 @@ def require_frames(infos: list, layout: str, folder: Path, skips: Skips) -> None
 
 
 # ---------------------------------------------------------------------------------------------- meshes
+
+
+def folder_scan(
+    name: str, source: str, infos: list[FrameInfo], reader: FolderReader, skips: Skips, **fields
+) -> Scan:
+    """The `Scan` of a folder layout, with the frames skipped while indexing recorded on it."""
+    scan = Scan(name, source, infos, reader, **fields)
+    scan.skipped_frames.extend(skips.messages())
+    return scan
 
 
 def read_mesh(path: Path) -> Mesh:

@@ -28,6 +28,7 @@ from loaders.scan_folder.common import (
     K_from_values,
     Skips,
     as_dir,
+    folder_scan,
     probe_size,
     require_frames,
     select,
@@ -173,17 +174,16 @@ def open_redwood(
         "timestamps": f"synthesised from frame ids at {fps:g} Hz",
         "skipped_at_open": skips.count,
     }
-    scan = Scan(
+    return folder_scan(
         d.name,
         str(d),
         infos,
         FolderReader(paths, depth_scale),
+        skips,
         metadata=metadata,
         loader="redwood",
         pose_source=f"redwood {pose_file}" if pose_file else "",
     )
-    scan.skipped_frames.extend(skips.messages())
-    return scan
 
 
 LOADERS = (

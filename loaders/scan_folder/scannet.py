@@ -29,6 +29,7 @@ from loaders.scan_folder.common import (
     Skips,
     as_dir,
     files_by_id,
+    folder_scan,
     parse_numbers,
     probe_size,
     read_matrix,
@@ -187,19 +188,18 @@ def _open_family(
         metadata["exported_from"] = {
             k: info_json.get(k) for k in ("loader", "source", "pose_source", "metadata")
         }
-    scan = Scan(
+    return folder_scan(
         info_json.get("name", folder.name),
         str(folder),
         infos,
         FolderReader(paths, depth_scale),
+        skips,
         mesh=mesh,
         gt=gt,
         metadata=metadata,
         loader=layout,
         pose_source=f"{layout} pose/*.txt",
     )
-    scan.skipped_frames.extend(skips.messages())
-    return scan
 
 
 def _delivered_K(

@@ -20,6 +20,7 @@ from loaders.scan_folder.common import (
     K_from_4x4,
     Skips,
     as_dir,
+    folder_scan,
     probe_size,
     read_key_values,
     read_matrix,
@@ -123,18 +124,17 @@ def open_3rscan(
         "timestamps": f"synthesised from frame ids at {fps:g} Hz",
         "skipped_at_open": skips.count,
     }
-    scan = Scan(
+    return folder_scan(
         scan_dir.name,
         str(root),
         infos,
         FolderReader(paths, scale),
+        skips,
         mesh=mesh,
         metadata=metadata,
         loader="3rscan",
         pose_source="3rscan frame-*.pose.txt",
     )
-    scan.skipped_frames.extend(skips.messages())
-    return scan
 
 
 LOADERS = (

@@ -24,6 +24,7 @@ from loaders.scan_folder.common import (
     K_from_values,
     Skips,
     as_dir,
+    folder_scan,
     parse_numbers,
     probe_size,
     require_frames,
@@ -194,17 +195,16 @@ def open_tum(
         "skipped_at_open": skips.count,
     }
     posed = sum(T is not None for T in poses)
-    scan = Scan(
+    return folder_scan(
         d.name,
         str(d),
         infos,
         FolderReader(paths, depth_scale),
+        skips,
         metadata=metadata,
         loader="tum",
         pose_source="tum groundtruth.txt" if posed else "",
     )
-    scan.skipped_frames.extend(skips.messages())
-    return scan
 
 
 LOADERS = (
