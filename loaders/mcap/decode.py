@@ -1,6 +1,7 @@
 """Decoding for robot-log messages: image encodings, JPEG/PNG, compressedDepth (PNG and RVL), the fields
-of image / calibration / transform / pose messages (ROS 2 and Foxglove), PointCloud2, lens undistortion
-and depth registration. Pure functions over bytes, decoded messages and numpy arrays.
+of image / calibration / transform / pose messages (ROS 2 and Foxglove), and the per-file message
+decoders. Pure functions over bytes, decoded messages and numpy arrays (PointCloud2 in `pointcloud`, lens
+undistortion and depth registration in `undistort`).
 
 Colour comes out as (H, W, 3) uint8 RGB; depth as (H, W) float32 metres with 0 = invalid.
 """
