@@ -36,7 +36,13 @@ def _load_builtins() -> None:
     if _builtins_loaded:
         return
     for module_name in BUILTIN_MODULES:
-        for spec in import_module(module_name).LOADERS:
+        try:
+            module = import_module(module_name)
+        except ModuleNotFoundError as err:  # a loader left out of this installation; its deps must import
+            if err.name != module_name:
+                raise
+            continue
+        for spec in module.LOADERS:
             _LOADERS.setdefault(spec.name, spec)
     _builtins_loaded = True
 
