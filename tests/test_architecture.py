@@ -7,8 +7,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("search3d_rec", "loaders", "recorders")
 FORBIDDEN_IN_CORE = ("rerun", "recorders", "loaders")
@@ -118,16 +116,6 @@ def test_no_import_cycle_in_the_method_or_recorders():
     assert cycle is None, " → ".join(cycle)
 
 
-def _loader_cycle():
-    return find_cycle(import_graph())
-
-
-@pytest.mark.xfail(
-    _loader_cycle() is not None,
-    strict=False,
-    reason="known loaders/ cycles (kiss_icp ↔ mcap, scan_folder ↔ redwood/scannet/threerscan/tum) "
-    "are being removed by the loaders restructuring",
-)
 def test_no_import_cycle_anywhere():
-    cycle = _loader_cycle()
+    cycle = find_cycle(import_graph())
     assert cycle is None, " → ".join(cycle)

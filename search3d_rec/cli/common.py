@@ -71,8 +71,9 @@ def open_input(args: argparse.Namespace):
     scan = open_scan(args.input, loader=args.loader, **loader_options(args))
     if args.poses == "kiss-icp":
         from loaders.kiss_icp import estimate_poses
+        from loaders.mcap.lidar import scan_lidar
 
-        scan = estimate_poses(scan)
+        scan = estimate_poses(scan, lidar=scan_lidar(scan))
     return scan
 
 

@@ -21,7 +21,7 @@ def run(args: argparse.Namespace) -> int:
     scan = open_input(args)
     description = describe_scan(scan, per_frame=args.json)
     if scan.loader == "mcap":
-        from loaders.mcap import describe_mcap
+        from loaders.mcap.describe import describe_mcap
 
         description["mcap"] = describe_mcap(args.input, **loader_options(args))
     if args.json:
