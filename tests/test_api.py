@@ -67,8 +67,12 @@ def test_segment_crop_expansion_is_a_config_parameter_stored_in_the_scene(tmp_pa
     encoder = HashEncoder()
     scan = open_scan("synthetic:small?seed=1&frames=6")
     base = run_pipeline(scan, PipelineConfig(merge=False), encoder=encoder)
-    wide = run_pipeline(scan, PipelineConfig(merge=False, segment_crop_expand=0.4), encoder=encoder,
-                        scene_out=str(tmp_path / "w.s3d"))
+    wide = run_pipeline(
+        scan,
+        PipelineConfig(merge=False, segment_crop_expand=0.4),
+        encoder=encoder,
+        scene_out=str(tmp_path / "w.s3d"),
+    )
     assert not np.allclose(base.hierarchy.segment_features, wide.hierarchy.segment_features)
     assert load_scene(tmp_path / "w.s3d").params["segment_crop_expand"] == 0.4
 
