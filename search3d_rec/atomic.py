@@ -13,13 +13,19 @@ from typing import IO
 
 
 @contextmanager
-def atomic_output(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
-    """A file (binary by default, `mode="w"` for text) that appears at `path` only when the block completes."""
+def atomic_output(path: str | os.PathLike, mode: str = "wb", permissions: int | None = None) -> Iterator[IO]:
+    """A file (binary by default, `mode="w"` for text) that appears at `path` only when the block completes.
+
+    `permissions` (e.g. 0o644 for a file meant to be shared) is set on the file before it appears;
+    None keeps what `open` gives under the process's umask.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, mode) as f:
             yield f
+        if permissions is not None:
+            os.chmod(tmp, permissions)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
