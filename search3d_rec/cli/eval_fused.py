@@ -9,13 +9,14 @@ poses from depth before fusing, `--cache DIR` keeps fused meshes between runs.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
+from search3d_rec.cli import eval as ev
+from search3d_rec.cli.common import dumps, render_table
 from search3d_rec.errors import InputError
-from search3d_rec.eval import synthetic as ev
 from search3d_rec.eval.fused import GEOMETRIES
+from search3d_rec.eval.synthetic import room_predictions, summarize
 from search3d_rec.eval.transfer import TRANSFER_DISTANCE
 
 
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     geometry = getattr(args, "geometry", "given")
     sensor, poses = getattr(args, "sensor", "clean"), getattr(args, "poses", "input")
     if geometry == "given" and sensor == "clean" and poses == "input":
-        return ev.run(args, encoder)
+        return ev.run(args, encoder)  # the plain benchmark
     if geometry == "given" and poses != "input":
         raise InputError("--poses kiss-icp only changes the fused geometry; add --geometry fused")
     _check(args)
@@ -71,6 +72,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     from search3d_rec.pipeline import PipelineConfig
 
     config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
+    vocabulary = ev.synthetic_vocabulary()
     if encoder is None:
         from search3d_rec.encoders import get_encoder
 
@@ -80,7 +82,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     for seed in args.seeds:
         scan = open_scan(ev.room_uri(args.kind, seed, args.frames, sensor))
         gt = scan.gt
-        given_rooms.append(ev.room_predictions(scan, encoder, config))
+        given_rooms.append(room_predictions(scan, encoder, config, vocabulary))
         if geometry == "fused":
             started = time.perf_counter()
             if poses == "kiss-icp":
@@ -88,7 +90,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
 
                 scan = estimate_poses(scan)
             room = fused_room(scan, voxel=args.voxel, cache_dir=args.cache)
-            fused_rooms.append(ev.room_predictions(room.scan, encoder, config))
+            fused_rooms.append(room_predictions(room.scan, encoder, config, vocabulary))
             fusion.append(
                 {
                     "name": scan.source,
@@ -110,19 +112,68 @@ def run(args: argparse.Namespace, encoder=None) -> int:
         "encoder": getattr(encoder, "name", args.encoder),
         "objects": args.objects,
     }
-    given = {**ev.summarize(given_rooms, gt), "setup": {**setup, "geometry": "given"}}
+    given = {**summarize(given_rooms, gt, vocabulary), "setup": {**setup, "geometry": "given"}}
     doc: dict = {"ours": given}
     if geometry == "fused":
-        fused = {**ev.summarize(fused_rooms, gt), "setup": setup}
+        fused = {**summarize(fused_rooms, gt, vocabulary), "setup": setup}
         info = {"rooms": fusion, "voxel": args.voxel, "transfer_distance": TRANSFER_DISTANCE}
         doc = {"ours": fused, "given_mesh": given, "fusion": info}
     if args.json:
         doc.update(paper=ev.PAPER, paper_source=ev.PAPER_SOURCE)
-        print(json.dumps(ev._json_safe(doc), indent=2))
+        print(dumps(doc))
     elif geometry == "fused":
-        from search3d_rec.eval.compare import format_comparison
-
         print(format_comparison(given, doc["ours"], doc["fusion"]))
     else:
         print(ev.format_table(given))
     return 0
+
+
+def comparison_rows(given: dict, fused: dict) -> list[tuple[str, str, str, str, str]]:
+    """(section, metric, given, fused, paper) rows in the given table's order; a metric only one
+    geometry has (a retrieval query whose class survives in one mesh only) shows "–" in the other."""
+    rows: dict[tuple[str, str], list[str]] = {}
+    for column, summary in enumerate((given, fused)):
+        for section, metric, ours, paper in ev.table_rows(summary):
+            rows.setdefault((section, metric), ["–", "–", paper])[column] = ours
+    return [(section, metric, *values) for (section, metric), values in rows.items()]
+
+
+def format_comparison(given: dict, fused: dict, fusion: dict | None = None) -> str:
+    """One rich table: given-mesh and fused-mesh numbers (percent) beside the paper's."""
+    from rich.table import Table
+
+    setup = fused.get("setup", {})
+    title = (
+        f"Search3D on synthetic {setup.get('kind', '')} rooms, seeds {setup.get('seeds', '')}, sensor "
+        f"{setup.get('sensor', 'clean')}, poses {setup.get('poses', 'input')}, encoder "
+        f"{setup.get('encoder', '')}, objects {setup.get('objects', '')} (percent)"
+    )
+    table = Table(title=title, title_justify="left")
+    for name in ("metric", "given mesh", "fused mesh", ev.PAPER_SOURCE):
+        table.add_column(name, justify="left" if name == "metric" else "right")
+    section = None
+    for sec, metric, a, b, paper in comparison_rows(given, fused):
+        if sec != section:
+            if section is not None:
+                table.add_section()
+            table.add_row(f"[bold]{sec}[/bold]", "", "", "")
+            section = sec
+        table.add_row(metric, a, b, paper)
+    lines = [render_table(table, 150)]
+    for name, s in (("given", given), ("fused", fused)):
+        rooms = ", ".join(
+            f"{r['name']}: {r['objects']} objects, {r['segments']}→{r['segments after merging']} segments, "
+            f"{r['seconds']:.0f} s"
+            for r in s.get("rooms", [])
+        )
+        lines.append(f"{name}: {rooms}")
+    if fusion:
+        done = ", ".join(
+            f"{r['name']}: {r['vertices']} vertices, {100 * r['labelled']:.1f} % labelled, {r['seconds']:.0f} s"
+            + (" (cached)" if r["cached"] else "")
+            for r in fusion["rooms"]
+        )
+        lines.append(
+            f"fusion: {done}; GT carried by nearest GT vertex within {100 * fusion['transfer_distance']:.0f} cm"
+        )
+    return "\n".join(lines)
