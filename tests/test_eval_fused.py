@@ -8,7 +8,7 @@ import json
 import pytest
 from stand_ins import HashEncoder
 
-from search3d_rec.cli import eval_fused
+from search3d_rec.cli import eval as eval_cli
 from search3d_rec.errors import InputError
 
 
@@ -33,7 +33,7 @@ def _args(**kw) -> argparse.Namespace:
 
 
 def test_fused_benchmark_end_to_end(capsys, tmp_path):
-    assert eval_fused.run(_args(cache=str(tmp_path)), encoder=HashEncoder()) == 0
+    assert eval_cli.run(_args(cache=str(tmp_path)), encoder=HashEncoder()) == 0
     doc = json.loads(capsys.readouterr().out)
     fused, given = doc["ours"], doc["given_mesh"]
     assert fused["setup"]["geometry"] == "fused" and given["setup"]["geometry"] == "given"
@@ -47,7 +47,7 @@ def test_fused_benchmark_end_to_end(capsys, tmp_path):
     assert room["vertices"] > 10_000 and room["labelled"] > 0.95 and not room["cached"]
     assert list(tmp_path.glob("fused-*.npz"))  # cached for the next run
     # the table: both geometries side by side, the cache is used the second time
-    assert eval_fused.run(_args(json=False, cache=str(tmp_path)), encoder=HashEncoder()) == 0
+    assert eval_cli.run(_args(json=False, cache=str(tmp_path)), encoder=HashEncoder()) == 0
     out = capsys.readouterr().out
     assert "given mesh" in out and "fused mesh" in out and "(cached)" in out
     assert "proposals recall / precision" in out
@@ -55,6 +55,6 @@ def test_fused_benchmark_end_to_end(capsys, tmp_path):
 
 def test_bad_fused_options():
     with pytest.raises(InputError, match="kiss-icp"):
-        eval_fused.run(_args(geometry="given", poses="kiss-icp"), encoder=HashEncoder())
+        eval_cli.run(_args(geometry="given", poses="kiss-icp"), encoder=HashEncoder())
     with pytest.raises(InputError, match="voxel"):
-        eval_fused.run(_args(voxel=1.0), encoder=HashEncoder())
+        eval_cli.run(_args(voxel=1.0), encoder=HashEncoder())
