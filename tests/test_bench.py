@@ -27,6 +27,9 @@ def test_quick_bench_prints_every_section(capsys):
     assert room["frames"] == 10 and room["vertices"] > 0
     assert room["visibility dense/sparse memory"] > 1  # the dense tensor is the memory problem
     assert [r["segments"] for r in report["search"]] == [1_000, 10_000]
+    fused = report["fused"]
+    assert "sensor=kinect" in fused["uri"] and fused["stage 1 geometry s"] > 0  # the pipeline fused the frames
+    assert fused["pipeline s (RerunRecorder)"] > 0
 
     out = bench.format_report(report)  # what `bench --quick` prints without --json
     for label in ("synthetic render frames/s", "scan folder export frames/s", "scan folder read frames/s",
@@ -37,6 +40,7 @@ def test_quick_bench_prints_every_section(capsys):
         if label != "recorder overhead %":  # may be negative on a busy machine
             assert _number_after(label, out) > 0, label
     assert "search latency" in out and "10,000" in out
+    assert "fused path: mesh dropped" in out
 
 
 def test_two_rooms_get_a_ratio_column():

@@ -5,7 +5,8 @@ view selection sparse (ours) vs the official release's dense (views × masks × 
 pipeline's stage timings (Felzenszwalb = "3 segments", merging = "5b merging"), the Rerun recorder's
 overhead (the same pipeline with RerunRecorder vs NullRecorder), the .rrd and .s3d sizes and the peak RSS
 of this process so far. With two rooms a last column gives scaled/default, so cost growth is visible.
-Then encoder throughput and search latency at 1k / 10k / 100k segments (random features).
+The fused path (the default room through the Kinect sensor model, its mesh dropped, so the pipeline fuses
+the frames itself) gets its own stage timings. Then encoder throughput and search latency at 1k / 10k / 100k segments (random features).
 
 Wall-clock numbers on a shared machine vary with its load. Loader frames are timed over the first few
 frames; the dense visibility runs on at most `DENSE_VIEWS` views and is extrapolated linearly (every dense
@@ -29,6 +30,8 @@ from search3d_rec.cli.common import DEVICES, dumps, render_table
 DEFAULT_ROOM = "synthetic"  # living_room seed 0: 120 frames at 640×480, 10 objects
 SCALED_ROOM = "synthetic:living_room?seed=0&frames=240&objects=20"
 QUICK_ROOM = "synthetic:small?seed=1&frames=10"
+FUSED_ROOM = "synthetic:living_room?seed=0&sensor=kinect"  # the default room through the Kinect model
+QUICK_FUSED_ROOM = "synthetic:small?seed=1&frames=10&sensor=kinect"
 WARMUP_ROOM = "synthetic:small?seed=1&frames=2&width=80&height=60"
 QUERIES = ["seat of the chair", "wooden"]
 SEARCH_SIZES = (1_000, 10_000, 100_000)
@@ -165,6 +168,18 @@ def bench_room(uri: str, encoder) -> dict:
     return out
 
 
+def bench_fused(uri: str, encoder) -> dict:
+    """The headline path: the room's mesh dropped, so the pipeline TSDF-fuses the (sensor-model) frames
+    itself; stage timings and end to end with and without the Rerun recorder."""
+    from loaders import open_scan
+
+    scan = open_scan(uri).with_mesh(None)
+    out = {"frames": len(scan), "resolution": "×".join(map(str, scan.resolution))}
+    with tempfile.TemporaryDirectory(prefix="s3d-bench-fused-") as tmp:
+        out.update(bench_pipeline(scan, encoder, Path(tmp)))
+    return out
+
+
 # ------------------------------------------------------------------------------ encoder and search
 
 
@@ -252,6 +267,10 @@ def run(args: argparse.Namespace, encoder=None) -> int:
         if not quiet:
             print(f"benchmarking {uri} …", file=sys.stderr)
         report["rooms"][name] = bench_room(uri, encoder)
+    fused_uri = QUICK_FUSED_ROOM if args.quick else FUSED_ROOM
+    if not quiet:
+        print(f"benchmarking the fused path of {fused_uri} …", file=sys.stderr)
+    report["fused"] = {"uri": fused_uri, **bench_fused(fused_uri, encoder)}
     report["encoder"] = bench_encoder(encoder, args.quick)
     dims = sorted({int(encoder.dim)} | (set() if args.quick else {SIGLIP_DIM}))
     report["search"] = bench_search(dims, SEARCH_SIZES[:2] if args.quick else SEARCH_SIZES, 5 if args.quick else 40)
@@ -305,6 +324,10 @@ def format_report(report: dict) -> str:
     uris = ", ".join(f"{n} = {u}" for n, u in report["uris"].items())
     columns = ["metric", *names] + (["scaled/default"] if len(names) == 2 else [])
     parts = [_table(f"rooms ({uris})", columns, rows)]
+    if "fused" in report:
+        fused = dict(report["fused"])
+        parts.append(_table(f"fused path: mesh dropped, TSDF fusion in the pipeline ({fused.pop('uri')})",
+                            ["metric", "value"], [[k, v] for k, v in fused.items()]))
     enc = report["encoder"]
     parts.append(_table(f"encoder {enc['encoder']} (dim {enc['dim']})", ["metric", "value"],
                         [["crops/s", enc["crops/s"]], ["ms per text query", enc["ms per text query"]]]))
