@@ -2,7 +2,9 @@
 
 * ``geometric`` (default, no weights): remove the structural planes that bound the scene (floor, walls,
   ceiling), split what is left into instances by connectivity (mesh edges plus a small radius), join
-  floating pieces to their nearest neighbour and split objects standing on another's top surface.
+  floating pieces to their nearest neighbour below them and thin posts or panels (legs fusion cut off)
+  to their nearest neighbour, and split objects standing on another's top surface. On fused Kinect-noisy
+  rooms it beats ``views`` (see README).
 * ``views``: 2D regions of sampled frames lifted to the mesh and merged by view consensus across frames
   (`objects.views`; needs the scan's posed frames).
 * ``masks:PATH``: precomputed masks in the Mask3D / OpenMask3D / Search3D convention, a boolean
