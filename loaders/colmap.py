@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from loaders.codec import imread
+from loaders.codec import reason as decode_reason
 from loaders.registry import register
 from search3d_rec.errors import FrameReadError, InputError
 from search3d_rec.scan import FrameInfo, Mesh, Scan
@@ -140,9 +142,9 @@ def _read_user_depth(path: Path, depth_scale: float) -> np.ndarray:
     if path.suffix == ".npy":
         depth = np.load(path).astype(np.float32)
     else:
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        raw, said = imread(path, cv2.IMREAD_UNCHANGED)
         if raw is None:
-            raise FrameReadError(f"{path.name}: unreadable depth image")
+            raise FrameReadError(decode_reason(path.name, "depth image", said))
         depth = raw.astype(np.float32) / (depth_scale if raw.dtype == np.uint16 else 1.0)
     depth[~np.isfinite(depth)] = 0
     return depth
@@ -264,9 +266,9 @@ def open_colmap(
 
     def read_pixels(info: FrameInfo):
         _name, color_path, depth_path, _w2c, K, D, fisheye, width, height = lookup[info.name]
-        color = cv2.imread(str(color_path), cv2.IMREAD_COLOR)
+        color, said = imread(color_path, cv2.IMREAD_COLOR)
         if color is None:
-            raise FrameReadError(f"{color_path.name}: unreadable image")
+            raise FrameReadError(decode_reason(color_path.name, "image", said))
         color = cv2.cvtColor(color, cv2.COLOR_BGR2RGB)
         depth = read_depth(depth_path) * (scale if depth_kind == "mvs" else 1.0)
         if color.shape[:2] != (height, width):

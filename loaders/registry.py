@@ -7,6 +7,8 @@ that detection stays cheap.
 
 from __future__ import annotations
 
+import inspect
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -56,12 +58,67 @@ def find_loader(uri: str, loader: str | None = None) -> LoaderSpec:
                 return spec
         except OSError:
             continue
-    raise InputError(f"no loader recognises {uri!r}. Supported inputs — {supported_inputs()}")
+    raise InputError(f"no loader recognises {_short(uri)!r}{_near_miss(uri)}; supported: "
+                     f"{', '.join(s.name for s in loaders())} (`search3d-rec inspect --help` says what each expects)")
+
+
+_FRAME_DIRS = ("color", "depth", "pose", "intrinsic", "rgb", "image", "images", "sequence", "sparse")
+
+
+def _near_miss(uri: str) -> str:
+    """A hint when a path does not exist, or is a folder with part of a known layout."""
+    import os
+
+    if "://" in uri or uri.startswith("synthetic"):
+        return ""
+    if not os.path.exists(uri):
+        return " (no such file or folder)"
+    if os.path.isdir(uri):
+        present = [d for d in _FRAME_DIRS if os.path.isdir(os.path.join(uri, d))]
+        if {"color", "pose"} <= set(present) and "depth" not in present:
+            return " (it has color/ and pose/ but no depth/: a ScanNet-style folder needs pose/ color/ depth/ intrinsic/)"
+        if present:
+            return f" (it has {', '.join(p + '/' for p in present)}, which is not a complete layout)"
+        if not os.listdir(uri):
+            return " (the folder is empty)"
+    return ""
+
+
+def check_options(spec: LoaderSpec, options: dict) -> None:
+    """Refuse options the loader does not take, and numbers that are not numbers (before any reading)."""
+    params = list(inspect.signature(spec.open).parameters.values())[1:]
+    open_ended = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
+    known = {p.name: p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    for key, value in options.items():
+        if key not in known:
+            if open_ended:
+                continue
+            names = ", ".join(sorted(known)) or "none"
+            raise InputError(f"the {spec.name} loader has no option {_short(key)!r}; its options: {names}")
+        default = known[key].default
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise InputError(f"--opt {key} must be true or false, got {_short(value)!r}")
+        elif isinstance(default, (int, float)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(f"--opt {key} must be a number, got {_short(value)!r}")
+    scale = options.get("depth_scale")
+    if scale is not None and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0
+                              or not math.isfinite(scale)):
+        raise InputError(f"--opt depth_scale must be a positive number (raw depth units per metre, 1000 for "
+                         f"millimetres), got {_short(scale)!r}")
+
+
+def _short(value) -> str:
+    text = str(value)
+    text = "".join(ch if ch.isprintable() else "?" for ch in text)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def open_scan(uri: str, loader: str | None = None, **options) -> Scan:
     """Open any supported input as a `Scan` (frames read lazily)."""
     spec = find_loader(str(uri), loader)
+    check_options(spec, options)
     scan = spec.open(str(uri), **options)
     scan.loader = scan.loader or spec.name
     return scan

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from loaders.codec import imread
+from loaders.codec import reason as decode_reason
 from search3d_rec.errors import FrameReadError, InputError
 from search3d_rec.scan import FrameInfo, Mesh
 
@@ -123,26 +125,28 @@ def probe_size(paths: Iterable[Path], tries: int = 20) -> tuple[int, int]:
     """(width, height) of the first image among `paths` that decodes (only a few are tried)."""
     import cv2
 
-    first = None
+    first, first_said = None, ""
     for k, path in enumerate(paths):
         if k >= tries:
             break
-        first = first or path
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        img, said = imread(path, cv2.IMREAD_UNCHANGED)
+        if first is None:
+            first, first_said = path, said
         if img is not None:
             return int(img.shape[1]), int(img.shape[0])
     if first is None:
         raise InputError("no image to read the frame size from; check the folder layout")
-    raise InputError(f"cannot decode {first} (nor the next images); check that the files are valid images")
+    said = f" ({first_said[:80]})" if first_said else ""
+    raise InputError(f"cannot decode {first}{said} nor the next images; check that the files are valid images")
 
 
 def read_color(path: Path, size: tuple[int, int]) -> np.ndarray:
     """Colour image as RGB uint8 at `size` (W, H), resized with area interpolation when needed."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img, said = imread(path, cv2.IMREAD_COLOR)
     if img is None:
-        raise FrameReadError(f"cannot decode colour image {path.name}")
+        raise FrameReadError(decode_reason(path.name, "colour image", said))
     if (img.shape[1], img.shape[0]) != tuple(size):
         img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -152,9 +156,11 @@ def read_depth(path: Path, scale: float, size: tuple[int, int]) -> np.ndarray:
     """Depth image (raw units / `scale` → metres, 0 invalid) as float32 at `size`, nearest resize."""
     import cv2
 
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    raw, said = imread(path, cv2.IMREAD_UNCHANGED)
     if raw is None or raw.ndim != 2:
-        raise FrameReadError(f"cannot decode depth image {path.name} as a single-channel image")
+        raise FrameReadError(decode_reason(path.name, "depth image", said) + ("" if raw is None else " as a single-channel image"))
+    if raw.dtype == np.uint8:
+        raise FrameReadError(f"depth image {path.name} is 8-bit; depth must be 16-bit (millimetres) or 32-bit float")
     depth = raw.astype(np.float32) / np.float32(scale)
     depth[~np.isfinite(depth) | (depth < 0)] = 0.0
     if (depth.shape[1], depth.shape[0]) != tuple(size):

@@ -134,8 +134,12 @@ class RerunRecorder:
         jpeg_quality: int = 85,
         depth: str = "png",
         merge_every: int = 1,
+        partial: str | os.PathLike | None = None,
     ) -> None:
         """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
+
+        `partial`: write to this temporary file and leave renaming it to the caller (who commits all of
+        a command's outputs together); by default the recorder renames its own temporary file on close.
 
         `merge_every`: re-log the segment AnnotationContext on every k-th merge only (S entries each);
         the merge log line and the centroid lines are logged for every merge.
@@ -145,7 +149,11 @@ class RerunRecorder:
         if depth not in ("png", "raw", "none"):
             raise ValueError(f"depth must be 'png', 'raw' or 'none', not {depth!r}")
         self.out = Path(out) if out is not None else None
-        self.partial = self.out.with_name(f".{self.out.name}.{os.getpid()}.partial") if self.out else None
+        self._rename = partial is None
+        if partial is not None:
+            self.partial = Path(partial)
+        else:
+            self.partial = self.out.with_name(f".{self.out.name}.{os.getpid()}.partial") if self.out else None
         self.frame_every = max(1, int(frame_every))
         self.jpeg_quality = int(jpeg_quality)
         self.depth = depth
@@ -591,14 +599,28 @@ class RerunRecorder:
         self.rec.log("/pipeline/summary", rr.TextDocument(self.summary()), static=True)
         self.rec.flush()
         self.rec.disconnect()
-        if self.partial is not None and self.partial.exists():
+        if self._rename and self.partial is not None and self.partial.exists():
             os.replace(self.partial, self.out)
+
+    def abort(self) -> None:
+        """Stop recording after a failure: disconnect the sinks and remove the temporary file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.rec.disconnect()
+        finally:
+            if self.partial is not None:
+                self.partial.unlink(missing_ok=True)
 
     def __enter__(self) -> RerunRecorder:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 # ---------------------------------------------------------------------- pure helpers

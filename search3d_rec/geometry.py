@@ -116,8 +116,15 @@ def fuse_tsdf_with_stats(
             stats.skipped_no_pose += 1
             stats.skipped_names.append(scan.infos[i].name or str(scan.infos[i].index))
     unreadable_before = len(scan.skipped_frames)
+    no_depth = bad_K = 0
     for step, frame in enumerate(scan.iter_frames(posed)):
         depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0).astype(np.float32)
+        if not has_valid_intrinsics(frame.K):
+            bad_K += 1
+            continue
+        if not np.any((depth > 0) & (depth <= depth_max)):  # Open3D would fail: "no block is touched"
+            no_depth += 1
+            continue
         depth_img = o3d.t.geometry.Image(o3c.Tensor(depth)).to(dev)
         color_img = o3d.t.geometry.Image(o3c.Tensor(frame.color.astype(np.float32) / 255.0)).to(dev)
         K = o3c.Tensor(np.asarray(frame.K, dtype=np.float64))
@@ -131,13 +138,34 @@ def fuse_tsdf_with_stats(
     stats.skipped_names.extend(scan.skipped_frames[unreadable_before:])
     if stats.skipped_no_pose:
         log.warning("fusion skipped %d frame(s) without a valid pose", stats.skipped_no_pose)
+    if (no_depth or bad_K) and stats.integrated:
+        log.warning("fusion skipped %d frame(s) without valid depth and %d with invalid intrinsics", no_depth, bad_K)
     if stats.integrated == 0:
-        raise InputError(
-            f"no frame of {scan.name or scan.source} has a pose and readable pixels; give posed frames"
-        )
+        raise InputError(_nothing_fused(scan, len(posed), no_depth, bad_K, stats, depth_max))
     if weight_threshold is None:
         weight_threshold = 1.5 if stats.integrated >= 2 else 0.5
     return _grid_to_mesh(vbg, weight_threshold), stats
+
+
+def has_valid_intrinsics(K) -> bool:
+    """A pinhole K with finite, positive focal lengths (all-zero intrinsics files exist in the wild)."""
+    K = np.asarray(K, dtype=np.float64)
+    return bool(K.shape == (3, 3) and np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0)
+
+
+def _nothing_fused(scan: Scan, posed: int, no_depth: int, bad_K: int, stats: FusionStats, depth_max: float) -> str:
+    """Why no frame could be fused, naming the cause a user can fix."""
+    name = scan.name or scan.source
+    if posed == 0:
+        return f"no frame of {name} has a valid camera pose; check the poses (`search3d-rec inspect`)"
+    if bad_K:
+        return (f"{name}: the camera intrinsics are invalid (fx, fy must be > 0) in {bad_K} of {posed} frame(s); "
+                "check the intrinsics file")
+    if no_depth:
+        return (f"{name}: none of the {posed} frame(s) has valid depth (every pixel is 0 or beyond {depth_max:g} m); "
+                "check the depth images and the depth scale (--opt depth_scale=1000 for millimetres)")
+    first = stats.skipped_names[0] if stats.skipped_names else "?"
+    return f"{name}: no frame could be read ({stats.skipped_unreadable} unreadable; first: {first})"
 
 
 def fuse_tsdf(

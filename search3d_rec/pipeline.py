@@ -80,16 +80,29 @@ def limit_frames(scan: Scan, max_frames: int | None) -> Scan:
 
 
 def _posed(scan: Scan) -> Scan:
-    """Drop frames without a pose (counted); the method needs posed frames."""
+    """Drop frames without a valid pose or intrinsics (counted); the method needs posed, calibrated frames."""
+    from search3d_rec.geometry import has_valid_intrinsics
+    from search3d_rec.scan import is_valid_pose
+
     posed = [info for info in scan.infos if info.cam_to_world is not None]
     if not posed:
         raise InputError(
             f"{scan.source}: no frame has a camera pose; estimate poses with `--poses kiss-icp`"
         )
-    if len(posed) == len(scan.infos):
+    rigid = [info for info in posed if is_valid_pose(info.cam_to_world)]
+    if not rigid:
+        raise InputError(f"{scan.source}: no camera pose is a rigid transform (rotation + translation, last row "
+                         "0 0 0 1); check the pose files")
+    calibrated = [info for info in rigid if has_valid_intrinsics(info.K)]
+    if not calibrated:
+        raise InputError(f"{scan.source}: the camera intrinsics are invalid (fx, fy must be > 0); check the "
+                         "intrinsics file")
+    if len(calibrated) == len(scan.infos):
         return scan
-    log.warning("skipped %d frame(s) without a pose", len(scan.infos) - len(posed))
-    return scan.with_infos(posed)
+    log.warning("skipped %d frame(s): %d without a pose, %d with a non-rigid pose, %d with invalid intrinsics",
+                len(scan.infos) - len(calibrated), len(scan.infos) - len(posed), len(posed) - len(rigid),
+                len(rigid) - len(calibrated))
+    return scan.with_infos(calibrated)
 
 
 def _teeing_scan(scan: Scan, recorder) -> Scan:
@@ -196,6 +209,11 @@ def run_pipeline(
     recorder.on_features(mesh, hierarchy, "objects")
     seen = int(sum(len(v) > 0 for v in views.top_views))
     counts["objects seen"] = seen
+    if seen == 0:
+        unread = scan.skipped_frames
+        why = f"; {len(unread)} could not be read (first: {unread[0]})" if unread else ""
+        raise InputError(f"{scan.source}: no object is visible in any of the {len(positions)} sampled frame(s)"
+                         f"{why}; check the images, or sample more frames with a smaller --frame-step")
     recorder.on_stage(4, "object features", timings["4 object features"], {"objects seen": seen})
 
     # 5 segment features + semantic merging

@@ -236,11 +236,16 @@ def scale_intrinsics(K: np.ndarray, src_wh: tuple[int, int], dst_wh: tuple[int, 
 
 
 def is_valid_pose(T: np.ndarray | None) -> bool:
-    """A finite 4×4 rigid transform (ScanNet marks invalid poses with all -inf rows)."""
+    """A finite 4×4 rigid transform: rotation, translation, last row 0 0 0 1 (ScanNet marks invalid poses
+    with all -inf rows; a projective last row or huge entries are refused, not computed with)."""
     if T is None:
         return False
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         return False
+    if not np.allclose(T[3], (0.0, 0.0, 0.0, 1.0), atol=1e-6):
+        return False
     R = T[:3, :3]
+    if np.abs(R).max() > 1.0 + 1e-3 or np.abs(T[:3, 3]).max() > 1e6:  # rotation entries lie in [-1, 1];
+        return False  # a translation beyond 1000 km is a broken file, and would overflow later products
     return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1.0) < 1e-3)

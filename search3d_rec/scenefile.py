@@ -210,6 +210,23 @@ def _read_header(zf: zipfile.ZipFile, path: str) -> dict:
     return header
 
 
+def _check_values(arrays: dict[str, np.ndarray]) -> str:
+    """A problem with the numbers themselves (NaN features or vertices), or '' when they are usable."""
+    for name in ("object_features", "segment_features", "vertices"):
+        arr = arrays.get(name)
+        if arr is None or arr.size == 0:
+            continue
+        bad = ~np.isfinite(arr.astype(np.float32))
+        rows = int(bad.reshape(len(arr), -1).any(axis=1).sum())
+        if name.endswith("features") and rows == len(arr):
+            return f"all {rows} {name.replace('_', ' ')} are NaN or infinite"
+        if rows and name == "vertices":
+            return f"{rows} vertices are NaN or infinite"
+        if rows:
+            return f"{rows} of {len(arr)} {name.replace('_', ' ')} are NaN or infinite"
+    return ""
+
+
 def load_scene(path: str | os.PathLike) -> SceneFile:
     """Read a scene file; InputError naming the file when it is missing, foreign, corrupt or too new."""
     path = str(path)
@@ -229,6 +246,7 @@ def load_scene(path: str | os.PathLike) -> SceneFile:
         raise
     except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError, EOFError) as err:
         raise InputError(f"{path}: not a search3d-rec scene file or corrupt ({type(err).__name__}: {err})") from None
+    problem = problem or _check_values(arrays)
     if problem:
         raise InputError(f"{path}: corrupt scene file: {problem}; write it again")
 

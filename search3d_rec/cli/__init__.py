@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -63,6 +64,9 @@ def _add_input_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--poses", choices=["input", "kiss-icp"], default="input",
                    help="where camera poses come from (kiss-icp: estimate them from depth)")
     p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="any other loader option (repeatable)")
+    from loaders import supported_inputs
+
+    p.epilog = "inputs: " + supported_inputs()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,30 +120,55 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+GLOBAL_FLAGS = ("--quiet", "--debug")
+
+
+def _global_flags_first(argv: list[str]) -> list[str]:
+    """`--quiet`/`--debug` are accepted after the subcommand too (moved in front of it for argparse)."""
+    end = argv.index("--") if "--" in argv else len(argv)
+    flags = [a for a in argv[:end] if a in GLOBAL_FLAGS]
+    return flags + [a for a in argv[:end] if a not in GLOBAL_FLAGS] + argv[end:]
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    from search3d_rec.cli.checks import Terminated, signals_raise
+
+    argv = _global_flags_first(list(sys.argv[1:] if argv is None else argv))
     debug = "--debug" in argv
-    logging.basicConfig(level=logging.INFO if debug else logging.WARNING, format="%(levelname)s: %(message)s")
+    logging.basicConfig(level=logging.INFO if debug else logging.WARNING, format="%(levelname)s: %(message)s",
+                        force=True)
     logging.getLogger("search3d_rec").setLevel(logging.WARNING if "--quiet" in argv else logging.INFO)
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.INFO if debug else logging.CRITICAL)
     try:
-        args = build_parser().parse_args(argv)
-        return _dispatch(args)
+        with signals_raise():
+            args = build_parser().parse_args(argv)
+            return _dispatch(args)
     except InputError as err:
         print(f"search3d-rec: error: {_one_line(str(err))}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("search3d-rec: terminated (SIGTERM); no output was replaced", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print("search3d-rec: interrupted", file=sys.stderr)
+        print("search3d-rec: interrupted; no output was replaced", file=sys.stderr)
         return 130
     except Exception as err:  # noqa: BLE001 - the last line of defence: no tracebacks for users
         if debug:
             raise
-        print(f"search3d-rec: internal error: {type(err).__name__}: {_one_line(str(err))} "
+        print(f"search3d-rec: internal error: {type(err).__name__}: {_one_line(str(err), 200)} "
               "(rerun with --debug for the traceback)", file=sys.stderr)
         return 1
 
 
-def _one_line(text: str) -> str:
-    return " ".join(text.split())
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def _one_line(text: str, limit: int = 300) -> str:
+    """One printable line: ANSI colour codes dropped, control characters escaped, long text shortened."""
+    from search3d_rec.outputs import printable
+
+    return printable(" ".join(_ANSI.sub("", text).split()), limit)
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -213,14 +242,16 @@ def _json_default(value):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from search3d_rec.pipeline import PipelineConfig, run_pipeline
+    from search3d_rec.cli.checks import check_against_input, check_run_options
+    from search3d_rec.outputs import OutputPlan
+    from search3d_rec.pipeline import PipelineConfig, prepare_encoder, run_pipeline
     from search3d_rec.progress import Progress
     from search3d_rec.recorder import NullRecorder
 
-    if args.frame_step < 1:
-        raise InputError("--frame-step must be at least 1")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise InputError("--max-frames must be at least 1")
+    # parse → validate options and outputs → open inputs → run; outputs are committed together at the end
+    extra_inputs = check_run_options(args)
+    plan = OutputPlan({"--out": args.out, "--scene-out": args.scene_out}, inputs=[args.input, *extra_inputs])
+    _check_loader_options(args)
     config = PipelineConfig(
         encoder=args.encoder,
         objects=args.objects,
@@ -234,20 +265,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
         top=args.top,
     )
     started = time.perf_counter()
-    # Fail fast on an unusable encoder or query before any heavy work.
-    from search3d_rec.pipeline import prepare_encoder
-
     encoder = prepare_encoder(config, args.query)
-    scan = _open_input(args)
-    recorder = NullRecorder()
-    if args.out or args.spawn or args.serve:
-        from recorders.rerun import RerunRecorder
+    recorder = None
+    with plan:
+        scan = _open_input(args)
+        check_against_input(args, scan)
+        if args.out or args.spawn or args.serve:
+            from recorders.rerun import RerunRecorder
 
-        recorder = RerunRecorder(args.out or None, serve=args.serve, spawn=args.spawn, port=args.port)
-    with Progress(enabled=not args.quiet) as progress:
-        result = run_pipeline(scan, config, recorder=recorder, progress=progress, queries=args.query,
-                              encoder=encoder, scene_out=args.scene_out or None)
-    recorder.close()
+            recorder = RerunRecorder(args.out or None, serve=args.serve, spawn=args.spawn, port=args.port,
+                                     partial=plan.partial("--out"))
+        try:
+            with Progress(enabled=not args.quiet) as progress:
+                result = run_pipeline(scan, config, recorder=recorder or NullRecorder(), progress=progress,
+                                      queries=args.query, encoder=encoder,
+                                      scene_out=plan.partial("--scene-out"))
+        except BaseException:
+            if recorder is not None:
+                recorder.abort()
+            raise
+        if recorder is not None:
+            recorder.close()
     if args.json:
         print(json.dumps([_result_json(r) for r in result.query_results], indent=2, default=_json_default))
     elif not args.quiet:
@@ -264,11 +302,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_loader_options(args: argparse.Namespace) -> None:
+    """Unknown or ill-typed `--opt` keys are refused before the input is read."""
+    from loaders import find_loader
+    from loaders.registry import check_options
+
+    options = _loader_options(args)
+    if options:
+        check_options(find_loader(str(args.input), args.loader), options)
+
+
 def _cmd_query(args: argparse.Namespace) -> int:
+    from search3d_rec.cli.checks import check_queries, check_top
     from search3d_rec.encoders import get_encoder
+    from search3d_rec.outputs import OutputPlan
     from search3d_rec.pipeline import answer_queries
     from search3d_rec.scenefile import check_encoder, load_scene
 
+    check_top(args.top)
+    check_queries(args.query)
+    plan = OutputPlan({"--out": args.out}, inputs=[args.scene])
     if not os.path.exists(args.scene):
         raise InputError(f"scene file {args.scene} not found; write one with `search3d-rec run INPUT --scene-out {args.scene}`")
     scene = load_scene(args.scene)
@@ -277,15 +330,22 @@ def _cmd_query(args: argparse.Namespace) -> int:
     for q in args.query:
         encoder.check_query(q)
     recorder = None
-    if args.out:
-        from recorders.rerun import RerunRecorder
+    with plan:
+        if args.out:
+            from recorders.rerun import RerunRecorder
 
-        recorder = RerunRecorder(args.out)
-        recorder.on_geometry(scene.mesh, "scene file")
-    results = answer_queries(scene.hierarchy, encoder, args.query, level=args.level, mode=args.mode,
-                             top=args.top, mesh=scene.mesh, recorder=recorder)
-    if recorder is not None:
-        recorder.close()
+            recorder = RerunRecorder(args.out, partial=plan.partial("--out"))
+        try:
+            if recorder is not None:
+                recorder.on_geometry(scene.mesh, "scene file")
+            results = answer_queries(scene.hierarchy, encoder, args.query, level=args.level, mode=args.mode,
+                                     top=args.top, mesh=scene.mesh, recorder=recorder)
+        except BaseException:
+            if recorder is not None:
+                recorder.abort()
+            raise
+        if recorder is not None:
+            recorder.close()
     if args.json:
         print(json.dumps([_result_json(r) for r in results], indent=2, default=_json_default))
     else:

@@ -14,13 +14,30 @@ from __future__ import annotations
 
 from search3d_rec.errors import InputError
 from search3d_rec.objects.geometric import geometric_objects
-from search3d_rec.objects.masks import gt_objects, load_mask_file
+from search3d_rec.objects.masks import check_mask_file, gt_objects, load_mask_file
 from search3d_rec.objects.proposals import ObjectProposals
 from search3d_rec.scan import GroundTruth, Mesh
 
 BACKENDS = "geometric | masks:PATH | gt"
 
-__all__ = ["BACKENDS", "ObjectProposals", "propose_objects"]
+__all__ = ["BACKENDS", "ObjectProposals", "check_backend", "propose_objects"]
+
+
+def check_backend(backend: str, gt: GroundTruth | None = None, *, gt_known: bool = False) -> None:
+    """Validate an objects backend before any work: a known name, a readable mask file, ground truth
+    present for 'gt' (checked once the input is open: pass `gt_known=True` with its `gt`)."""
+    if backend == "geometric":
+        return
+    if backend.startswith("masks:"):
+        if not backend[len("masks:") :]:
+            raise InputError("masks needs a file: --objects masks:PATH (a .pt/.npy/.npz of (N_vertices, M) masks)")
+        check_mask_file(backend[len("masks:") :])
+        return
+    if backend == "gt":
+        if gt_known and gt is None:
+            raise InputError("object backend 'gt' needs ground truth, and this scan has none; use 'geometric'")
+        return
+    raise InputError(f"unknown object backend {backend!r}; choose one of: {BACKENDS}")
 
 
 def propose_objects(

@@ -28,17 +28,15 @@ def gt_objects(gt: GroundTruth, num_vertices: int, min_vertices: int = 1) -> Obj
 def _read_mask_arrays(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """(masks, scores or None) from a .pt/.pth, .npy or .npz file."""
     suffix = path.suffix.lower()
-    if suffix in (".pt", ".pth"):
-        import torch
-
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    elif suffix == ".npy":
-        obj = np.load(path, allow_pickle=False)
-    elif suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            obj = {k: z[k] for k in z.files}
-    else:
+    if suffix not in (".pt", ".pth", ".npy", ".npz"):
         raise InputError(f"mask file {path} has an unknown type; give a .pt, .npy or .npz file")
+    try:
+        obj = _load_arrays(path, suffix)
+    except InputError:
+        raise
+    except Exception as err:  # noqa: BLE001 - any reader failure means the file is not a mask array
+        raise InputError(f"mask file {path} is not a readable {suffix} array file ({_why_unreadable(err)}); "
+                         "save the masks with numpy.save / torch.save of a plain tensor") from None
 
     def as_np(x) -> np.ndarray:
         return x.numpy() if hasattr(x, "numpy") else np.asarray(x)
@@ -61,6 +59,52 @@ def _read_mask_arrays(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return masks, scores
 
 
+def _load_arrays(path: Path, suffix: str):
+    """The raw object stored in a mask file; pickled Python objects are refused, never executed."""
+    import warnings
+
+    if suffix in (".pt", ".pth"):
+        import torch
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    if suffix == ".npy":
+        arr = np.load(path, allow_pickle=False)
+        if arr.dtype.kind not in "biuf":
+            raise InputError(f"mask file {path} holds {arr.dtype} values; expected booleans or numbers")
+        return arr
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _why_unreadable(err: Exception) -> str:
+    text = str(err)
+    if "pickle" in text.lower() or "weights_only" in text or "object arrays" in text.lower():
+        return "it holds pickled Python objects, which are not loaded for safety"
+    first = text.splitlines()[0] if text else type(err).__name__
+    return first[:120]
+
+
+def check_mask_file(path: str | Path) -> None:
+    """Fail fast (before any data is loaded) on a mask file that is missing or holds no mask array."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"mask file {path} does not exist; pass masks:PATH with a .pt/.npy/.npz file")
+    masks, _ = _read_mask_arrays(path)
+    _check_shape(path, masks)
+
+
+def _check_shape(path: Path, masks: np.ndarray) -> None:
+    if masks.dtype.kind not in "biuf":
+        raise InputError(f"mask file {path} holds {masks.dtype} values; expected (N_vertices, M) booleans")
+    if masks.ndim == 1 and masks.dtype.kind == "f":
+        raise InputError(f"mask file {path} holds a 1-D float array; expected (N_vertices, M) booleans "
+                         "or N_vertices integer instance ids")
+    if masks.ndim not in (1, 2):
+        raise InputError(f"mask file {path} holds a {masks.ndim}-D array; expected (N_vertices, M) booleans")
+
+
 def load_mask_file(path: str | Path, num_vertices: int, min_vertices: int = 1) -> ObjectProposals:
     """Precomputed (N_vertices, M) masks; overlaps resolved by `resolve_overlaps`.
 
@@ -70,10 +114,19 @@ def load_mask_file(path: str | Path, num_vertices: int, min_vertices: int = 1) -
     if not path.is_file():
         raise InputError(f"mask file {path} does not exist; pass masks:PATH with a .pt/.npy/.npz file")
     masks, scores = _read_mask_arrays(path)
+    _check_shape(path, masks)
     if masks.ndim == 1:
-        masks = masks[:, None]
-    if masks.ndim != 2:
-        raise InputError(f"mask file {path} holds a {masks.ndim}-D array; expected (N_vertices, M) booleans")
+        if masks.shape[0] != num_vertices:
+            raise InputError(
+                f"mask file {path} holds a 1-D array of {masks.shape[0]} values but the mesh has {num_vertices} "
+                "vertices; give (N_vertices, M) booleans or one instance id per mesh vertex"
+            )
+        if masks.dtype.kind == "b":
+            masks = masks[:, None]
+        else:  # one instance id per vertex (negative: no object)
+            ids = np.unique(masks[masks >= 0])
+            masks = masks[:, None] == ids[None, :]
+            scores = None
     if masks.shape[0] != num_vertices and masks.shape[1] == num_vertices:
         masks = masks.T
     if masks.shape[0] != num_vertices:

@@ -325,15 +325,23 @@ def _load(build, ckpt: Path):
         raise InputError(f"could not load SAM checkpoint {ckpt}: {type(err).__name__}: {err}") from err
 
 
+def check_segmenter_spec(spec: str) -> Path | None:
+    """Validate a segmenter spec without building it (fail fast); the SAM checkpoint path, if any."""
+    if spec == "default":
+        return None
+    if spec.startswith("sam:"):
+        if not spec[4:]:
+            raise InputError("sam needs a checkpoint path: --segments2d sam:PATH/TO/sam_vit_h_4b8939.pth")
+        ckpt = Path(spec[4:]).expanduser()
+        if not ckpt.is_file():
+            raise InputError(f"SAM checkpoint not found: {ckpt}; download it or use --segments2d default")
+        return ckpt
+    raise InputError(f"unknown 2D segmenter {spec!r}: use 'default' or 'sam:CKPT_PATH'")
+
+
 def get_segmenter(spec: str = "default") -> Segmenter:
     """'default' (graph segmentation, no weights) or 'sam:CKPT_PATH'."""
-    if spec == "default":
+    ckpt = check_segmenter_spec(spec)
+    if ckpt is None:
         return GraphSegmenter()
-    if spec.startswith("sam:"):
-        ckpt = Path(spec[4:]).expanduser()
-        if not spec[4:]:
-            raise InputError("sam needs a checkpoint path: --segmenter sam:PATH/TO/sam_vit_h_4b8939.pth")
-        if not ckpt.is_file():
-            raise InputError(f"SAM checkpoint not found: {ckpt}")
-        return SamSegmenter(_sam_generator(ckpt), name=f"sam:{ckpt.name}")
-    raise InputError(f"unknown 2D segmenter {spec!r}: use 'default' or 'sam:CKPT_PATH'")
+    return SamSegmenter(_sam_generator(ckpt), name=f"sam:{ckpt.name}")

@@ -111,12 +111,10 @@ def _frame(sub: str, index: int, fn: Callable[[Path], None], ext: str = "png"):
     return lambda folder: fn(folder / sub / f"{index}.{ext}")
 
 
-def _all_frames(sub: str, fn: Callable[[Path], None]):
-    def apply(folder: Path) -> None:
-        for p in sorted((folder / sub).iterdir()):
-            fn(p)
-
-    return apply
+def _sampled_colour_damaged(folder: Path) -> None:
+    """The colour images of the frames `run` samples for features (every 5th: 0 and 5) are unreadable."""
+    for i in (0, 5):
+        inp.png_crc_error(folder / "color" / f"{i}.png")
 
 
 def _pose(index: int, M):
@@ -269,7 +267,7 @@ def cases(dead_pid: int) -> list[Case]:
     add(Case("scene_all_nan_features", g, ["query", "nan.s3d", "--query", "chair"], 2, mentions=("feature",),
              setup=lambda d, b: inp.scene_with_nan_features(b["scene"], d / "nan.s3d")))
     add(Case("nothing_seen", g, _run("folder_mesh"), 2, mentions=("frame",),
-             setup=_copy("folder_mesh", then=_all_frames("color", inp.png_crc_error))))
+             setup=_copy("folder_mesh", then=_sampled_colour_damaged)))
     add(Case("all_poses_invalid", g, _run(F), 2, mentions=("pose",),
              setup=_copy("folder", then=lambda f: [_pose(i, np.full((4, 4), -np.inf))(f) for i in range(6)])))
     # 8 wrong cause named
@@ -298,7 +296,7 @@ def cases(dead_pid: int) -> list[Case]:
     add(Case("query_truncated_scene", g, ["query", "scene.s3d", "--query", "chair"], 2,
              setup=_copy("scene", then=lambda p: inp.truncate_file(p, 0.5))))
     add(Case("intrinsic_garbage", g, _run(F), 2, mentions=("intrinsic",),
-             setup=_copy("folder", then=lambda f: (f / "intrinsic" / "intrinsic_depth.txt").write_text("no\n"))))
+             setup=_copy("folder", then=lambda f: (f / "intrinsic" / "intrinsic_color.txt").write_text("no\n"))))
     add(Case("inspect_nav_only_log", g, ["inspect", "nav_only.mcap"], 0, lines=(0,),
              stdout_mentions=("/odom", "/amcl_pose", "runnable"), setup=_copy("nav_mcap")))
     add(Case("inspect_nav_only_log_json", g, ["inspect", "nav_only.mcap", "--json"], 0, lines=(0,),
