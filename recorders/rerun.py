@@ -177,6 +177,7 @@ class RerunRecorder:
         self._last_query: int | None = None
         self._stages: dict[int, tuple[str, float, dict]] = {}
         self._info: dict[str, Any] = {}
+        self._notes: list[str] = []
 
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
         self._connect(serve, spawn, port)
@@ -577,9 +578,15 @@ class RerunRecorder:
                 self.rec.log(path, rr.Scalars(float(value)))
         self.rec.log("/pipeline/summary", rr.TextDocument(self.summary()))
 
+    def on_note(self, text: str) -> None:
+        """A caveat for the run summary (logged once, shown at the top of /pipeline/summary)."""
+        self._notes.append(str(text))
+
     def summary(self) -> str:
-        """Markdown: stage timings and counts, then the recorder's own cost per event."""
-        lines = ["# search3d-rec run", "", "| stage | name | seconds | counts |", "|---|---|---|---|"]
+        """Markdown: caveats, stage timings and counts, then the recorder's own cost per event."""
+        lines = ["# search3d-rec run", ""]
+        lines += [f"> **Note:** {_md(note)}" for note in self._notes] + ([""] if self._notes else [])
+        lines += ["| stage | name | seconds | counts |", "|---|---|---|---|"]
         for stage, (name, seconds, counts) in sorted(self._stages.items()):
             text = ", ".join(f"{k}={v}" for k, v in counts.items())
             lines.append(f"| {stage} | {_md(name)} | {seconds:.2f} | {_md(text)} |")

@@ -60,6 +60,29 @@ class PipelineResult:
     query_results: list = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     counts: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # caveats for the summary (honest answers)
+
+
+DEMO_NOTE = (
+    "the offline demo encoder knows only the procedural rooms' look; its scores on this input are not "
+    "meaningful; use --encoder siglip with local weights"
+)
+
+
+def is_procedural(scan: Scan) -> bool:
+    """True for a procedural room, opened directly or exported to a folder that says where it came from."""
+    exported = (scan.metadata or {}).get("exported_from") or {}
+    sources = (str(scan.loader or ""), str(scan.source or ""), str(exported.get("loader") or ""),
+               str(exported.get("source") or ""))
+    return any(s == "synthetic" or s.startswith("synthetic:") or s.startswith("synthetic?") for s in sources)
+
+
+def honesty_notes(scan: Scan, encoder) -> list[str]:
+    """Caveats a user must see with the answers (said once: an INFO line, the summary, the recording)."""
+    if str(getattr(encoder, "name", "")).startswith("demo") and not is_procedural(scan):
+        log.info("note: %s", DEMO_NOTE)
+        return [DEMO_NOTE]
+    return []
 
 
 def prepare_encoder(config: PipelineConfig, queries: list[str]):
@@ -145,7 +168,10 @@ def run_pipeline(
     counts: dict[str, Any] = {}
 
     scan = _posed(limit_frames(scan, config.max_frames))
+    notes = honesty_notes(scan, encoder)
     recorder.on_scan(scan)
+    for note in notes:
+        recorder.on_note(note)
     scan = _teeing_scan(scan, recorder)
     counts["frames"] = len(scan)
 
@@ -249,7 +275,7 @@ def run_pipeline(
     hierarchy.params.update(_method_params(config, encoder))
 
     # 6 scene file + search
-    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts)
+    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts, notes)
     if scene_out:
         with timed(timings, "6 scene file"):
             write_scene(result, scene_out, encoder)

@@ -71,6 +71,9 @@ class Recorder(Protocol):
     def on_stage(self, stage: int, name: str, seconds: float, counts: dict[str, Any]) -> None:
         """A pipeline stage finished (timings and counts for the summary document)."""
 
+    def on_note(self, text: str) -> None:
+        """A caveat about the whole run (e.g. scores that are not meaningful), shown in the summary."""
+
     def close(self) -> None:
         """Flush and finalise outputs."""
 

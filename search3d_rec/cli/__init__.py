@@ -387,6 +387,7 @@ def _format_summary(result, args: argparse.Namespace, seconds: float) -> str:
         lines.append(f"  {name:<28} {value:7.2f} s")
     for name, value in result.counts.items():
         lines.append(f"  {name:<28} {value}")
+    lines += [f"note: {note}" for note in getattr(result, "notes", [])]
     if args.out:
         lines.append(f"recording: {args.out}")
     if args.scene_out:
