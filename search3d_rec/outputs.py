@@ -64,8 +64,9 @@ def remove_stale_partials(folder: str | os.PathLike) -> list[Path]:
             continue
     if removed:
         names = ", ".join(p.name for p in removed[:3]) + (", ..." if len(removed) > 3 else "")
-        log.warning("removed %d stale partial output(s) of interrupted runs in %s: %s", len(removed),
-                    folder, names)
+        log.warning(
+            "removed %d stale partial output(s) of interrupted runs in %s: %s", len(removed), folder, names
+        )
     return removed
 
 
@@ -93,7 +94,9 @@ class PlannedOutput:
 class OutputPlan:
     """The outputs of one command, checked up front; `commit()` renames them into place, `discard()` cleans."""
 
-    def __init__(self, outputs: dict[str, str | os.PathLike | None], inputs: list[str | os.PathLike] = ()) -> None:
+    def __init__(
+        self, outputs: dict[str, str | os.PathLike | None], inputs: list[str | os.PathLike] = ()
+    ) -> None:
         """`outputs`: option name → path (empty or None: not written); `inputs`: files/folders read."""
         self.outputs: dict[str, PlannedOutput] = {}
         self._created_dirs: list[Path] = []
@@ -111,10 +114,14 @@ class OutputPlan:
                         f"{flag} {_shown(value)} would overwrite the input {_shown(shown)}; choose another {flag}"
                     )
             if real in seen:
-                raise InputError(f"{seen[real]} and {flag} name the same file {_shown(value)}; give each its own path")
+                raise InputError(
+                    f"{seen[real]} and {flag} name the same file {_shown(value)}; give each its own path"
+                )
             if real.is_dir():
-                raise InputError(f"{flag} {_shown(value)} is an existing directory; give a file name, e.g. "
-                                 f"{_shown(os.path.join(str(value), Path(str(value)).name + '.out'))}")
+                raise InputError(
+                    f"{flag} {_shown(value)} is an existing directory; give a file name, e.g. "
+                    f"{_shown(os.path.join(str(value), Path(str(value)).name + '.out'))}"
+                )
             seen[real] = flag
             self.outputs[flag] = PlannedOutput(flag, path, partial_name(path))
 
@@ -148,14 +155,18 @@ class OutputPlan:
                 break
             probe = probe.parent
         if probe.exists() and not probe.is_dir():
-            raise InputError(f"{out.flag} {_shown(out.path)}: {_shown(probe)} is a file, not a folder; "
-                             f"choose another {out.flag}")
+            raise InputError(
+                f"{out.flag} {_shown(out.path)}: {_shown(probe)} is a file, not a folder; "
+                f"choose another {out.flag}"
+            )
         for folder in reversed(missing):
             try:
                 folder.mkdir()
             except OSError as err:
-                raise InputError(f"{out.flag} {_shown(out.path)}: cannot create folder {_shown(folder)} "
-                                 f"({err.strerror or err}); choose another {out.flag}") from None
+                raise InputError(
+                    f"{out.flag} {_shown(out.path)}: cannot create folder {_shown(folder)} "
+                    f"({err.strerror or err}); choose another {out.flag}"
+                ) from None
             self._created_dirs.append(folder)
 
     def partial(self, flag: str) -> Path | None:

@@ -37,11 +37,13 @@ def base(tmp_path_factory):
 
 
 # A damage: flip bytes at relative positions, then optionally cut the file or append junk.
-damage = st.fixed_dictionaries({
-    "flips": st.lists(st.tuples(st.floats(0.0, 1.0, allow_nan=False), st.integers(0, 255)), max_size=8),
-    "cut": st.one_of(st.none(), st.floats(0.0, 1.0, allow_nan=False)),
-    "junk": st.binary(max_size=64),
-})
+damage = st.fixed_dictionaries(
+    {
+        "flips": st.lists(st.tuples(st.floats(0.0, 1.0, allow_nan=False), st.integers(0, 255)), max_size=8),
+        "cut": st.one_of(st.none(), st.floats(0.0, 1.0, allow_nan=False)),
+        "junk": st.binary(max_size=64),
+    }
+)
 
 
 def _damaged(data: bytes, d: dict) -> bytes:
@@ -98,8 +100,17 @@ def test_fuzzed_mcap_run(base, d, compressed):
         shutil.rmtree(work, ignore_errors=True)
 
 
-FOLDER_FILES = ["color/0.png", "color/3.png", "depth/0.png", "depth/4.png", "pose/0.txt", "pose/2.txt",
-                "intrinsic/intrinsic_depth.txt", "intrinsic/intrinsic_color.txt", "scan_info.json"]
+FOLDER_FILES = [
+    "color/0.png",
+    "color/3.png",
+    "depth/0.png",
+    "depth/4.png",
+    "pose/0.txt",
+    "pose/2.txt",
+    "intrinsic/intrinsic_depth.txt",
+    "intrinsic/intrinsic_color.txt",
+    "scan_info.json",
+]
 
 
 @FUZZ

@@ -43,8 +43,24 @@ def test_recording_summary_carries_the_note(tmp_path):
 def test_run_summary_on_a_real_recording_says_so(redwood_dir, tmp_path):
     from corpus.harness import call_cli
 
-    code, out, err = call_cli(["run", str(redwood_dir), "--encoder", "demo", "--max-frames", "3", "--out", "",
-                               "--scene-out", "", "--query", "sofa"], tmp_path, seconds=600)
+    code, out, err = call_cli(
+        [
+            "run",
+            str(redwood_dir),
+            "--encoder",
+            "demo",
+            "--max-frames",
+            "3",
+            "--out",
+            "",
+            "--scene-out",
+            "",
+            "--query",
+            "sofa",
+        ],
+        tmp_path,
+        seconds=600,
+    )
     assert code == 0, err
     assert "note: the offline demo encoder" in out
     assert err.count("not meaningful") == 1  # the INFO line, once

@@ -19,9 +19,23 @@ def _interrupt_run(tmp_path: Path, sig: int) -> tuple[int, str]:
     (tmp_path / "run.rrd").write_bytes(b"old recording")
     (tmp_path / "scene.s3d").write_bytes(b"old scene")
     env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    argv = [sys.executable, "-m", "search3d_rec.cli", "run", ROOM, "--encoder", "demo", "--quiet",
-            "--out", "run.rrd", "--scene-out", "scene.s3d"]
-    child = subprocess.Popen(argv, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    argv = [
+        sys.executable,
+        "-m",
+        "search3d_rec.cli",
+        "run",
+        ROOM,
+        "--encoder",
+        "demo",
+        "--quiet",
+        "--out",
+        "run.rrd",
+        "--scene-out",
+        "scene.s3d",
+    ]
+    child = subprocess.Popen(
+        argv, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     partial = tmp_path / f".run.rrd.{child.pid}.partial"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and child.poll() is None:  # wait until the recording is being written

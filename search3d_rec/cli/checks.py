@@ -28,8 +28,10 @@ def check_queries(queries: list[str]) -> None:
         if not q.strip():
             raise InputError("--query must be non-empty text")
         if len(q) > MAX_QUERY_CHARS:
-            raise InputError(f"--query {printable(q, 40)!r} is {len(q)} characters long; queries are at most "
-                             f"{MAX_QUERY_CHARS} characters (a short phrase works best)")
+            raise InputError(
+                f"--query {printable(q, 40)!r} is {len(q)} characters long; queries are at most "
+                f"{MAX_QUERY_CHARS} characters (a short phrase works best)"
+            )
 
 
 def check_run_options(args: argparse.Namespace) -> list[str]:

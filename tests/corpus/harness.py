@@ -22,11 +22,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from make_bad_inputs import Case, make_corpus  # type: ignore[no-redef]
-else:
-    from corpus.make_bad_inputs import Case, make_corpus
+if __package__ in (None, ""):  # run as a script: make the `corpus` package importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from corpus.make_bad_inputs import Case, make_corpus  # noqa: E402
 
 MAX_LINE = 300  # characters: an error line never echoes kilobytes
 CASE_SECONDS = 300
@@ -138,7 +137,8 @@ def run_case(case: Case, folder: Path) -> Outcome:
     allowed_new = set(case.outputs) if code == 0 else set()
     new = sorted(set(after) - set(before) - allowed_new)
     changed = sorted(
-        rel for rel, digest in before.items()
+        rel
+        for rel, digest in before.items()
         if rel not in case.removes and after.get(rel) != digest and not (code == 0 and rel in case.outputs)
     )
     return Outcome(case.name, code, stderr, stdout, seconds, new, changed, set(after))
@@ -180,9 +180,13 @@ def tally(results: list[tuple[Case, Outcome, list[str]]]) -> dict[str, int]:
     return {
         "cases tried": len(results),
         "as expected": sum(not p for _, _, p in results),
-        "clean one-liners": sum(o.code == 2 and len(o.lines) == 1 and not o.traceback
-                                and len(o.lines[0]) <= MAX_LINE for _, o, _ in results),
-        "counted skips": sum(o.code == 0 and any("skip" in line.lower() for line in o.lines) for _, o, _ in results),
+        "clean one-liners": sum(
+            o.code == 2 and len(o.lines) == 1 and not o.traceback and len(o.lines[0]) <= MAX_LINE
+            for _, o, _ in results
+        ),
+        "counted skips": sum(
+            o.code == 0 and any("skip" in line.lower() for line in o.lines) for _, o, _ in results
+        ),
         "exit 1 (internal error)": sum(o.code == 1 for _, o, _ in results),
         "tracebacks": sum(o.traceback for _, o, _ in results),
         "leftovers": sum(bool(o.new_files) for _, o, _ in results),
@@ -207,8 +211,10 @@ def main(argv: list[str] | None = None) -> int:
     for case, outcome, found in results:
         mark = "ok  " if not found else "FAIL"
         first = outcome.lines[0][:140] if outcome.lines else ""
-        print(f"{mark} {case.group:<24} {case.name:<40} exit {outcome.code:<3} {outcome.seconds:5.1f}s  "
-              f"{'; '.join(found)}  | {first}")
+        print(
+            f"{mark} {case.group:<24} {case.name:<40} exit {outcome.code:<3} {outcome.seconds:5.1f}s  "
+            f"{'; '.join(found)}  | {first}"
+        )
     print()
     for key, value in tally(results).items():
         print(f"{key:<26} {value}")

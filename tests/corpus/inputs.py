@@ -83,7 +83,9 @@ def build_scene(folder: Path, out: Path) -> None:
     from search3d_rec.cli import main
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        code = main(["--quiet", "run", str(folder), "--encoder", "demo", "--out", "", "--scene-out", str(out)])
+        code = main(
+            ["--quiet", "run", str(folder), "--encoder", "demo", "--out", "", "--scene-out", str(out)]
+        )
     if code != 0 or not out.is_file():
         raise RuntimeError(f"could not build the base scene file (exit {code})")
 
@@ -113,10 +115,21 @@ def write_nav_only_log(out: Path) -> None:
 
     from loaders.mcap_export import _BLOCKS, _SEP, msgdef, ros_header, ros_tf, ros_transform
 
-    amcl_deps = ["std_msgs/Header", "geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose",
-                 "geometry_msgs/Point", "geometry_msgs/Quaternion", "builtin_interfaces/Time"]
-    amcl_def = "\n".join(["std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose"]
-                         + [f"{_SEP}\nMSG: {d}\n{_BLOCKS[d]}" for d in amcl_deps]) + "\n"
+    amcl_deps = [
+        "std_msgs/Header",
+        "geometry_msgs/PoseWithCovariance",
+        "geometry_msgs/Pose",
+        "geometry_msgs/Point",
+        "geometry_msgs/Quaternion",
+        "builtin_interfaces/Time",
+    ]
+    amcl_def = (
+        "\n".join(
+            ["std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose"]
+            + [f"{_SEP}\nMSG: {d}\n{_BLOCKS[d]}" for d in amcl_deps]
+        )
+        + "\n"
+    )
     t0 = 1_700_000_000 * 1_000_000_000
     with open(out, "wb") as f:
         writer = Writer(f)
@@ -129,18 +142,43 @@ def write_nav_only_log(out: Path) -> None:
             t = t0 + i * 50_000_000
             T = np.eye(4)
             T[0, 3] = 0.05 * i
-            pose = {"pose": {"position": {"x": 0.05 * i, "y": 0.0, "z": 0.0},
-                             "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-                    "covariance": [0.0] * 36}
-            twist = {"twist": {"linear": {"x": 1.0, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
-                     "covariance": [0.0] * 36}
-            writer.write_message("/odom", odom, {"header": ros_header(t, "odom"), "child_frame_id": "base_link",
-                                                 "pose": pose, "twist": twist}, log_time=t, publish_time=t)
-            writer.write_message("/tf", tf, ros_tf([ros_transform(t, "odom", "base_link", T)]), log_time=t,
-                                 publish_time=t)
+            pose = {
+                "pose": {
+                    "position": {"x": 0.05 * i, "y": 0.0, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                },
+                "covariance": [0.0] * 36,
+            }
+            twist = {
+                "twist": {
+                    "linear": {"x": 1.0, "y": 0.0, "z": 0.0},
+                    "angular": {"x": 0.0, "y": 0.0, "z": 0.0},
+                },
+                "covariance": [0.0] * 36,
+            }
+            writer.write_message(
+                "/odom",
+                odom,
+                {
+                    "header": ros_header(t, "odom"),
+                    "child_frame_id": "base_link",
+                    "pose": pose,
+                    "twist": twist,
+                },
+                log_time=t,
+                publish_time=t,
+            )
+            writer.write_message(
+                "/tf", tf, ros_tf([ros_transform(t, "odom", "base_link", T)]), log_time=t, publish_time=t
+            )
             if i % 5 == 0:
-                writer.write_message("/amcl_pose", amcl, {"header": ros_header(t, "map"), "pose": pose},
-                                     log_time=t, publish_time=t)
+                writer.write_message(
+                    "/amcl_pose",
+                    amcl,
+                    {"header": ros_header(t, "map"), "pose": pose},
+                    log_time=t,
+                    publish_time=t,
+                )
         writer.finish()
 
 
