@@ -22,7 +22,7 @@ def test_real_recording_gets_the_note(redwood_dir, caplog):
 
 def test_procedural_rooms_and_their_exports_do_not(tmp_path):
     from loaders import open_scan
-    from loaders.export import export_scan_folder
+    from loaders.export.scan_folder import export_scan_folder
 
     scan = open_scan("synthetic:small?seed=1&frames=2&width=32&height=24&objects=1")
     assert is_procedural(scan) and honesty_notes(scan, SimpleNamespace(name="demo")) == []

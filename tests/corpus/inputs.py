@@ -26,8 +26,8 @@ MessageEdit = Callable[[str, int, dict], dict | None]  # (topic, n-th message on
 
 def _exporters():
     """The scan-folder and MCAP writers (imported late: they pull in OpenCV and mcap)."""
-    from loaders.export import export_scan_folder
-    from loaders.mcap_export import export_mcap
+    from loaders.export.mcap import export_mcap
+    from loaders.export.scan_folder import export_scan_folder
 
     return export_scan_folder, export_mcap
 
@@ -35,9 +35,9 @@ def _exporters():
 @contextlib.contextmanager
 def edited_messages(edit: MessageEdit) -> Iterator[None]:
     """While active, every message the ROS 2 exporter writes passes through `edit` (None drops it)."""
-    from loaders import mcap_export
+    from loaders.export import ros2_messages
 
-    original = mcap_export.Ros2LogWriter.write
+    original = ros2_messages.Ros2LogWriter.write
     seen: dict[str, int] = {}
 
     def write(self, topic: str, datatype: str, message: dict, log_time: int) -> None:
@@ -47,11 +47,11 @@ def edited_messages(edit: MessageEdit) -> Iterator[None]:
         if message is not None:
             original(self, topic, datatype, message, log_time)
 
-    mcap_export.Ros2LogWriter.write = write
+    ros2_messages.Ros2LogWriter.write = write
     try:
         yield
     finally:
-        mcap_export.Ros2LogWriter.write = original
+        ros2_messages.Ros2LogWriter.write = original
 
 
 def build_base(root: Path) -> dict[str, Path]:
@@ -113,7 +113,7 @@ def write_nav_only_log(out: Path) -> None:
     """A ROS 2 log as a mobile robot without cameras writes it: /odom, /tf, /tf_static, /amcl_pose."""
     from mcap_ros2.writer import Writer
 
-    from loaders.mcap_export import _BLOCKS, _SEP, msgdef, ros_header, ros_tf, ros_transform
+    from loaders.export.ros2_messages import _BLOCKS, _SEP, msgdef, ros_header, ros_tf, ros_transform
 
     amcl_deps = [
         "std_msgs/Header",
