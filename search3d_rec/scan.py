@@ -142,6 +142,7 @@ class Scan:
         self.loader = loader
         self.pose_source = pose_source
         self.skipped_frames: list[str] = []
+        self._reported: set[str] = set()  # skip reasons already logged (shared with derived scans)
 
     def __len__(self) -> int:
         return len(self.infos)
@@ -174,9 +175,11 @@ class Scan:
                 yield self[i]
             except FrameReadError as err:
                 self.skipped_frames.append(str(err))
-        new = self.skipped_frames[skipped_before:]
-        if new:
-            log.warning("skipped %d unreadable frame(s): %s", len(new), "; ".join(new[:5]))
+        new = [r for r in self.skipped_frames[skipped_before:] if r not in self._reported]
+        if new:  # each unreadable frame is reported once, however many passes read it
+            self._reported.update(new)
+            shown = "; ".join(new[:2]) + ("; ..." if len(new) > 2 else "")
+            log.warning("skipped %d unreadable frame(s): %s", len(new), shown[:240])
 
     @property
     def has_poses(self) -> bool:
@@ -191,7 +194,7 @@ class Scan:
 
     def with_infos(self, infos: Sequence[FrameInfo], pose_source: str | None = None) -> Scan:
         """The same recording with other frame metadata (e.g. estimated poses, a frame subset)."""
-        return Scan(
+        scan = Scan(
             self.name,
             self.source,
             infos,
@@ -202,6 +205,8 @@ class Scan:
             loader=self.loader,
             pose_source=self.pose_source if pose_source is None else pose_source,
         )
+        scan._reported = self._reported
+        return scan
 
     def read_pixels(self, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
         """(colour, depth) of one frame, straight from the source."""

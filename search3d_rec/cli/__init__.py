@@ -10,7 +10,6 @@ import argparse
 import json
 import logging
 import os
-import re
 import sys
 import time
 from pathlib import Path
@@ -120,32 +119,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-GLOBAL_FLAGS = ("--quiet", "--debug")
-
-
-def _global_flags_first(argv: list[str]) -> list[str]:
-    """`--quiet`/`--debug` are accepted after the subcommand too (moved in front of it for argparse)."""
-    end = argv.index("--") if "--" in argv else len(argv)
-    flags = [a for a in argv[:end] if a in GLOBAL_FLAGS]
-    return flags + [a for a in argv[:end] if a not in GLOBAL_FLAGS] + argv[end:]
-
-
 def main(argv: list[str] | None = None) -> int:
     from search3d_rec.cli.checks import Terminated, signals_raise
+    from search3d_rec.cli.console import configure_logging, global_flags_first, held_warnings, one_line
 
-    argv = _global_flags_first(list(sys.argv[1:] if argv is None else argv))
-    debug = "--debug" in argv
-    logging.basicConfig(level=logging.INFO if debug else logging.WARNING, format="%(levelname)s: %(message)s",
-                        force=True)
-    logging.getLogger("search3d_rec").setLevel(logging.WARNING if "--quiet" in argv else logging.INFO)
-    logging.captureWarnings(True)
-    logging.getLogger("py.warnings").setLevel(logging.INFO if debug else logging.CRITICAL)
+    argv = global_flags_first(list(sys.argv[1:] if argv is None else argv))
+    debug, quiet = "--debug" in argv, "--quiet" in argv
+    configure_logging(debug, quiet)
     try:
-        with signals_raise():
+        with signals_raise(), held_warnings(quiet and not debug):
             args = build_parser().parse_args(argv)
             return _dispatch(args)
     except InputError as err:
-        print(f"search3d-rec: error: {_one_line(str(err))}", file=sys.stderr)
+        print(f"search3d-rec: error: {one_line(str(err))}", file=sys.stderr)
         return 2
     except Terminated:
         print("search3d-rec: terminated (SIGTERM); no output was replaced", file=sys.stderr)
@@ -156,19 +142,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # noqa: BLE001 - the last line of defence: no tracebacks for users
         if debug:
             raise
-        print(f"search3d-rec: internal error: {type(err).__name__}: {_one_line(str(err), 200)} "
-              "(rerun with --debug for the traceback)", file=sys.stderr)
+        print(
+            f"search3d-rec: internal error: {type(err).__name__}: {one_line(str(err), 200)} "
+            "(rerun with --debug for the traceback)",
+            file=sys.stderr,
+        )
         return 1
-
-
-_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
-
-
-def _one_line(text: str, limit: int = 300) -> str:
-    """One printable line: ANSI colour codes dropped, control characters escaped, long text shortened."""
-    from search3d_rec.outputs import printable
-
-    return printable(" ".join(_ANSI.sub("", text).split()), limit)
 
 
 def _dispatch(args: argparse.Namespace) -> int:
