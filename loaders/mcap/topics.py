@@ -73,8 +73,9 @@ def _pick_image(index: LogIndex, topic: str | None, role: str, color: TopicInfo 
         )
     if not images:
         raise InputError(
-            f"{index.name} has no image topics (sensor_msgs/Image, sensor_msgs/CompressedImage, "
-            f"foxglove.RawImage/CompressedImage); topics present: {_topic_list(index)}"
+            f"{index.name} has no image topics (sensor_msgs Image/CompressedImage, foxglove "
+            f"RawImage/CompressedImage), so there is nothing to segment; topics present: "
+            f"{', '.join(sorted(index.topics)) or 'none'}"
         )
     if topic:
         chosen = index.topics.get(topic)

@@ -183,8 +183,18 @@ def _open_input(args: argparse.Namespace):
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from search3d_rec.inspect import describe_scan, format_description
 
-    scan = _open_input(args)
+    try:
+        scan = _open_input(args)
+    except InputError as err:  # a log `run` cannot use still shows what it holds
+        from search3d_rec.cli.log_overview import format_overview, unrunnable_log
+
+        overview = unrunnable_log(args.input, args.loader, _loader_options(args), err)
+        if overview is None:
+            raise
+        print(json.dumps(overview, indent=2, default=_json_default) if args.json else format_overview(overview))
+        return 0
     description = describe_scan(scan, per_frame=args.json)
+    description["runnable"] = True
     if scan.loader == "mcap":
         from loaders.mcap.describe import describe_mcap
 

@@ -26,7 +26,7 @@ def global_flags_first(argv: list[str]) -> list[str]:
     return flags + [a for a in argv[:end] if a not in GLOBAL_FLAGS] + argv[end:]
 
 
-def one_line(text: str, limit: int = 300) -> str:
+def one_line(text: str, limit: int = 270) -> str:
     """One printable line: ANSI colour codes dropped, control characters escaped, long text shortened."""
     return printable(" ".join(_ANSI.sub("", str(text)).split()), limit)
 
