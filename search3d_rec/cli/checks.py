@@ -34,35 +34,45 @@ def check_queries(queries: list[str]) -> None:
             )
 
 
-def check_run_options(args: argparse.Namespace) -> list[str]:
-    """Validate `run`'s options; returns the extra files it reads (mask file, SAM checkpoint)."""
+def check_run_options(args: argparse.Namespace, config) -> list[str]:
+    """Validate `run`'s options (`config`: the resolved PipelineConfig); returns the extra files it reads
+    (mask file, SAM checkpoint), which no output may overwrite."""
     from search3d_rec.objects import check_backend
     from search3d_rec.segment_features.segments2d import check_segmenter_spec
 
-    check_top(args.top)
+    check_top(config.top)
     check_queries(args.query)
-    if args.frame_step < 1:
+    if config.frame_step < 1:
         raise InputError("--frame-step must be at least 1")
-    if args.max_frames is not None and args.max_frames < 1:
+    if config.max_frames is not None and config.max_frames < 1:
         raise InputError("--max-frames must be at least 1")
     if (args.serve or args.spawn) and not 1 <= args.port <= 65535:
         raise InputError(f"--port must be between 1 and 65535, got {args.port}")
-    check_backend(args.objects)
-    read = [args.objects[len("masks:") :]] if args.objects.startswith("masks:") else []
-    ckpt = check_segmenter_spec(args.segments2d)
+    check_backend(config.objects)
+    read = [config.objects[len("masks:") :]] if config.objects.startswith("masks:") else []
+    ckpt = check_segmenter_spec(config.segments2d)
     if ckpt is not None:
         read.append(str(ckpt))
     return read
 
 
-def check_against_input(args: argparse.Namespace, scan) -> None:
+def check_loader_options(uri: str, loader: str | None, options: dict) -> None:
+    """Unknown or ill-typed `--opt` keys are refused before the input is read."""
+    if options:
+        from loaders import find_loader
+        from loaders.registry import check_options
+
+        check_options(find_loader(str(uri), loader), options)
+
+
+def check_against_input(config, scan) -> None:
     """The checks that need the opened input, still before any heavy work."""
     from search3d_rec.objects import check_backend
     from search3d_rec.objects.masks import load_mask_file
 
-    check_backend(args.objects, scan.gt, gt_known=True)
-    if args.objects.startswith("masks:") and scan.mesh is not None:
-        load_mask_file(args.objects[len("masks:") :], scan.mesh.num_vertices)
+    check_backend(config.objects, scan.gt, gt_known=True)
+    if config.objects.startswith("masks:") and scan.mesh is not None:
+        load_mask_file(config.objects[len("masks:") :], scan.mesh.num_vertices)
 
 
 class Terminated(KeyboardInterrupt):
