@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from corpus.harness import OWN_PREFIXES, call_cli, snapshot
 from corpus.inputs import build_base
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 EXAMPLES = int(os.environ.get("S3D_FUZZ_EXAMPLES", "6"))
@@ -26,6 +26,7 @@ FUZZ = settings(
     deadline=timedelta(seconds=60),
     derandomize=True,
     database=None,
+    phases=[Phase.explicit, Phase.generate],  # no shrinking: a failing example is reported as found, fast
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 RUN_FUZZ = settings(FUZZ, max_examples=RUN_EXAMPLES, deadline=timedelta(seconds=240))
