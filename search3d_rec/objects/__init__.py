@@ -37,7 +37,7 @@ def check_backend(backend: str, gt: GroundTruth | None = None, *, gt_known: bool
         if gt_known and gt is None:
             raise InputError("object backend 'gt' needs ground truth, and this scan has none; use 'geometric'")
         return
-    raise InputError(f"unknown object backend {backend!r}; choose one of: {BACKENDS}")
+    raise InputError(f"unknown --objects backend {backend!r}; choose one of: {BACKENDS}")
 
 
 def propose_objects(
