@@ -82,8 +82,10 @@ def find_loader(uri: str, loader: str | None = None) -> LoaderSpec:
                 return spec
         except OSError:
             continue
-    raise InputError(f"no loader recognises {_short(uri)!r}{_near_miss(uri)}; supported: "
-                     f"{', '.join(s.name for s in loaders())} (`search3d-rec inspect --help` says what each expects)")
+    raise InputError(
+        f"no loader recognises {_short(uri)!r}{_near_miss(uri)}; supported: "
+        f"{', '.join(s.name for s in loaders())} (`search3d-rec inspect --help` says what each expects)"
+    )
 
 
 _FRAME_DIRS = ("color", "depth", "pose", "intrinsic", "rgb", "image", "images", "sequence", "sparse")
@@ -127,10 +129,16 @@ def check_options(spec: LoaderSpec, options: dict) -> None:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise InputError(f"--opt {key} must be a number, got {_short(value)!r}")
     scale = options.get("depth_scale")
-    if scale is not None and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0
-                              or not math.isfinite(scale)):
-        raise InputError(f"--opt depth_scale must be a positive number (raw depth units per metre, 1000 for "
-                         f"millimetres), got {_short(scale)!r}")
+    if scale is not None and (
+        isinstance(scale, bool)
+        or not isinstance(scale, (int, float))
+        or not scale > 0
+        or not math.isfinite(scale)
+    ):
+        raise InputError(
+            f"--opt depth_scale must be a positive number (raw depth units per metre, 1000 for "
+            f"millimetres), got {_short(scale)!r}"
+        )
 
 
 def _short(value) -> str:

@@ -139,7 +139,9 @@ def fuse_tsdf_with_stats(
     if stats.skipped_no_pose:
         log.warning("fusion skipped %d frame(s) without a valid pose", stats.skipped_no_pose)
     if (no_depth or bad_K) and stats.integrated:
-        log.warning("fusion skipped %d frame(s) without valid depth and %d with invalid intrinsics", no_depth, bad_K)
+        log.warning(
+            "fusion skipped %d frame(s) without valid depth and %d with invalid intrinsics", no_depth, bad_K
+        )
     if stats.integrated == 0:
         raise InputError(_nothing_fused(scan, len(posed), no_depth, bad_K, stats, depth_max))
     if weight_threshold is None:
@@ -153,17 +155,23 @@ def has_valid_intrinsics(K) -> bool:
     return bool(K.shape == (3, 3) and np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0)
 
 
-def _nothing_fused(scan: Scan, posed: int, no_depth: int, bad_K: int, stats: FusionStats, depth_max: float) -> str:
+def _nothing_fused(
+    scan: Scan, posed: int, no_depth: int, bad_K: int, stats: FusionStats, depth_max: float
+) -> str:
     """Why no frame could be fused, naming the cause a user can fix."""
     name = scan.name or scan.source
     if posed == 0:
         return f"no frame of {name} has a valid camera pose; check the poses (`search3d-rec inspect`)"
     if bad_K:
-        return (f"{name}: the camera intrinsics are invalid (fx, fy must be > 0) in {bad_K} of {posed} frame(s); "
-                "check the intrinsics file")
+        return (
+            f"{name}: the camera intrinsics are invalid (fx, fy must be > 0) in {bad_K} of {posed} frame(s); "
+            "check the intrinsics file"
+        )
     if no_depth:
-        return (f"{name}: none of the {posed} frame(s) has valid depth (every pixel is 0 or beyond {depth_max:g} m); "
-                "check the depth images and the depth scale (--opt depth_scale=1000 for millimetres)")
+        return (
+            f"{name}: none of the {posed} frame(s) has valid depth (every pixel is 0 or beyond {depth_max:g} m); "
+            "check the depth images and the depth scale (--opt depth_scale=1000 for millimetres)"
+        )
     first = stats.skipped_names[0] if stats.skipped_names else "?"
     return f"{name}: no frame could be read ({stats.skipped_unreadable} unreadable; first: {first})"
 

@@ -131,7 +131,9 @@ def probe_size(paths: Iterable[Path], tries: int = 20) -> tuple[int, int]:
     if first is None:
         raise InputError("no image to read the frame size from; check the folder layout")
     said = f" ({first_said[:80]})" if first_said else ""
-    raise InputError(f"cannot decode {first}{said} nor the next images; check that the files are valid images")
+    raise InputError(
+        f"cannot decode {first}{said} nor the next images; check that the files are valid images"
+    )
 
 
 def read_color(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -152,9 +154,14 @@ def read_depth(path: Path, scale: float, size: tuple[int, int]) -> np.ndarray:
 
     raw, said = imread(path, cv2.IMREAD_UNCHANGED)
     if raw is None or raw.ndim != 2:
-        raise FrameReadError(decode_reason(path.name, "depth image", said) + ("" if raw is None else " as a single-channel image"))
+        raise FrameReadError(
+            decode_reason(path.name, "depth image", said)
+            + ("" if raw is None else " as a single-channel image")
+        )
     if raw.dtype == np.uint8:
-        raise FrameReadError(f"depth image {path.name} is 8-bit; depth must be 16-bit (millimetres) or 32-bit float")
+        raise FrameReadError(
+            f"depth image {path.name} is 8-bit; depth must be 16-bit (millimetres) or 32-bit float"
+        )
     depth = raw.astype(np.float32) / np.float32(scale)
     depth[~np.isfinite(depth) | (depth < 0)] = 0.0
     if (depth.shape[1], depth.shape[0]) != tuple(size):

@@ -29,15 +29,23 @@ def unrunnable_log(uri: str, loader: str | None, options: dict, err: InputError)
         return None
     if not description.get("topics"):
         return None  # nothing readable at all: the loader's error says why
-    return {"input": str(uri), "loader": "mcap", "runnable": False, "reason": one_line(str(err)),
-            "mcap": description}
+    return {
+        "input": str(uri),
+        "loader": "mcap",
+        "runnable": False,
+        "reason": one_line(str(err)),
+        "mcap": description,
+    }
 
 
 def format_overview(d: dict) -> str:
     """Topic table, TF frames and the reason `run` would refuse the log."""
     mcap = d["mcap"]
-    lines = [f"{one_line(d['input'], 120)}  (mcap: {mcap.get('messages', 0)} messages, "
-             f"{mcap.get('duration_s', 0.0):.1f} s)", "MCAP topics:"]
+    lines = [
+        f"{one_line(d['input'], 120)}  (mcap: {mcap.get('messages', 0)} messages, "
+        f"{mcap.get('duration_s', 0.0):.1f} s)",
+        "MCAP topics:",
+    ]
     for topic in mcap.get("topics", []):
         lines.append(
             f"  {one_line(topic.get('topic'), 80)}  {one_line(topic.get('type'), 60)}  {topic.get('count')} msgs"

@@ -79,7 +79,11 @@ def run(args: argparse.Namespace) -> int:
             from recorders.rerun import RerunRecorder
 
             recorder = RerunRecorder(
-                args.out or None, serve=args.serve, spawn=args.spawn, port=args.port, partial=plan.partial("--out")
+                args.out or None,
+                serve=args.serve,
+                spawn=args.spawn,
+                port=args.port,
+                partial=plan.partial("--out"),
             )
         try:
             with Progress(enabled=not args.quiet) as progress:

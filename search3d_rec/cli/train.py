@@ -34,7 +34,10 @@ def run(args: argparse.Namespace) -> int:
     from search3d_rec.cli.training.synthetic_crops import CropSet
     from search3d_rec.cli.training.train_demo import TrainConfig, build, training_crops
     from search3d_rec.encoders.demo import TowerConfig
+    from search3d_rec.outputs import OutputPlan
 
+    if not args.render_only:  # an impossible --out fails now, not after the training (written atomically)
+        OutputPlan({"--out": args.out}, inputs=[args.cache] if args.cache else []).prepare().discard()
     tcfg = TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
     mcfg = TowerConfig(image_size=args.image_size, patch_size=args.patch_size)
     t0 = time.time()

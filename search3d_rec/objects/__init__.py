@@ -30,12 +30,16 @@ def check_backend(backend: str, gt: GroundTruth | None = None, *, gt_known: bool
         return
     if backend.startswith("masks:"):
         if not backend[len("masks:") :]:
-            raise InputError("masks needs a file: --objects masks:PATH (a .pt/.npy/.npz of (N_vertices, M) masks)")
+            raise InputError(
+                "masks needs a file: --objects masks:PATH (a .pt/.npy/.npz of (N_vertices, M) masks)"
+            )
         check_mask_file(backend[len("masks:") :])
         return
     if backend == "gt":
         if gt_known and gt is None:
-            raise InputError("object backend 'gt' needs ground truth, and this scan has none; use 'geometric'")
+            raise InputError(
+                "object backend 'gt' needs ground truth, and this scan has none; use 'geometric'"
+            )
         return
     raise InputError(f"unknown --objects backend {backend!r}; choose one of: {BACKENDS}")
 

@@ -35,8 +35,10 @@ def _read_mask_arrays(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     except InputError:
         raise
     except Exception as err:  # noqa: BLE001 - any reader failure means the file is not a mask array
-        raise InputError(f"mask file {path} is not a readable {suffix} array file ({_why_unreadable(err)}); "
-                         "save the masks with numpy.save / torch.save of a plain tensor") from None
+        raise InputError(
+            f"mask file {path} is not a readable {suffix} array file ({_why_unreadable(err)}); "
+            "save the masks with numpy.save / torch.save of a plain tensor"
+        ) from None
 
     def as_np(x) -> np.ndarray:
         return x.numpy() if hasattr(x, "numpy") else np.asarray(x)
@@ -99,8 +101,10 @@ def _check_shape(path: Path, masks: np.ndarray) -> None:
     if masks.dtype.kind not in "biuf":
         raise InputError(f"mask file {path} holds {masks.dtype} values; expected (N_vertices, M) booleans")
     if masks.ndim == 1 and masks.dtype.kind == "f":
-        raise InputError(f"mask file {path} holds a 1-D float array; expected (N_vertices, M) booleans "
-                         "or N_vertices integer instance ids")
+        raise InputError(
+            f"mask file {path} holds a 1-D float array; expected (N_vertices, M) booleans "
+            "or N_vertices integer instance ids"
+        )
     if masks.ndim not in (1, 2):
         raise InputError(f"mask file {path} holds a {masks.ndim}-D array; expected (N_vertices, M) booleans")
 
