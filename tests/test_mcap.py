@@ -470,8 +470,7 @@ def no_image_log(tmp_path):
 def test_no_image_topic_lists_topics(no_image_log):
     with pytest.raises(
         InputError,
-        match=r"no image topics.*topics present: /tf \(tf2_msgs/msg/TFMessage\), "
-        r"/cam/color/camera_info",
+        match=r"no image topics.*topics present: /cam/color/camera_info, /tf",
     ):
         open_mcap(str(no_image_log))
     assert "no image topics" in describe_mcap(no_image_log)["problem"]
