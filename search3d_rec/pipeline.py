@@ -119,6 +119,7 @@ def run_pipeline(
 ) -> PipelineResult:
     """Build the hierarchy with features for `scan`, answer `queries`, optionally write the scene file."""
     from search3d_rec import geometry, objects
+    from search3d_rec.gravity import estimate_up
     from search3d_rec.hierarchy import build_hierarchy
     from search3d_rec.object_features import encode, views
     from search3d_rec.recorder import NullRecorder
@@ -148,7 +149,10 @@ def run_pipeline(
             raise InputError(f"{scan.source}: the scene mesh is empty; check the depth and poses (`search3d-rec inspect`)")
     counts["vertices"] = mesh.num_vertices
     scan = scan.with_mesh(mesh)
-    recorder.on_geometry(mesh, source)
+    with timed(timings, "1 gravity"):  # the display's up; the method stays in the input frame
+        gravity = estimate_up(mesh, [info.cam_to_world for info in scan.infos])
+    counts["up"], counts["up_source"] = gravity.as_dict()["up"], gravity.source
+    recorder.on_geometry(mesh, source, gravity=gravity)
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
     # 2 objects

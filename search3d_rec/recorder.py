@@ -14,6 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from search3d_rec.gravity import Gravity
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Frame, Mesh, Scan
 
@@ -29,8 +30,9 @@ class Recorder(Protocol):
         Called once per frame index, in any order; a recorder may subsample (RerunRecorder's `frame_every`).
         """
 
-    def on_geometry(self, mesh: Mesh, source: str) -> None:
-        """Stage 1: the scene mesh the method runs on ("given" or "tsdf")."""
+    def on_geometry(self, mesh: Mesh, source: str, gravity: Gravity | None = None) -> None:
+        """Stage 1: the scene mesh the method runs on ("given" or "tsdf") and, when known, its gravity
+        (`search3d_rec.gravity.Gravity`: up in the input frame, how it was found, the structure planes)."""
 
     def on_objects(self, mesh: Mesh, object_ids: np.ndarray, labels: list[str] | None = None) -> None:
         """Stage 2: per-vertex object ids (-1 none) → one entity with class ids + labelled boxes."""

@@ -23,6 +23,8 @@ from rerun.chunk import RrdReader  # noqa: E402
 
 from loaders import open_scan  # noqa: E402
 from recorders.colors import colormap, palette, pca_rgb, rgba32  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
+
 from recorders.rerun import (  # noqa: E402
     RerunRecorder,
     id_boxes,
@@ -30,6 +32,7 @@ from recorders.rerun import (  # noqa: E402
     merge_text,
     viewer_command,
 )
+from recorders.rerun.blueprint import default_blueprint  # noqa: E402
 from search3d_rec.hierarchy import Hierarchy  # noqa: E402
 from search3d_rec.recorder import NullRecorder, Recorder  # noqa: E402
 from search3d_rec.scan import Mesh  # noqa: E402
@@ -178,10 +181,10 @@ def _rows(chunks, path: str) -> list[dict]:
 def test_entities_present(recording):
     _, _, chunks = recording
     expected = [
+        "/",
         "/world",
-        "/world/mesh",
-        "/world/gt/objects",
-        "/world/gt/parts",
+        "/world/scene",
+        "/world/structure_hidden",
         "/world/trajectory",
         "/world/camera",
         "/world/camera/image",
@@ -189,12 +192,11 @@ def test_entities_present(recording):
         "/world/camera/image/depth",
         "/world/camera/image/segments_2d",
         "/world/camera/image/crops",
-        "/world/objects",
         "/world/objects/boxes",
-        "/world/segments",
         "/world/merges",
-        "/world/features/objects",
-        "/world/features/segments",
+        "/world/merges/current",
+        "/world/merges/pair",
+        "/world/queries/results",
         "/pipeline/views/counts",
         "/pipeline/views/table",
         "/pipeline/crops",
@@ -204,6 +206,52 @@ def test_entities_present(recording):
     ]
     missing = [p for p in expected if p not in chunks]
     assert not missing
+
+
+def _columns(chunks, path: str) -> dict[str, set[tuple[str, ...]]]:
+    """Component column → the sets of timelines it was logged on (() = static)."""
+    out: dict[str, set[tuple[str, ...]]] = defaultdict(set)
+    for ch in chunks[path]:
+        names = [n for n in ch.to_record_batch().schema.names if ":" in n]
+        for n in names:
+            out[n].add(() if ch.is_static else tuple(sorted(ch.timeline_names)))
+    return out
+
+
+def test_scene_geometry_logged_once_and_every_layer_on_it(recording):
+    """The geometry is one static copy; each tab's colour layer is a vertex-colour column beside it,
+    on the timeline the README documents for that tab."""
+    _, _, chunks = recording
+    cols = _columns(chunks, "/world/scene")
+    for geometry in ("Mesh3D:vertex_positions", "Mesh3D:triangle_indices", "Mesh3D:vertex_normals"):
+        assert cols[geometry] == {()}, geometry
+    rows = _rows(chunks, "/world/scene")
+    assert sum(r.get("Mesh3D:vertex_positions") is not None for r in rows) == 1
+    assert cols["Objects:vertex_colors"] == {()}
+    assert cols["ObjectFeatures:vertex_colors"] == {()}
+    assert cols["GtObjects:vertex_colors"] == {()} and cols["GtParts:vertex_colors"] == {()}
+    assert cols["Segments:vertex_colors"] == {("merge_step", "stage")}
+    assert cols["SegmentFeatures:vertex_colors"] == {("merge_step", "stage")}
+    assert cols["Heatmap:vertex_colors"] == {("query", "stage")}
+    for other in ("/world/mesh", "/world/objects", "/world/segments", "/world/features/objects"):
+        assert other not in chunks  # no second copy of the mesh
+
+
+def test_per_tab_entities_on_documented_timelines(recording):
+    _, _, chunks = recording
+    expect = {
+        "/world/objects/boxes": {()},
+        "/world/merges/current": {("merge_step", "stage")},
+        "/world/merges/pair": {("merge_step", "stage")},
+        "/pipeline/merges": {("merge_step", "stage")},
+        "/world/queries/results": {("query", "stage")},
+        "/world/queries/ranking": {("query", "stage")},
+        "/world/camera/image/rgb": {("frame", "sensor_time")},
+        "/pipeline/crops": {("object", "stage")},
+    }
+    for path, timelines in expect.items():
+        got = {t for ts in _columns(chunks, path).values() for t in ts}
+        assert got == timelines, (path, got)
 
 
 def test_timelines_present(recording):
@@ -224,19 +272,18 @@ def test_frames_subsampled_but_segments2d_frames_logged(recording):
 
 def test_query_entities_per_query(recording):
     _, _, chunks = recording
-    for n in range(len(QUERIES)):
-        for leaf in ("heatmap", "results", "results_vertices", "ranking", "scores", "text"):
-            path = f"/queries/{n}/{leaf}"
-            assert path in chunks, path
-            for ch in chunks[path]:
-                # sticky time handled: no stale frame/sensor_time on query rows
-                assert set(ch.timeline_names) == {"query", "stage"}, (path, ch.timeline_names)
-        text = _rows(chunks, f"/queries/{n}/text")[0]["TextDocument:text"]
-        assert text == [QUERIES[n]]
-    ranking = _rows(chunks, "/queries/1/ranking")[0]["TextDocument:text"][0]
+    for leaf in ("heatmap", "results", "results_vertices", "ranking", "scores", "text"):
+        path = f"/world/queries/{leaf}"
+        assert path in chunks, path
+        for ch in chunks[path]:
+            # sticky time handled: no stale frame/sensor_time on query rows
+            assert set(ch.timeline_names) == {"query", "stage"}, (path, ch.timeline_names)
+    texts = [r["TextDocument:text"] for r in _rows(chunks, "/world/queries/text")]
+    assert texts == [[q] for q in QUERIES]  # one answer per query, the next replaces it
+    ranking = [r for r in _rows(chunks, "/world/queries/ranking") if r["query"] == 1][0]["TextDocument:text"][0]
     assert "wooden \\| table" in ranking  # user text escaped in the markdown table
-    # the previous query is cleared when the next one arrives
-    assert [r["query"] for r in _rows(chunks, "/queries/0") if "query" in r] == [1]
+    labels = [r for r in _rows(chunks, "/world/queries/results") if r["query"] == 0][0]["Boxes3D:labels"]
+    assert labels[0].startswith("#1 seat of the chair · ")
 
 
 def test_merges_logged_once_with_text(recording):
@@ -251,59 +298,42 @@ def test_merges_logged_once_with_text(recording):
     assert [len(r["LineStrips3D:strips"]) for r in lines] == [1, 2, 3]  # accumulated up to each step
 
 
-def _by_step(rows: list[dict]) -> list[dict]:
-    """Temporal rows ordered by merge step (rows without one last)."""
-    rows = [r for r in rows if r.get("stage") is not None]
-    return sorted(rows, key=lambda r: (r.get("merge_step") is None, r.get("merge_step") or 0))
+def _segment_colors(rows: list[dict]) -> dict[int | None, np.ndarray]:
+    """merge step → the per-vertex packed colours of the Segments layer logged at it."""
+    return {
+        r.get("merge_step"): np.asarray(r["Segments:vertex_colors"])
+        for r in rows
+        if r.get("Segments:vertex_colors") is not None
+    }
 
 
-def _contexts(rows: list[dict]) -> list[dict[int, tuple[int, str]]]:
-    """Each row's AnnotationContext as {class id: (packed colour, label)}."""
-    out = []
-    for r in rows:
-        if r.get("AnnotationContext:context") is None:
-            continue
-        entries = r["AnnotationContext:context"][0]
-        out.append({e["class_id"]: (e["class_description"]["info"]["color"],
-                                    e["class_description"]["info"]["label"]) for e in entries})
-    return out
+def test_segment_colours_every_kth_merge_and_the_final_result(recording):
+    _, rec, chunks = recording
+    by_step = _segment_colors(_rows(chunks, "/world/scene"))
+    # −1: before merging; merge_every (24) > NUM_MERGES: step 0 and the last step; NUM_MERGES: renumbered result
+    assert sorted(by_step) == [-1, 0, NUM_MERGES - 1, NUM_MERGES]
+    pair = _rows(chunks, "/world/merges/pair")
+    assert sorted(r["merge_step"] for r in pair if r.get("Points3D:positions") is not None) == list(range(NUM_MERGES))
+    current = [r for r in _rows(chunks, "/world/merges/current") if r.get("LineStrips3D:labels")]
+    assert [r["LineStrips3D:labels"][0] for r in current][1].startswith("merge 1: object ")
 
 
-def test_segment_class_ids_logged_once_and_one_context_per_merge(recording):
-    _, _, chunks = recording
-    rows = _rows(chunks, "/world/segments")
-    with_ids = [r for r in rows if r.get("Mesh3D:class_ids") is not None]
-    assert len(with_ids) == 1  # the per-vertex ids never change
-    assert (with_ids[0]["stage"], with_ids[0]["merge_step"]) == (3, -1)
-    steps = [r.get("merge_step") for r in rows if r.get("AnnotationContext:context") is not None]
-    # -1: the state before merging; one context per merge; None: the renumbered result on stage 5 only
-    assert sorted(steps, key=lambda x: (x is None, x)) == [-1, *range(NUM_MERGES), None]
-    assert "/world/segments_merged" not in chunks  # the merged result reuses /world/segments
-
-
-def test_last_merge_context_groups_like_the_final_segmentation(recording):
+def test_last_merge_colours_group_like_the_final_segmentation(recording):
     _, _, chunks = recording
     scan = open_scan("synthetic:small?seed=1")
     h = _hierarchy(scan)
     final = h.segment_ids.copy()
     for step in range(NUM_MERGES):
         final[final == 2 * step + 1] = 2 * step
-    rows = _rows(chunks, "/world/segments")
-    base = np.asarray(next(r for r in rows if r.get("Mesh3D:class_ids") is not None)["Mesh3D:class_ids"])
-    np.testing.assert_array_equal(base, np.where(h.segment_ids < 0, 65535, h.segment_ids))
-    with_context = [r for r in rows if r.get("AnnotationContext:context") is not None]
-    by_step = {r.get("merge_step"): c for r, c in zip(with_context, _contexts(with_context), strict=True)}
-    last = by_step[NUM_MERGES - 1]
-    colors = np.array([last[int(c)][0] for c in base])
-    pairs = set(zip(colors.tolist(), final.tolist(), strict=True))
-    assert len(pairs) == len(set(colors.tolist())) == len(np.unique(final))  # same partition
-    assert last[0][1] == last[1][1] == f"segment 0 (← 1) · object {h.segment_object[0]}"
-    assert last[1][0] == last[0][0] == int(rgba32(palette(h.num_segments))[0])  # the survivor's colour
+    by_step = _segment_colors(_rows(chunks, "/world/scene"))
+    for step in (NUM_MERGES - 1, NUM_MERGES):
+        colors = by_step[step]
+        keep = final >= 0
+        pairs = set(zip(colors[keep].tolist(), final[keep].tolist(), strict=True))
+        assert len(pairs) == len(set(colors[keep].tolist())) == len(np.unique(final[keep]))  # same partition
     before = by_step[-1]
-    assert len({before[int(c)][0] for c in np.unique(base)}) == len(np.unique(base))  # all distinct
-    renumbered = by_step[None]
-    assert renumbered[1][1].startswith("segment 0 (was 0 ← 1) · object ")
-    assert renumbered[3][1].startswith("segment 1 (was 2 ← 3) · object ")
+    keep = h.segment_ids >= 0
+    assert len(set(before[keep].tolist())) == len(np.unique(h.segment_ids[keep]))  # all distinct before
 
 
 def _grid_mesh(n: int = 6) -> Mesh:
@@ -326,7 +356,7 @@ def test_merge_every_and_reconstructed_mesh(tmp_path):
     mesh, seg, h = _row_segments()
     out = tmp_path / "small.rrd"
     rec = RerunRecorder(out, merge_every=2)
-    rec.on_geometry(mesh, "tsdf")  # no scan mesh: the reconstruction becomes /world/mesh
+    rec.on_geometry(mesh, "tsdf")  # no scan mesh: the reconstruction becomes /world/scene
     rec.on_segments(mesh, h)
     ids = seg.copy()
     for step in range(4):
@@ -334,17 +364,16 @@ def test_merge_every_and_reconstructed_mesh(tmp_path):
         rec.on_merge(step, _merge(step, h, 0, step + 1), mesh, ids)
     rec.close()
     chunks = _chunks_by_entity(out)
-    assert "/world/mesh" in chunks and "/world/geometry" not in chunks
-    rows = _by_step(_rows(chunks, "/world/segments"))
-    steps = [r["merge_step"] for r in rows if r.get("AnnotationContext:context") is not None]
-    assert steps == [-1, 0, 2, 3]  # every 2nd merge, and the last state when closing
+    assert "/world/scene" in chunks and "/world/input_mesh" not in chunks
+    by_step = _segment_colors(_rows(chunks, "/world/scene"))
+    assert sorted(by_step) == [-1, 0, 2, 3]  # every 2nd merge, and the last state when closing
     assert len(_rows(chunks, "/pipeline/merges")) == 4
-    last = _contexts(rows)[-1]
-    assert {last[s][0] for s in range(5)} == {last[0][0]} and last[5][0] != last[0][0]
+    last = by_step[3].reshape(6, 6)[:, 0]  # one colour per grid row = per segment
+    assert len(set(last[:5].tolist())) == 1 and last[5] != last[0]
 
 
 def test_merges_without_segments_event(tmp_path):
-    """Merges with no preceding on_segments: the first merge's ids become the logged base."""
+    """Merges with no preceding on_segments: the first merge's ids become the base."""
     mesh, seg, h = _row_segments()
     out = tmp_path / "nosegments.rrd"
     rec = RerunRecorder(out)
@@ -354,10 +383,9 @@ def test_merges_without_segments_event(tmp_path):
         rec.on_merge(step, _merge(step, h, 0, step + 1), mesh, ids)
     rec.close()
     chunks = _chunks_by_entity(out)
-    rows = _by_step(_rows(chunks, "/world/segments"))
-    assert [r["merge_step"] for r in rows if r.get("Mesh3D:class_ids") is not None] == [0]
-    last = _contexts(rows)[-1]
-    assert len({last[s][0] for s in (0, 2, 3)}) == 1 and len({last[s][0] for s in (0, 4, 5)}) == 3
+    by_step = _segment_colors(_rows(chunks, "/world/scene"))
+    last = by_step[max(by_step)].reshape(6, 6)[:, 0]
+    assert len(set(last[[0, 2, 3]].tolist())) == 1 and len(set(last[[0, 4, 5]].tolist())) == 3
 
 
 def test_merge_text_format():
@@ -380,7 +408,7 @@ def test_blueprint_stored(recording):
     out, _, _ = recording
     reader = RrdReader(str(out))
     assert [r.application_id for r in reader.recordings()] == ["search3d-rec"]
-    assert len(reader.blueprints()) == 1
+    assert len(reader.blueprints()) == 1  # sent once, when the scene's gravity and bounds are known
 
 
 def test_summary_lists_stages_and_recorder_cost(recording):
@@ -478,13 +506,32 @@ def test_id_context_matches_rerun_construction():
     assert ours.equals(theirs)
 
 
-def test_heatmap_geometry_once_colours_per_query(recording):
+def test_heatmap_colours_per_query(recording):
     _, _, chunks = recording
-    rows = _rows(chunks, "/queries/heatmap")
-    assert len([r for r in rows if r.get("Mesh3D:triangle_indices") is not None]) == 1
-    assert sorted(r["query"] for r in rows if r.get("Mesh3D:vertex_colors") is not None) == [0, 1]
-    legend = _rows(chunks, "/queries/0/heatmap")[0]["TextDocument:text"][0]
-    assert "/queries/heatmap" in legend and "viridis" in legend
+    rows = _rows(chunks, "/world/scene")
+    assert sorted(r["query"] for r in rows if r.get("Heatmap:vertex_colors") is not None) == [0, 1]
+    legend = _rows(chunks, "/world/queries/heatmap")[0]["TextDocument:text"][0]
+    assert "query" in legend and "viridis" in legend
+
+
+def test_blueprint_tabs_map_the_scene_to_their_layer(recording):
+    """One tab per question, each 3D view reading its own colour layer of the shared mesh."""
+    rec = recording[1]
+    bp = default_blueprint(rec._frame, ground_truth=True)
+    tabs = bp.root_container
+    names = [c.name for c in tabs.contents]
+    assert names == ["objects", "segments & merging", "features", "query", "camera", "ground truth", "summary"]
+    layers = {}
+    for tab in tabs.contents:
+        for view in tab.contents:
+            if isinstance(view, rrb.Spatial3DView):
+                (vis,) = [v for v in [view.visualizer_overrides["/world/scene"]]]
+                mapping = vis.mappings[0].source_component if vis.mappings else "Mesh3D:vertex_colors"
+                layers[str(view.name)] = mapping
+    assert layers["objects"] == "Objects:vertex_colors"
+    assert layers["merge state"] == "Segments:vertex_colors"
+    assert layers["query"] == "Heatmap:vertex_colors"
+    assert layers["segment features"] == "SegmentFeatures:vertex_colors"
 
 
 def test_id_boxes():

@@ -1,59 +1,62 @@
-"""Entity paths and timelines of a search3d-rec recording, shared by the recorder and the blueprint.
+"""Entity paths, component names and timelines of a search3d-rec recording (shared with the blueprint).
 
 Timelines
 ---------
-| timeline      | kind      | set by                                                        |
-|---------------|-----------|---------------------------------------------------------------|
-| `frame`       | sequence  | input frame index (frames, 2D segments, crop boxes)          |
-| `sensor_time` | timestamp | the frame's timestamp (ns), next to `frame`                  |
-| `stage`       | sequence  | pipeline step 1 geometry … 6 search                           |
-| `merge_step`  | sequence  | one step per semantic merge (−1 = before merging)             |
-| `query`       | sequence  | query index                                                   |
-| `object`      | sequence  | object id, for flipping through the crop mosaics             |
+| timeline      | kind      | set by                                                              |
+|---------------|-----------|---------------------------------------------------------------------|
+| `frame`       | sequence  | input frame index (frames, 2D segments, crop boxes)                |
+| `sensor_time` | timestamp | the frame's timestamp (ns), next to `frame`                        |
+| `stage`       | sequence  | pipeline step 1 geometry … 6 search (summary, statistics)           |
+| `merge_step`  | sequence  | one step per semantic merge (−1 = before merging)                   |
+| `query`       | sequence  | query index                                                         |
+| `object`      | sequence  | object id, for flipping through the crop mosaics                   |
 
-Each event sets exactly its own timelines (the time context is reset first, because `set_time` is sticky),
-so query results never carry a stale `frame` value.
+Each event sets exactly its own timelines (the time context is reset first: `set_time` is sticky). What does
+not change over a timeline is static (objects, object features, ground truth), so it shows on every one.
+
+Gravity: `/world` carries one static Transform3D that rotates the input's world frame so that the estimated
+`up` becomes +Z (identity for Z-up inputs); every 3D entity lives under `/world` and keeps the input's
+coordinates, so mesh, boxes, heatmaps, camera frustum and trajectory agree. The 3D views have origin `/`.
+
+Shared geometry: `/world/scene` holds the scene mesh's positions, triangles and normals once (static);
+every coloured layer is one more `vertex_colors` component on that entity (`<Layer>:vertex_colors`,
+logged with `rr.DynamicArchetype`), and each 3D view maps `Mesh3D:vertex_colors` to its layer with a
+blueprint component mapping. The ceiling and the walls between the default eye and the room are not in
+`/world/scene`'s triangles; they are `/world/structure_hidden` (not in the default views).
 
 Entities
 --------
-| entity                               | archetype                        | when                       |
-|--------------------------------------|----------------------------------|----------------------------|
-| `/world`                             | ViewCoordinates (Z up), AnnotationContext of objects | static |
-| `/world/mesh`                        | Mesh3D, vertex colours           | static (on_scan / on_geometry) |
-| `/world/geometry`                    | Mesh3D                           | static, only when the method's mesh differs from the input mesh |
-| `/world/gt/objects`, `/world/gt/parts` | Mesh3D class_ids + AnnotationContext of GT class names | static |
-| `/world/trajectory`                  | LineStrips3D of camera centres   | static                     |
-| `/world/camera`                      | Transform3D (+ static TransformAxes3D) | frame                |
-| `/world/camera/image`                | Pinhole (all fields each frame)  | frame                      |
-| `/world/camera/image/rgb`            | EncodedImage (JPEG)              | frame                      |
-| `/world/camera/image/depth`          | EncodedDepthImage (PNG, mm) or DepthImage | frame             |
-| `/world/camera/image/segments_2d`    | SegmentationImage (+ own AnnotationContext) | frame, stage 5  |
-| `/world/camera/image/crops`          | Boxes2D of the crops taken from this frame  | frame           |
-| `/world/objects`                     | Mesh3D class_ids = object id     | stage 2                    |
-| `/world/objects/boxes`               | Boxes3D (axis-aligned), labels   | stage 2                    |
-| `/world/segments`                    | Mesh3D class_ids = pre-merge segment id, logged once | stage 3 + merge_step −1 |
-| `/world/segments`                    | AnnotationContext: pre-merge id → merged segment's colour, label | stage 3 + merge_step −1; stage 5 + each merge_step (every `merge_every`-th, and the last); stage 5 alone: renumbered labels |
-| `/world/segments_merged`             | Mesh3D class_ids + AnnotationContext | stage 5, only if the merged result does not coarsen `/world/segments` |
-| `/world/merges`                      | LineStrips3D centroid a–b, all merges so far | stage 5, merge_step |
-| `/world/features/objects`            | Mesh3D, PCA-RGB vertex colours   | stage 4                    |
-| `/world/features/segments`           | Mesh3D, PCA-RGB vertex colours   | stage 5 + merge_step −1 (before merging) / last step (after) |
-| `/pipeline/input`                    | TextDocument about the scan      | static                     |
-| `/pipeline/views/counts`             | Tensor (F_used, M) visible pixels | stage 4                   |
-| `/pipeline/views/visible`            | BarChart: visible pixels per object | stage 4                 |
-| `/pipeline/views/table`              | TextDocument: each object's top views | stage 4               |
-| `/pipeline/crops`                    | EncodedImage: one mosaic of ≤ 15 crops per object | stage 4, object |
-| `/pipeline/crops/info`               | TextDocument: tile → frame, level, box | stage 4, object      |
-| `/pipeline/merges`                   | TextLog, one line per merge      | stage 5, merge_step        |
-| `/pipeline/summary`                  | TextDocument: stage timings, counts, recorder cost | stage; static at close |
-| `/pipeline/stats/<name>`             | Scalars (stage seconds, numeric counts) | stage              |
-| `/queries`                           | ViewCoordinates (Z up)           | static                     |
-| `/queries/heatmap`                   | Mesh3D coloured by the current query's scores (viridis; unscored grey) | query |
-| `/queries/<n>/heatmap`               | TextDocument: level and score range of the heatmap | query      |
-| `/queries/<n>/results`               | Boxes3D of the top hits, `hit.label` | query                  |
-| `/queries/<n>/results_vertices`      | Points3D of the top hits' vertices | query                    |
-| `/queries/<n>/ranking`               | TextDocument (markdown table)    | query                      |
-| `/queries/<n>/scores`                | BarChart of the top scores       | query                      |
-| `/queries/<n>/text`                  | TextDocument: the query string   | query                      |
+| entity                                  | archetype                                         | timeline |
+|-----------------------------------------|---------------------------------------------------|----------|
+| `/`                                     | ViewCoordinates (Z up)                            | static |
+| `/world`                                | Transform3D: input frame → gravity-aligned (up = +Z) | static |
+| `/world/scene`                          | Mesh3D geometry + input colours (`Mesh3D:vertex_colors`) | static |
+| `/world/scene` `Objects:vertex_colors`  | object colours, structure dimmed                  | static |
+| `/world/scene` `ObjectFeatures:vertex_colors` | PCA-RGB of the object features              | static |
+| `/world/scene` `Segments:vertex_colors` | segment colours (dimmed) of the merge state       | merge_step (−1, every `merge_every`-th, last) |
+| `/world/scene` `SegmentFeatures:vertex_colors` | PCA-RGB of segment features, before / after merging | merge_step (−1 / last) |
+| `/world/scene` `Heatmap:vertex_colors`  | the current query's scores (viridis; unscored grey) | query |
+| `/world/scene` `GtObjects:vertex_colors`, `GtParts:vertex_colors` | ground-truth classes   | static |
+| `/world/structure_hidden`               | Mesh3D: ceiling and eye-side walls                | static |
+| `/world/input_mesh`                     | Mesh3D: the input mesh, when the method ran on another one | static |
+| `/world/objects/boxes`                  | Boxes3D, gravity-upright, "object k · label"      | static |
+| `/world/merges`                         | LineStrips3D centroid a–b of all merges so far    | merge_step |
+| `/world/merges/current`                 | LineStrips3D of this merge, labelled with its log line | merge_step |
+| `/world/merges/pair`                    | Points3D of the two merged segments (two bright colours) + Boxes3D | merge_step |
+| `/world/trajectory`                     | LineStrips3D of camera centres                    | static |
+| `/world/camera`                         | Transform3D (+ static TransformAxes3D)            | frame |
+| `/world/camera/image`                   | Pinhole                                           | frame |
+| `/world/camera/image/rgb`, `/depth`     | EncodedImage (JPEG), EncodedDepthImage (PNG, mm)  | frame |
+| `/world/camera/image/segments_2d`       | SegmentationImage (+ AnnotationContext)           | frame |
+| `/world/camera/image/crops`             | Boxes2D of the crops taken from this frame        | frame |
+| `/world/queries/results`                | Boxes3D of the top hits, upright, labelled "#rank label · score" | query |
+| `/world/queries/results_vertices`       | Points3D of the top hits' vertices                | query |
+| `/world/queries/ranking`, `scores`, `text`, `heatmap` | ranking table, BarChart, query text, heatmap legend | query |
+| `/pipeline/input`                       | TextDocument about the scan (and gravity)         | static |
+| `/pipeline/views/counts`, `visible`, `table` | Tensor, BarChart, TextDocument of visible pixels | stage |
+| `/pipeline/crops`, `/pipeline/crops/info` | crop mosaic per object, tile table              | object |
+| `/pipeline/merges`                      | TextLog, one line per merge                       | merge_step |
+| `/pipeline/summary`, `/pipeline/stats/<name>` | TextDocument, Scalars                       | stage; summary static at close |
 """
 
 from __future__ import annotations
@@ -66,13 +69,12 @@ MERGE_STEP = "merge_step"
 QUERY = "query"
 OBJECT = "object"
 
-# 3D world
+# 3D world (all under one gravity transform)
+ROOT = "/"
 WORLD = "/world"
-MESH = "/world/mesh"
-GEOMETRY = "/world/geometry"
-GT = "/world/gt"
-GT_OBJECTS = "/world/gt/objects"
-GT_PARTS = "/world/gt/parts"
+SCENE = "/world/scene"
+STRUCTURE_HIDDEN = "/world/structure_hidden"
+INPUT_MESH = "/world/input_mesh"
 TRAJECTORY = "/world/trajectory"
 CAMERA = "/world/camera"
 IMAGE = "/world/camera/image"
@@ -80,14 +82,27 @@ RGB = "/world/camera/image/rgb"
 DEPTH = "/world/camera/image/depth"
 SEGMENTS_2D = "/world/camera/image/segments_2d"
 CROP_BOXES = "/world/camera/image/crops"
-OBJECTS = "/world/objects"
 OBJECT_BOXES = "/world/objects/boxes"
-SEGMENTS = "/world/segments"
-SEGMENTS_MERGED = "/world/segments_merged"
 MERGE_LINES = "/world/merges"
-FEATURES = "/world/features"
-OBJECT_FEATURES = "/world/features/objects"
-SEGMENT_FEATURES = "/world/features/segments"
+MERGE_CURRENT = "/world/merges/current"
+MERGE_PAIR = "/world/merges/pair"
+QUERIES = "/world/queries"
+QUERY_RESULTS = "/world/queries/results"
+QUERY_VERTICES = "/world/queries/results_vertices"
+QUERY_RANKING = "/world/queries/ranking"
+QUERY_SCORES = "/world/queries/scores"
+QUERY_TEXT = "/world/queries/text"
+QUERY_LEGEND = "/world/queries/heatmap"
+
+# Colour layers on SCENE: DynamicArchetype name → `<name>:vertex_colors`
+INPUT_COLORS = "Mesh3D:vertex_colors"
+OBJECTS_LAYER = "Objects"
+OBJECT_FEATURES_LAYER = "ObjectFeatures"
+SEGMENTS_LAYER = "Segments"
+SEGMENT_FEATURES_LAYER = "SegmentFeatures"
+HEATMAP_LAYER = "Heatmap"
+GT_OBJECTS_LAYER = "GtObjects"
+GT_PARTS_LAYER = "GtParts"
 
 # Pipeline documents, tables and statistics
 INPUT = "/pipeline/input"
@@ -100,11 +115,7 @@ MERGE_LOG = "/pipeline/merges"
 SUMMARY = "/pipeline/summary"
 STATS = "/pipeline/stats"
 
-# Queries: /queries/heatmap is shared, /queries/<n>/... belongs to query n
-QUERIES = "/queries"
-HEATMAP = "/queries/heatmap"
 
-
-def query_path(index: int, leaf: str = "") -> str:
-    """`/queries/<index>` or `/queries/<index>/<leaf>` (heatmap, results, results_vertices, ranking, scores, text)."""
-    return f"{QUERIES}/{index}" + (f"/{leaf}" if leaf else "")
+def layer_component(layer: str) -> str:
+    """The column a colour layer is stored in on SCENE, e.g. 'Objects:vertex_colors'."""
+    return layer if ":" in layer else f"{layer}:vertex_colors"

@@ -1,12 +1,11 @@
-"""RerunRecorder: the pipeline's events as Rerun entities on timelines (see `paths` for the layout).
+"""RerunRecorder: the pipeline's events as Rerun entities on timelines (layout and choices: `paths`).
 
-Each event sets exactly its own timelines (the time context is reset first, because `set_time` is sticky),
-so query results never carry a stale `frame` value. Class ids equal object/segment ids (65535 = none,
-grey); colours come from a deterministic palette. Every mesh layer carries its geometry once, as static
-data, and only its `class_ids` / `vertex_colors` on the timelines. Merges are replayed as per-step
-annotation contexts (`replay`). Crops are one entity whose mosaic changes along the `object` timeline. The
-query heatmap is one mesh whose colours change along `query`; query `n` clears `/queries/<n-1>`, so the
-query view shows one answer at a time.
+Each event sets exactly its own timelines (the time context is reset first, because `set_time` is sticky).
+The scene mesh is logged once, at `/world/scene`; objects, features, segments and heatmaps are colour
+layers on it (`scene.layer`). Merges are replayed as per-vertex colours of the merge state every
+`merge_every`-th step (and the last), while every step logs the merged pair (points, boxes), its centroid
+line labelled with the merge's log line and the log line itself. The blueprint (`blueprint`) is sent once
+the scene's gravity and bounds are known, so the 3D views open framed on the content.
 """
 
 from __future__ import annotations
@@ -23,34 +22,21 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from recorders.colors import colormap, palette, pca_rgb, per_vertex, rgba32
+from recorders.colors import palette, pca_rgb, per_vertex, rgba32
 from recorders.rerun import paths as P
 from recorders.rerun.blueprint import default_blueprint
-from recorders.rerun.encoding import (
-    crop_mosaic,
-    encode_depth_png,
-    encode_jpeg,
-    id_boxes,
-    same_mesh,
-    vertex_normals,
-)
-from recorders.rerun.replay import NONE_ID, MergeReplay, class_ids, id_context
+from recorders.rerun.camera import CameraLogging
+from recorders.rerun.encoding import same_mesh, vertex_normals
+from recorders.rerun.queries import log_query
+from recorders.rerun.replay import MergeReplay
+from recorders.rerun.scene import SceneFrame, boxes3d, id_colors, layer, scene_frame, sub_mesh
 from recorders.rerun.sinks import Sinks
-from recorders.rerun.tables import (
-    crops_table,
-    heatmap_legend,
-    md,
-    merge_text,
-    object_name,
-    ranking_table,
-    vertex_scores,
-    views_table,
-)
+from recorders.rerun.tables import md, merge_text, object_name
+from search3d_rec.gravity import Gravity, estimate_up
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Frame, Mesh, Scan
 
-MAX_HITS = 10
-TOP_SCORES = 20
+MAX_PAIR_POINTS = 400  # points per side of a merge highlight
 
 
 def _timed(fn: Callable) -> Callable:
@@ -69,7 +55,7 @@ def _timed(fn: Callable) -> Callable:
     return wrapper
 
 
-class RerunRecorder:
+class RerunRecorder(CameraLogging):
     """Records every pipeline event to an .rrd file, a loopback live server and/or a spawned viewer."""
 
     def __init__(
@@ -84,12 +70,12 @@ class RerunRecorder:
         frame_every: int = 1,
         jpeg_quality: int = 85,
         depth: str = "png",
-        merge_every: int = 1,
+        merge_every: int = 24,
     ) -> None:
         """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
 
-        `merge_every`: re-log the segment AnnotationContext on every k-th merge only (S entries each);
-        the merge log line and the centroid lines are logged for every merge.
+        `merge_every`: log the per-vertex colours of the merge state on every k-th merge (and the last);
+        the merged pair, its line and its log line are logged on every merge.
         """
         if depth not in ("png", "raw", "none"):
             raise ValueError(f"depth must be 'png', 'raw' or 'none', not {depth!r}")
@@ -98,27 +84,25 @@ class RerunRecorder:
         self.depth = depth
         self.merge_every = max(1, int(merge_every))
         self.timings: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
+        self._init_camera()
         self._closed = False
-        self._frame_calls = 0
-        self._frames_logged: dict[int, int] = {}  # frame index -> timestamp ns
-        self._geometry: dict[str, Mesh] = {}  # entity path -> the mesh whose geometry is logged there
-        self._normals: dict[int, tuple[Mesh, np.ndarray]] = {}
-        self._scan_mesh: Mesh | None = None
-        self._seg2d_ids = 0
+        self._scan: Scan | None = None
+        self._scene: Mesh | None = None  # the mesh whose geometry is at /world/scene
+        self._frame: SceneFrame | None = None
+        self._gravity: Gravity | None = None
+        self._blueprint_sent = False
+        self._object_names: list[str] = []
         self._replay: MergeReplay | None = None
-        self._replay_logged = 0  # merges applied in the last logged segment context
+        self._replay_logged = -1  # merge count of the last logged segment colours
         self._last_merge_step: int | None = None
         self._merge_lines: list[np.ndarray] = []
         self._merge_objects: list[int] = []
-        self._crop_boxes: dict[int, list[tuple]] = defaultdict(list)
-        self._last_query: int | None = None
         self._stages: dict[int, tuple[str, float, dict]] = {}
         self._info: dict[str, Any] = {}
 
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port, blueprint=default_blueprint())
-        self.rec.log(P.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self.rec.log(P.QUERIES, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port)
+        self.rec.log(P.ROOT, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.rec.log(P.CAMERA, rr.TransformAxes3D(0.15), static=True)
 
     # ------------------------------------------------------------------ sinks
@@ -143,6 +127,11 @@ class RerunRecorder:
         """The live server's address (loopback), when serving."""
         return self.sinks.url
 
+    @property
+    def rotation(self) -> np.ndarray:
+        """Input frame → gravity frame (identity until the scene is known)."""
+        return np.eye(3) if self._frame is None else self._frame.rotation
+
     # ------------------------------------------------------------------ helpers
 
     def _at(self, **times: int) -> None:
@@ -154,73 +143,80 @@ class RerunRecorder:
             else:
                 self.rec.set_time(name, sequence=int(value))
 
-    def _vertex_normals(self, mesh: Mesh) -> np.ndarray:
-        cached = self._normals.get(id(mesh))
-        if cached is None or cached[0] is not mesh:
-            cached = self._normals[id(mesh)] = (mesh, vertex_normals(mesh))
-        return cached[1]
+    def _send_blueprint(self) -> None:
+        if not self._blueprint_sent:
+            frame = self._frame
+            has_gt = self._scan is not None and self._scan.gt is not None and self._scene is self._scan.mesh
+            self.rec.send_blueprint(default_blueprint(frame, ground_truth=has_gt), make_active=True)
+            self._blueprint_sent = True
 
-    def _mesh3d(self, mesh: Mesh, **fields: Any) -> rr.Mesh3D:
-        return rr.Mesh3D(
+    def _ensure_scene(self, mesh: Mesh) -> None:
+        """Log `mesh` as the shared scene geometry unless it is already there (static, once)."""
+        if self._scene is not None and (self._scene is mesh or same_mesh(self._scene, mesh)):
+            return
+        self._scene = mesh
+        if self._gravity is None:  # not given by the pipeline (e.g. a scene file): estimate it here
+            cameras = [] if self._scan is None else [info.cam_to_world for info in self._scan.infos]
+            self._gravity = estimate_up(mesh, cameras)
+            self._info["up"] = f"{np.round(self._gravity.up, 4).tolist()} ({self._gravity.source})"
+        self._frame = scene_frame(mesh, self._gravity)
+        R = self._frame.rotation
+        self.rec.log(P.WORLD, rr.Transform3D(mat3x3=R), static=True)  # input → gravity frame
+        shown = ~self._frame.hidden_faces
+        colors = {} if mesh.colors is None else {"vertex_colors": rgba32(mesh.colors)}
+        geometry = rr.Mesh3D(
             vertex_positions=mesh.vertices,
-            triangle_indices=mesh.faces,
-            vertex_normals=self._vertex_normals(mesh),
-            **fields,
+            triangle_indices=mesh.faces[shown],
+            vertex_normals=vertex_normals(mesh),
+            **colors,
         )
+        self.rec.log(P.SCENE, geometry, static=True)
+        hidden = sub_mesh(mesh, self._frame.hidden_faces)
+        if hidden is not None:
+            extra = {} if hidden.colors is None else {"vertex_colors": rgba32(hidden.colors)}
+            self.rec.log(
+                P.STRUCTURE_HIDDEN,
+                rr.Mesh3D(vertex_positions=hidden.vertices, triangle_indices=hidden.faces, **extra),
+                static=True,
+            )
+        self._info["hidden structure faces"] = int(self._frame.hidden_faces.sum())
+        if self._scan is not None and self._scan.gt is not None and mesh is self._scan.mesh:
+            self._log_ground_truth(self._scan)
+        self._send_blueprint()
 
-    def _static_geometry(self, path: str, mesh: Mesh) -> None:
-        """Log a mesh's geometry once per entity (static); events then log only colours or class ids."""
-        if self._geometry.get(path) is not mesh:
-            self.rec.log(path, self._mesh3d(mesh), static=True)
-            self._geometry[path] = mesh
-
-    def _context(self, path: str, labels: list[str], colors: np.ndarray | None = None) -> None:
-        """Static AnnotationContext: id i → labels[i] in a palette colour; NONE_ID → grey 'none'."""
-        colors = palette(len(labels)) if colors is None else colors
-        self.rec.log(path, id_context(labels, rgba32(colors)), static=True)
-
-    # ------------------------------------------------------------------ input
+    # ------------------------------------------------------------------ input and stage 1
 
     @_timed
     def on_scan(self, scan: Scan) -> None:
-        """Input mesh, ground truth, camera trajectory and a short description (all static)."""
-        self._info = {
-            "scan": scan.name,
-            "source": scan.source,
-            "loader": scan.loader,
-            "frames": len(scan),
-            "resolution": scan.resolution,
-            "poses": scan.pose_source,
-        }
-        self.rec.send_recording_name(scan.name or "search3d-rec")
+        """Camera trajectory and a short description (static); the mesh waits for `on_geometry`."""
+        self._scan = scan
+        self._info.update(
+            scan=scan.name,
+            source=scan.source,
+            loader=scan.loader,
+            frames=len(scan),
+            resolution=scan.resolution,
+            poses=scan.pose_source,
+        )
         if scan.mesh is not None:
-            self._scan_mesh = scan.mesh
-            colors = {} if scan.mesh.colors is None else {"vertex_colors": rgba32(scan.mesh.colors)}
-            self.rec.log(P.MESH, self._mesh3d(scan.mesh, **colors), static=True)
-            self._geometry[P.MESH] = scan.mesh
             self._info["mesh vertices"] = scan.mesh.num_vertices
-        if scan.mesh is not None and scan.gt is not None:
-            self._log_ground_truth(scan)
+        self.rec.send_recording_name(scan.name or "search3d-rec")
         centres = [info.cam_to_world[:3, 3] for info in scan.infos if info.cam_to_world is not None]
         if len(centres) >= 2:
             strip = np.asarray(centres, dtype=np.float32)
-            self.rec.log(P.TRAJECTORY, rr.LineStrips3D([strip], radii=0.005), static=True)
+            self.rec.log(P.TRAJECTORY, rr.LineStrips3D([strip], radii=0.008, colors=[255, 210, 0]), static=True)
+        self._log_input_doc()
+
+    def _log_input_doc(self) -> None:
         doc = "\n".join(f"- **{k}**: {v}" for k, v in self._info.items())
         self.rec.log(P.INPUT, rr.TextDocument(doc, media_type=rr.MediaType.MARKDOWN), static=True)
 
     def _log_ground_truth(self, scan: Scan) -> None:
-        gt, mesh = scan.gt, scan.mesh
-        for name, classes, labels in (
-            ("objects", gt.object_class, gt.object_labels),
-            ("parts", gt.part_class, gt.part_labels),
-        ):
-            path = f"{P.GT}/{name}"
-            self._context(path, list(labels))
-            self._static_geometry(path, mesh)
-            self.rec.log(path, rr.Mesh3D.from_fields(class_ids=class_ids(classes)), static=True)
-        self._info["ground truth"] = (
-            f"{len(gt.object_labels)} object classes, {len(gt.part_labels)} part classes"
-        )
+        gt = scan.gt
+        for name, classes in ((P.GT_OBJECTS_LAYER, gt.object_class), (P.GT_PARTS_LAYER, gt.part_class)):
+            colors = id_colors(np.asarray(classes), None)
+            self.rec.log(P.SCENE, layer(name, rgba32(colors)), static=True)
+        self._info["ground truth"] = f"{len(gt.object_labels)} object classes, {len(gt.part_labels)} part classes"
 
     @_timed
     def on_frame(self, frame: Frame) -> None:
@@ -229,274 +225,171 @@ class RerunRecorder:
         if (self._frame_calls - 1) % self.frame_every == 0:
             self._log_frame(frame)
 
-    def _log_frame(self, frame: Frame) -> None:
-        self._at(frame=frame.index, sensor_time=frame.timestamp)
-        T = frame.cam_to_world
-        if T is not None:
-            self.rec.log(P.CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-        self.rec.log(
-            P.IMAGE,
-            rr.Pinhole(
-                image_from_camera=frame.K,
-                resolution=[frame.width, frame.height],
-                camera_xyz=rr.ViewCoordinates.RDF,
-                image_plane_distance=0.3,
-            ),
-        )
-        self.rec.log(P.RGB, encode_jpeg(frame.color, self.jpeg_quality))
-        if self.depth == "png":
-            self.rec.log(P.DEPTH, encode_depth_png(frame.depth))
-        elif self.depth == "raw":
-            self.rec.log(P.DEPTH, rr.DepthImage(frame.depth, meter=1.0))
-        self._frames_logged[frame.index] = frame.timestamp
-
-    # ------------------------------------------------------------------ stages 1-3
-
     @_timed
-    def on_geometry(self, mesh: Mesh, source: str) -> None:
-        """Stage 1: the mesh the method runs on; logged only when it is not the input mesh."""
+    def on_geometry(self, mesh: Mesh, source: str, gravity: Gravity | None = None) -> None:
+        """Stage 1: the mesh the method runs on becomes `/world/scene`, rotated by `gravity` (up → +Z).
+
+        A differing input mesh is kept as `/world/input_mesh`.
+        """
         self._info["geometry"] = f"{source}, {mesh.num_vertices} vertices, {len(mesh.faces)} faces"
-        if self._scan_mesh is not None and same_mesh(mesh, self._scan_mesh):
-            return
-        path = P.MESH if self._scan_mesh is None else P.GEOMETRY
-        colors = {} if mesh.colors is None else {"vertex_colors": rgba32(mesh.colors)}
-        self.rec.log(path, self._mesh3d(mesh, **colors), static=True)
-        self._geometry[path] = mesh
+        if gravity is not None:
+            self._gravity = gravity
+            self._info["up"] = f"{np.round(gravity.up, 4).tolist()} ({gravity.source})"
+        scan_mesh = self._scan.mesh if self._scan is not None else None
+        if scan_mesh is not None and not same_mesh(scan_mesh, mesh):
+            colors = {} if scan_mesh.colors is None else {"vertex_colors": rgba32(scan_mesh.colors)}
+            self.rec.log(
+                P.INPUT_MESH,
+                rr.Mesh3D(vertex_positions=scan_mesh.vertices, triangle_indices=scan_mesh.faces, **colors),
+                static=True,
+            )
+        self._ensure_scene(scan_mesh if scan_mesh is not None and same_mesh(scan_mesh, mesh) else mesh)
+        self._log_input_doc()
+
+    # ------------------------------------------------------------------ stages 2-4
 
     @_timed
     def on_objects(self, mesh: Mesh, object_ids: np.ndarray, labels: list[str] | None = None) -> None:
-        """Stage 2: per-vertex object ids on one mesh entity, plus one Boxes3D entity for all objects."""
+        """Stage 2: object colours (structure dimmed) as a static layer, and upright labelled boxes."""
+        self._ensure_scene(mesh)
         object_ids = np.asarray(object_ids)
         m = int(object_ids.max()) + 1 if object_ids.size and object_ids.max() >= 0 else 0
-        names = [object_name(k, labels) for k in range(m)]
-        self._context(P.WORLD, names)
-        self._at(stage=2)
-        self._static_geometry(P.OBJECTS, mesh)
-        self.rec.log(P.OBJECTS, rr.Mesh3D.from_fields(class_ids=class_ids(object_ids)))
-        ids, mins, maxs = id_boxes(mesh.vertices, object_ids)
+        self._object_names = [object_name(k, labels) for k in range(m)]
+        base = mesh.colors if mesh.colors is not None else None
+        self.rec.log(P.SCENE, layer(P.OBJECTS_LAYER, rgba32(id_colors(object_ids, base, n=m))), static=True)
+        ids = np.unique(object_ids[object_ids >= 0])
         if len(ids):
-            self.rec.log(
-                P.OBJECT_BOXES,
-                rr.Boxes3D(
-                    mins=mins,
-                    sizes=maxs - mins,
-                    class_ids=ids,
-                    labels=[names[i] for i in ids],
-                    radii=0.004,
-                ),
+            _, boxes = boxes3d(
+                mesh.vertices,
+                object_ids,
+                self.rotation,
+                labels=[self._object_names[i] for i in ids],
+                colors=palette(max(m, 1))[ids],
+                radii=0.006,
+                show_labels=True,
             )
+            self.rec.log(P.OBJECT_BOXES, boxes, static=True)
 
     @_timed
     def on_segments(self, mesh: Mesh, hierarchy: Hierarchy, name: str = "segments") -> None:
-        """Stage 3: per-vertex segment ids at `/world/<name>` with a 'segment s · object o' context.
-
-        The pre-merge "segments" are logged once (stage 3 and merge step -1); merges then only re-log the
-        AnnotationContext. A later segmentation that coarsens them (e.g. "segments_merged") becomes a final
-        context on `/world/segments` at stage 5 instead of a second mesh.
-        """
-        if name == "segments":
+        """Stage 3: segment colours on merge step −1 ("segments"); after merging ("segments_merged") the
+        final segmentation in full colour one step past the last merge."""
+        self._ensure_scene(mesh)
+        if name == "segments" or self._replay is None:
             self._replay = MergeReplay(hierarchy.segment_ids, hierarchy.segment_object)
-            self._log_segment_base(mesh, stage=3, merge_step=-1)
-            return
-        if self._replay is not None and self._log_renumbered(hierarchy):
-            return
-        path = f"{P.WORLD}/{rr.escape_entity_path_part(name)}"
-        labels = [f"segment {s} · object {int(o)}" for s, o in enumerate(hierarchy.segment_object)]
-        self._context(path, labels)
-        self._at(stage=5 if self._merge_lines else 3)
-        self._static_geometry(path, mesh)
-        self.rec.log(path, rr.Mesh3D.from_fields(class_ids=class_ids(hierarchy.segment_ids)))
+            self._at(stage=3, merge_step=-1)
+            self._log_segment_colors(highlight=False)
+            if name == "segments":
+                return
+        self._flush_replay()
+        self._at(stage=5, merge_step=self._after_merging())
+        colors = id_colors(np.asarray(hierarchy.segment_ids), None)
+        self.rec.log(P.SCENE, layer(P.SEGMENTS_LAYER, rgba32(colors)))
+        self.rec.log(P.MERGE_PAIR, rr.Clear(recursive=True))
+        self.rec.log(P.MERGE_CURRENT, rr.Clear(recursive=False))
 
-    def _log_segment_base(self, mesh: Mesh, **times: int) -> None:
-        """The pre-merge class ids (the only time they are logged) and the identity context."""
-        self._at(**times)
-        self._static_geometry(P.SEGMENTS, mesh)
-        self.rec.log(P.SEGMENTS, rr.Mesh3D.from_fields(class_ids=self._replay.base), self._replay.context())
+    def _after_merging(self) -> int:
+        return 0 if self._last_merge_step is None else self._last_merge_step + 1
+
+    def _log_segment_colors(self, highlight: bool = True) -> None:
+        colors = self._replay.vertex_colors(highlight=False, dimmed=highlight)
+        self.rec.log(P.SCENE, layer(P.SEGMENTS_LAYER, rgba32(colors)))
         self._replay_logged = self._replay.steps
 
     def _flush_replay(self) -> None:
         """Log the last merge state when `merge_every` skipped it."""
-        if self._replay is not None and self._replay_logged != self._replay.steps:
+        if self._replay is not None and self._replay_logged != self._replay.steps and self._last_merge_step is not None:
             self._at(stage=5, merge_step=self._last_merge_step)
-            self.rec.log(P.SEGMENTS, self._replay.context())
-            self._replay_logged = self._replay.steps
-
-    def _log_renumbered(self, hierarchy: Hierarchy) -> bool:
-        """Final context 'segment new (was old ← …)' on `/world/segments` if `hierarchy` coarsens it."""
-        old_to_new = self._replay.renumbering(hierarchy.segment_ids)
-        if old_to_new is None:
-            return False
-        self._flush_replay()
-        self._at(stage=5)
-        self.rec.log(P.SEGMENTS, self._replay.context(old_to_new, hierarchy.segment_object))
-        return True
-
-    # ------------------------------------------------------------------ stage 4
+            self._log_segment_colors()
 
     @_timed
-    def on_views(
-        self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]
-    ) -> None:
+    def on_views(self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]) -> None:
         """Stage 4: visible pixels (F_used, M) as a Tensor and a BarChart, and a top-views table."""
-        counts = np.asarray(pixel_counts)
-        frame_indices = np.asarray(frame_indices)
-        self._at(stage=4)
-        if counts.size:
-            self.rec.log(P.VIEW_COUNTS, rr.Tensor(counts, dim_names=["frame", "object"]))
-            self.rec.log(P.VIEW_VISIBLE, rr.BarChart(counts.sum(axis=0).astype(np.float64)))
-        self.rec.log(P.VIEW_TABLE, rr.TextDocument(views_table(frame_indices, counts, top_views)))
+        self._log_views(frame_indices, pixel_counts, top_views)
 
     @_timed
     def on_object_crops(self, object_id: int, crops: list[np.ndarray], boxes: np.ndarray) -> None:
         """Stage 4: a mosaic of the object's crops on the `object` timeline; its boxes on their frames."""
-        boxes = np.asarray(boxes).reshape(-1, 6)
-        self._at(stage=4, object=object_id)
-        if crops:
-            mosaic = crop_mosaic(crops, boxes)
-            self.rec.log(P.CROPS, encode_jpeg(mosaic, self.jpeg_quality))
-        self.rec.log(P.CROPS_INFO, rr.TextDocument(crops_table(object_id, boxes)))
-        touched = set()
-        for f, level, *xyxy in boxes.tolist():
-            self._crop_boxes[int(f)].append((int(object_id), int(level), xyxy))
-            touched.add(int(f))
-        for f in sorted(touched):
-            self._log_crop_boxes(f)
-
-    def _log_crop_boxes(self, frame_index: int) -> None:
-        rows = self._crop_boxes[frame_index]
-        times = {"frame": frame_index}
-        if frame_index in self._frames_logged:
-            times["sensor_time"] = self._frames_logged[frame_index]
-        self._at(**times)
-        self.rec.log(
-            P.CROP_BOXES,
-            rr.Boxes2D(
-                array=np.array([r[2] for r in rows], dtype=np.float32),
-                array_format=rr.Box2DFormat.XYXY,
-                class_ids=[r[0] for r in rows],
-                labels=[f"object {r[0]} · L{r[1]}" for r in rows],
-            ),
-        )
+        self._log_object_crops(object_id, crops, boxes)
 
     @_timed
     def on_features(self, mesh: Mesh, hierarchy: Hierarchy, kind: str) -> None:
-        """Stages 4/5: PCA-RGB of the object or segment features painted on the mesh."""
+        """Stages 4/5: PCA-RGB of object (static) or segment features (merge step −1 / after merging)."""
         if kind == "objects":
-            feats, ids, stage = hierarchy.object_features, hierarchy.object_ids, 4
+            feats, ids = hierarchy.object_features, hierarchy.object_ids
         elif kind == "segments":
-            feats, ids, stage = hierarchy.segment_features, hierarchy.segment_ids, 5
+            feats, ids = hierarchy.segment_features, hierarchy.segment_ids
         else:
             raise ValueError(f"kind must be 'objects' or 'segments', not {kind!r}")
         if feats is None:
             return
-        path = f"{P.FEATURES}/{kind}"
-        if kind == "segments":  # before merging on step -1, after it on the last merge step
-            after = self._last_merge_step
-            self._at(stage=stage, merge_step=-1 if after is None else after)
-        else:
-            self._at(stage=stage)
-        self._static_geometry(path, mesh)
-        colors = per_vertex(ids, pca_rgb(feats))
-        self.rec.log(path, rr.Mesh3D.from_fields(vertex_colors=rgba32(colors)))
+        self._ensure_scene(mesh)
+        colors = rgba32(per_vertex(ids, pca_rgb(feats)))
+        if kind == "objects":
+            self.rec.log(P.SCENE, layer(P.OBJECT_FEATURES_LAYER, colors), static=True)
+            return
+        after = self._last_merge_step is not None
+        self._at(stage=5, merge_step=self._after_merging() if after else -1)
+        self.rec.log(P.SCENE, layer(P.SEGMENT_FEATURES_LAYER, colors))
 
     # ------------------------------------------------------------------ stage 5
 
     @_timed
     def on_segments2d(self, frame: Frame, label_map: np.ndarray) -> None:
         """Stage 5: a sampled frame's 2D regions as a SegmentationImage over its RGB."""
-        if frame.index not in self._frames_logged:
-            self._log_frame(frame)
-        label_map = np.asarray(label_map)
-        top = int(label_map.max()) if label_map.size else 0
-        if top >= self._seg2d_ids:
-            self._seg2d_context(top)
-        self._at(frame=frame.index, sensor_time=frame.timestamp, stage=5)
-        ids = np.clip(label_map, 0, NONE_ID - 1).astype(np.uint16)
-        self.rec.log(P.SEGMENTS_2D, rr.SegmentationImage(ids, opacity=0.5))
-
-    def _seg2d_context(self, top: int) -> None:
-        n = 256
-        while n <= top:
-            n *= 2
-        colors = rgba32(palette(n))
-        colors[0] = 0  # region 0 = none, transparent
-        labels = ["none"] + [f"region {i}" for i in range(1, n)]
-        self.rec.log(P.SEGMENTS_2D, id_context(labels, colors, none=False), static=True)
-        self._seg2d_ids = n
+        self._log_segments2d(frame, label_map)
 
     @_timed
     def on_merge(self, step: int, record: Any, mesh: Mesh, segment_ids: np.ndarray) -> None:
-        """Stage 5: one merge → TextLog line, a remapping AnnotationContext, the centroid lines so far.
-
-        The context maps every pre-merge segment id to the colour and label of the merged segment it now
-        belongs to (every `merge_every`-th merge), so scrubbing `merge_step` recolours the mesh for
-        S entries per step instead of N per-vertex ids.
-        """
+        """Stage 5: one merge → log line, the pair highlighted, its labelled line; state colours every k-th."""
+        self._ensure_scene(mesh)
         self._at(stage=5, merge_step=step)
         if self._replay is None:  # no on_segments before merging: the first state seen is the base
             self._replay = MergeReplay(segment_ids, None)
-            self._log_segment_base(mesh, stage=5, merge_step=step)
-        else:
-            self._replay.merge(int(record.a), int(record.b), int(record.object_id))
-            if (self._replay.steps - 1) % self.merge_every == 0:
-                self.rec.log(P.SEGMENTS, self._replay.context())
-                self._replay_logged = self._replay.steps
+        self._replay.merge(int(record.a), int(record.b), int(record.object_id))
+        if (self._replay.steps - 1) % self.merge_every == 0:
+            self._log_segment_colors()  # the state after this merge; the pair itself is highlighted below
         self._last_merge_step = int(step)
-        self.rec.log(P.MERGE_LOG, rr.TextLog(merge_text(step, record)))
-        self._merge_lines.append(np.stack([record.centroid_a, record.centroid_b]).astype(np.float32))
+        text = merge_text(step, record)
+        self.rec.log(P.MERGE_LOG, rr.TextLog(text))
+        line = np.stack([record.centroid_a, record.centroid_b]).astype(np.float32)
+        self._merge_lines.append(line)
         self._merge_objects.append(int(record.object_id))
+        colors = palette(max(self._merge_objects) + 1)[self._merge_objects]
+        self.rec.log(P.MERGE_LINES, rr.LineStrips3D(np.stack(self._merge_lines), colors=colors, radii=0.004))
         self.rec.log(
-            P.MERGE_LINES,
-            rr.LineStrips3D(np.stack(self._merge_lines), class_ids=self._merge_objects, radii=0.006),
+            P.MERGE_CURRENT,
+            rr.LineStrips3D([line], colors=[255, 255, 255], radii=0.012, labels=[text], show_labels=True),
         )
+        self._log_pair(mesh, step)
+
+    def _log_pair(self, mesh: Mesh, step: int) -> None:
+        """The two sides of the merge as bright points and boxes (side a orange, side b cyan)."""
+        from recorders.rerun.replay import HIGHLIGHT
+
+        rng = np.random.default_rng(step)
+        ids = np.full(mesh.num_vertices, -1, np.int64)
+        points, colors = [], []
+        for k, side in enumerate(self._replay.last):
+            members = np.flatnonzero(np.isin(self._replay.base, side))
+            ids[members] = k
+            if len(members) > MAX_PAIR_POINTS:
+                members = rng.choice(members, MAX_PAIR_POINTS, replace=False)
+            points.append(mesh.vertices[members])
+            colors.append(np.tile(HIGHLIGHT[k], (len(members), 1)))
+        self.rec.log(P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=0.015))
+        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=0.005)
+        if len(sides) == 2:
+            self.rec.log(f"{P.MERGE_PAIR}/boxes", boxes)
 
     # ------------------------------------------------------------------ stage 6
 
     @_timed
     def on_query(self, index: int, result: Any, mesh: Mesh, hierarchy: Hierarchy) -> None:
-        """Stage 6: heatmap, result boxes and vertices, ranking, scores and text at `/queries/<index>`."""
+        """Stage 6: heatmap layer, upright hit boxes and vertices, ranking, scores and text of query `index`."""
+        self._ensure_scene(mesh)
         self._at(stage=6, query=index)
-        if self._last_query is not None and self._last_query != index:
-            self.rec.log(P.query_path(self._last_query), rr.Clear(recursive=True))
-        self._last_query = index
-        base = P.query_path(index)
-        scores = vertex_scores(result, hierarchy)
-        self._static_geometry(P.HEATMAP, mesh)
-        self.rec.log(P.HEATMAP, rr.Mesh3D.from_fields(vertex_colors=rgba32(colormap(scores))))
-        self.rec.log(f"{base}/heatmap", rr.TextDocument(heatmap_legend(result, scores)))
-        self._log_hits(base, result.hits[:MAX_HITS], mesh, hierarchy)
-        self.rec.log(f"{base}/ranking", rr.TextDocument(ranking_table(result)))
-        level = result.segment_scores if result.target == "segment" else result.object_scores
-        if level is not None and len(level):
-            top = np.sort(np.asarray(level, dtype=np.float64))[::-1][:TOP_SCORES]
-            self.rec.log(f"{base}/scores", rr.BarChart(top))
-        self.rec.log(f"{base}/text", rr.TextDocument(result.query, media_type=rr.MediaType.TEXT))
-
-    def _log_hits(self, base: str, hits: list, mesh: Mesh, hierarchy: Hierarchy) -> None:
-        mins, sizes, labels, colors, points, point_colors = [], [], [], [], [], []
-        bright = palette(max(len(hits), 1))
-        for rank, hit in enumerate(hits):
-            ids = hierarchy.segment_ids if hit.kind == "segment" else hierarchy.object_ids
-            verts = mesh.vertices[ids == hit.id]
-            if not len(verts):
-                continue
-            lo, hi = verts.min(axis=0), verts.max(axis=0)
-            mins.append(lo)
-            sizes.append(hi - lo)
-            labels.append(hit.label)
-            colors.append(bright[rank])
-            points.append(verts)
-            point_colors.append(np.tile(bright[rank], (len(verts), 1)))
-        if not mins:
-            return
-        self.rec.log(
-            f"{base}/results",
-            rr.Boxes3D(mins=mins, sizes=sizes, labels=labels, colors=colors, radii=0.008, show_labels=True),
-        )
-        self.rec.log(
-            f"{base}/results_vertices",
-            rr.Points3D(np.concatenate(points), colors=rgba32(np.concatenate(point_colors)), radii=0.008),
-        )
+        log_query(self.rec, result, mesh, hierarchy, self.rotation)
 
     # ------------------------------------------------------------------ summary and close
 
@@ -508,8 +401,7 @@ class RerunRecorder:
         self.rec.log(f"{P.STATS}/stage_seconds", rr.Scalars(float(seconds)))
         for key, value in counts.items():
             if isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
-                path = f"{P.STATS}/{rr.escape_entity_path_part(str(key))}"
-                self.rec.log(path, rr.Scalars(float(value)))
+                self.rec.log(f"{P.STATS}/{rr.escape_entity_path_part(str(key))}", rr.Scalars(float(value)))
         self.rec.log(P.SUMMARY, rr.TextDocument(self.summary()))
 
     def summary(self) -> str:
@@ -530,6 +422,7 @@ class RerunRecorder:
             return
         self._closed = True
         self._flush_replay()
+        self._send_blueprint()
         self.rec.reset_time()
         self.rec.log(P.SUMMARY, rr.TextDocument(self.summary()), static=True)
         self.rec.flush()

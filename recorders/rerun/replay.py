@@ -64,87 +64,65 @@ def id_context(
 
 
 class MergeReplay:
-    """Which merged segment each pre-merge segment belongs to, as merges arrive (S-sized, no per-vertex work).
+    """Which merged segment each pre-merge segment belongs to, as merges arrive (S-sized bookkeeping).
 
-    `base` holds the per-vertex class ids (logged once); `context()` maps every original id to its current
-    root's palette colour and a 'segment a (← b, c) · object o' label.
+    `base` holds the per-vertex pre-merge ids; `vertex_colors()` paints every vertex with its current
+    merged segment's palette colour (dimmed), and the two segments of the latest merge in two bright colours.
     """
-
-    MAX_LISTED = 8
 
     def __init__(self, segment_ids: np.ndarray, segment_object: np.ndarray | None) -> None:
         ids = np.asarray(segment_ids)
-        self.base = class_ids(ids)
+        self.base = np.where(ids < 0, -1, ids).astype(np.int64)
         n = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
         if segment_object is not None:
             n = max(n, len(segment_object))
         self.root = np.arange(n)
-        self.members: dict[int, list[int]] = {}  # root → its merged-in ids (only roots with merges)
         self.objects = np.full(n, -1, np.int64)
         if segment_object is not None:
             self.objects[: len(segment_object)] = np.asarray(segment_object)
-        self.colors = rgba32(palette(n))
-        self.labels = [self._label(s) for s in range(n)]
         self.steps = 0
+        self.last: tuple[np.ndarray, np.ndarray] | None = None  # pre-merge ids on each side of the last merge
 
     def _grow(self, n: int) -> None:
         old = len(self.root)
-        if n <= old:
-            return
-        self.root = np.concatenate([self.root, np.arange(old, n)])
-        self.objects = np.concatenate([self.objects, np.full(n - old, -1, np.int64)])
-        self.colors = rgba32(palette(n))
-        self.labels += [self._label(s) for s in range(old, n)]
-
-    def _merged(self, r: int) -> str:
-        """' ← b, c' for a root with merged-in segments, else ''."""
-        merged = self.members.get(r)
-        if not merged:
-            return ""
-        more = f", … +{len(merged) - self.MAX_LISTED}" if len(merged) > self.MAX_LISTED else ""
-        return " ← " + ", ".join(map(str, merged[: self.MAX_LISTED])) + more
-
-    def _label(self, r: int) -> str:
-        merged = self._merged(r)
-        text = f"segment {r}" + (f" ({merged[1:]})" if merged else "")
-        return text + (f" · object {self.objects[r]}" if self.objects[r] >= 0 else "")
+        if n > old:
+            self.root = np.concatenate([self.root, np.arange(old, n)])
+            self.objects = np.concatenate([self.objects, np.full(n - old, -1, np.int64)])
 
     def merge(self, a: int, b: int, object_id: int = -1) -> None:
         """Segment b (and all merged into it) joins a's merged segment."""
         self._grow(max(a, b) + 1)
         ra, rb = int(self.root[a]), int(self.root[b])
         self.steps += 1
+        side_a = np.flatnonzero(self.root == ra)
+        side_b = np.flatnonzero(self.root == rb) if rb != ra else np.zeros(0, np.int64)
+        self.last = (side_a, side_b)
         if ra == rb:
             return
-        moved = [rb, *self.members.pop(rb, [])]
-        self.members[ra] = sorted(self.members.get(ra, []) + moved)
-        self.root[moved] = ra
+        self.root[side_b] = ra
         if self.objects[ra] < 0:
             self.objects[ra] = object_id
-        label = self._label(ra)
-        for s in [ra, *self.members[ra]]:
-            self.labels[s] = label
 
-    def context(
-        self, old_to_new: np.ndarray | None = None, new_object: np.ndarray | None = None
-    ) -> rr.AnnotationContext:
-        """Original id → its root's colour and label; with `old_to_new`, 'segment new (was a ← b, c)'."""
-        labels = self.labels
-        if old_to_new is not None:
-            names: dict[int, str] = {}
-            labels = []
-            for s, r in enumerate(self.root.tolist()):
-                new = int(old_to_new[s])
-                if new < 0:
-                    labels.append(self.labels[s])
-                    continue
-                if r not in names:
-                    obj = int(new_object[new]) if new_object is not None and new < len(new_object) else -1
-                    names[r] = f"segment {new} (was {r}{self._merged(r)})" + (
-                        f" · object {obj}" if obj >= 0 else ""
-                    )
-                labels.append(names[r])
-        return id_context(labels, self.colors[self.root])
+    def vertex_roots(self) -> np.ndarray:
+        """Per-vertex merged segment id (the root), −1 where no segment."""
+        out = np.full(self.base.shape, -1, np.int64)
+        ok = self.base >= 0
+        out[ok] = self.root[self.base[ok]]
+        return out
+
+    def vertex_colors(self, highlight: bool = True, dimmed: bool = True, keep: float = 0.45) -> np.ndarray:
+        """(N, 3) uint8: merged segments in (dimmed) palette colours; with `highlight` the last merge's two
+        sides bright."""
+        table = palette(max(len(self.root), 1))
+        colors = dim_palette(table, keep) if dimmed else table
+        out = np.tile(dim_palette(GREY[None], keep), (len(self.base), 1))
+        roots = self.vertex_roots()
+        ok = roots >= 0
+        out[ok] = colors[roots[ok]]
+        if highlight and self.last is not None:
+            for side, color in zip(self.last, HIGHLIGHT, strict=True):
+                out[np.isin(self.base, side)] = color
+        return out
 
     def renumbering(self, segment_ids: np.ndarray) -> np.ndarray | None:
         """old id → new id when per-vertex `segment_ids` group vertices exactly like the current roots, else None.
@@ -154,10 +132,10 @@ class MergeReplay:
         new = np.asarray(segment_ids)
         if new.shape != self.base.shape:
             return None
-        keep = self.base != NONE_ID
+        keep = self.base >= 0
         if not np.array_equal(new < 0, ~keep):
             return None
-        old = self.base[keep].astype(np.int64)
+        old = self.base[keep]
         new = new[keep].astype(np.int64)
         old_to_new = np.full(len(self.root), -1, np.int64)
         old_to_new[old] = new  # one of the values per old id; checked next
@@ -171,3 +149,12 @@ class MergeReplay:
         if len(np.unique(old_to_new[present])) != len(np.unique(self.root[present])):
             return None  # two merged segments share a new id
         return old_to_new
+
+
+HIGHLIGHT = np.array([[255, 140, 0], [0, 220, 255]], np.uint8)  # side a (kept), side b (merged in)
+
+
+def dim_palette(colors: np.ndarray, keep: float) -> np.ndarray:
+    """Colours faded towards a dark grey, so a highlight stands out."""
+    grey = np.array([70, 70, 76], np.float64)
+    return (keep * np.asarray(colors, np.float64) + (1 - keep) * grey).clip(0, 255).astype(np.uint8)

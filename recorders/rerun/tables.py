@@ -30,7 +30,7 @@ def heatmap_legend(result: Any, scores: np.ndarray) -> str:
     if not finite.size:
         return f"**{md(result.query)}**: no scores (grey)"
     return (
-        f"**{md(result.query)}**: {result.target} scores on `/queries/heatmap`, viridis "
+        f"**{md(result.query)}**: {result.target} scores (query tab heatmap), viridis "
         f"{finite.min():.3f} (dark) → {finite.max():.3f} (yellow); grey = unscored"
     )
 
