@@ -93,6 +93,7 @@ def describe_scan(scan: Scan, per_frame: bool = False) -> dict:
         "ground_truth": _ground_truth(scan),
         "skipped_frames": len(scan.skipped_frames),
         "metadata": _json_value(scan.metadata),
+        "camera_up": _camera_up(scan),
     }
     if per_frame:
         out["per_frame"] = [
@@ -100,6 +101,14 @@ def describe_scan(scan: Scan, per_frame: bool = False) -> dict:
             for i in scan.infos
         ]
     return out
+
+
+def _camera_up(scan: Scan) -> list[float] | None:
+    """The cameras' mean up (−image y) in the input's world frame: the gravity estimate without a mesh."""
+    from search3d_rec.gravity import camera_up
+
+    up = camera_up([i.cam_to_world for i in scan.infos])
+    return None if up is None else [round(float(v), 4) for v in up]
 
 
 def format_description(d: dict) -> str:
@@ -120,6 +129,8 @@ def format_description(d: dict) -> str:
     m = d["mesh"]
     lines.append(f"mesh        {m['vertices']} vertices, {m['faces']} faces" + (", coloured" if m["colors"] else "")
                  if m else "mesh        none")
+    if d.get("camera_up") is not None:
+        lines.append(f"up          {d['camera_up']} (cameras' mean up, input frame; `run` refines it with the floor)")
     g = d["ground_truth"]
     if g:
         top = ", ".join(f"{k} {v}" for k, v in sorted(g["object_classes"].items(), key=lambda kv: -kv[1])[:6])

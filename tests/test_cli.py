@@ -21,7 +21,8 @@ def run_outputs(tmp_path_factory):
     for q in QUERIES:
         argv += ["--query", q]
     code, stdout, _ = _call(argv)
-    return code, rrd, scene, json.loads(stdout)
+    doc = json.loads(stdout)
+    return code, rrd, scene, doc["queries"], doc["summary"]
 
 
 def _call(argv):
@@ -36,42 +37,45 @@ def _call(argv):
 
 
 def test_run_writes_recording_and_scene(run_outputs):
-    code, rrd, scene, results = run_outputs
+    code, rrd, scene, results, summary = run_outputs
     assert code == 0
     assert rrd.exists() and rrd.stat().st_size > 0
     assert scene.exists() and scene.stat().st_size > 0
     assert [r["query"] for r in results] == QUERIES
     assert all(r["hits"] for r in results)
     assert not list(rrd.parent.glob(".*partial*"))  # no temporary files left behind
+    assert summary["up"] == [0.0, 0.0, 1.0] and summary["up_source"] == "z-up input"
+    assert summary["objects"] >= 1 and "1 gravity" in summary["timings"]
 
 
 def test_recording_holds_every_step(run_outputs):
     from rerun.chunk import RrdReader
 
-    _, rrd, _, _ = run_outputs
+    _, rrd, _, _, _ = run_outputs
     schema = RrdReader(str(rrd)).store().schema()
     paths = set(schema.entity_paths())
-    for expected in ("/world/mesh", "/world/camera", "/world/camera/image/rgb", "/world/camera/image/depth",
-                     "/world/camera/image/segments_2d", "/world/objects", "/world/segments",
-                     "/world/features/objects", "/world/features/segments", "/pipeline/crops",
-                     "/pipeline/merges", "/world/merges", "/pipeline/summary"):
+    for expected in ("/world/scene", "/world/camera", "/world/camera/image/rgb", "/world/camera/image/depth",
+                     "/world/camera/image/segments_2d", "/world/objects/boxes", "/world/merges/pair",
+                     "/pipeline/crops", "/pipeline/merges", "/world/merges", "/pipeline/summary"):
         assert expected in paths, expected
-    for i in range(len(QUERIES)):
-        for part in ("heatmap", "results", "ranking", "scores", "text"):
-            assert f"/queries/{i}/{part}" in paths
+    columns = set(schema.column_names_for(entity_path="/world/scene"))
+    for layer in ("Objects", "Segments", "ObjectFeatures", "SegmentFeatures", "Heatmap"):
+        assert any(c.endswith(f"{layer}:vertex_colors") for c in columns), (layer, columns)
+    for part in ("heatmap", "results", "ranking", "scores", "text"):
+        assert f"/world/queries/{part}" in paths
     timelines = {c.name for c in schema.index_columns()}
     assert {"frame", "sensor_time", "stage", "merge_step", "query"} <= timelines
 
 
 def test_recording_verifies(run_outputs):
-    _, rrd, _, _ = run_outputs
+    _, rrd, _, _, _ = run_outputs
     rerun = Path(sys.executable).parent / "rerun"
     result = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
 
 
 def test_query_on_the_scene_file_matches_run(run_outputs):
-    _, _, scene, results = run_outputs
+    _, _, scene, results, _ = run_outputs
     argv = ["query", str(scene), "--json"]
     for q in QUERIES:
         argv += ["--query", q]
@@ -124,3 +128,12 @@ def test_inspect_json_lists_every_frame():
     frames = doc["per_frame"]
     assert len(frames) == 30
     assert {"index", "timestamp", "K", "cam_to_world"} <= set(frames[0])
+
+
+def test_inspect_prints_the_cameras_up():
+    code, stdout, _ = _call(["inspect", ROOM, "--json"])
+    assert code == 0
+    up = json.loads(stdout)["camera_up"]
+    assert len(up) == 3 and abs(sum(v * v for v in up) - 1) < 1e-3 and up[2] > 0.95  # the room is Z-up
+    code, stdout, _ = _call(["inspect", ROOM])
+    assert "up          [" in stdout

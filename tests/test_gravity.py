@@ -85,7 +85,9 @@ def test_recording_of_a_camera_first_room_has_its_floor_along_plus_z(room, tmp_p
     from recorders.rerun import RerunRecorder
 
     mesh, poses, truth = _camera_first(room, 10.0)
-    scan = room.with_infos([dataclasses.replace(i, cam_to_world=T) for i, T in zip(room.infos, poses)])
+    scan = room.with_infos(
+        [dataclasses.replace(i, cam_to_world=T) for i, T in zip(room.infos, poses, strict=True)]
+    )
     scan = scan.with_mesh(mesh)
     out = tmp_path / "camera_first.rrd"
     rec = RerunRecorder(out)

@@ -19,12 +19,11 @@ import pytest
 os.environ.setdefault("RERUN_LOG_TIME", "0")
 
 import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from loaders import open_scan  # noqa: E402
 from recorders.colors import colormap, palette, pca_rgb, rgba32  # noqa: E402
-import rerun.blueprint as rrb  # noqa: E402
-
 from recorders.rerun import (  # noqa: E402
     RerunRecorder,
     id_boxes,

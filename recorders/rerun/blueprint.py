@@ -125,7 +125,7 @@ def default_blueprint(frame: SceneFrame | None = None, *, ground_truth: bool = F
     )
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
-        rrb.TimePanel(timeline=P.MERGE_STEP, state="expanded"),
+        rrb.TimePanel(timeline=P.MERGE_STEP, state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )

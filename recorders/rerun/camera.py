@@ -11,7 +11,7 @@ from recorders.colors import palette, rgba32
 from recorders.rerun import paths as P
 from recorders.rerun.encoding import crop_mosaic, encode_depth_png, encode_jpeg
 from recorders.rerun.replay import NONE_ID, id_context
-from recorders.rerun.tables import crops_table, views_table
+from recorders.rerun.tables import crops_table, markdown, views_table
 from search3d_rec.scan import Frame
 
 
@@ -53,20 +53,22 @@ class CameraLogging:
             self.rec.log(P.DEPTH, rr.DepthImage(frame.depth, meter=1.0))
         self._frames_logged[frame.index] = frame.timestamp
 
-    def _log_views(self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]) -> None:
+    def _log_views(
+        self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]
+    ) -> None:
         counts = np.asarray(pixel_counts)
         self._at(stage=4)
         if counts.size:
             self.rec.log(P.VIEW_COUNTS, rr.Tensor(counts, dim_names=["frame", "object"]))
             self.rec.log(P.VIEW_VISIBLE, rr.BarChart(counts.sum(axis=0).astype(np.float64)))
-        self.rec.log(P.VIEW_TABLE, rr.TextDocument(views_table(np.asarray(frame_indices), counts, top_views)))
+        self.rec.log(P.VIEW_TABLE, markdown(views_table(np.asarray(frame_indices), counts, top_views)))
 
     def _log_object_crops(self, object_id: int, crops: list[np.ndarray], boxes: np.ndarray) -> None:
         boxes = np.asarray(boxes).reshape(-1, 6)
         self._at(stage=4, object=object_id)
         if crops:
             self.rec.log(P.CROPS, encode_jpeg(crop_mosaic(crops, boxes), self.jpeg_quality))
-        self.rec.log(P.CROPS_INFO, rr.TextDocument(crops_table(object_id, boxes)))
+        self.rec.log(P.CROPS_INFO, markdown(crops_table(object_id, boxes)))
         touched = set()
         for f, level, *xyxy in boxes.tolist():
             self._crop_boxes[int(f)].append((int(object_id), int(level), xyxy))

@@ -7,6 +7,7 @@ and the `rerun` executable of the installed rerun-sdk (looked up next to the run
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import socket
 import sys
@@ -25,13 +26,47 @@ class Shot:
     file: str
     timeline: str = P.MERGE_STEP
     sequence: int | None = None
+    view: str | None = None  # capture only the view of this name (default: the whole viewer)
+
+
+def merge_sizes(rrd: str | os.PathLike) -> dict[int, tuple[int, int]]:
+    """merge step → (vertices of the kept side, of the merged-in side), read from the merge log."""
+    from rerun.chunk import RrdReader
+
+    sizes = {}
+    for ch in RrdReader(str(rrd)).store().stream():
+        if ch.entity_path != P.MERGE_LOG:
+            continue
+        batch = ch.to_record_batch()
+        for step, text in zip(
+            batch.column(P.MERGE_STEP).to_pylist(), batch.column("TextLog:text").to_pylist(), strict=True
+        ):
+            match = re.search(r"(\d+)\+(\d+) verts", text[0] if isinstance(text, list) else text)
+            if match:
+                sizes[int(step)] = (int(match.group(1)), int(match.group(2)))
+    return sizes
+
+
+def readme_shots(rrd: str | os.PathLike, query: int = 1, merge_every: int = 24) -> list[Shot]:
+    """The README's pictures: objects, merging at the step (among those whose state colours are logged,
+    multiples of the recorder's `merge_every`) whose smaller side is largest, and query `query`'s answer."""
+    sizes = merge_sizes(rrd)
+    logged = [s for s in sizes if s % merge_every == 0]
+    middle = max(logged, key=lambda s: (min(sizes[s]), -s)) if logged else -1
+    return [
+        Shot("objects", "viewer_objects.png"),
+        Shot("segments & merging", "viewer_merging.png", P.MERGE_STEP, middle),
+        Shot("query", "viewer_query.png", P.QUERY, query),
+    ]
 
 
 def vulkan_available() -> bool:
     """Whether a Vulkan loader and at least one ICD (driver manifest) are installed."""
     icd_dirs = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"]
     has_icd = any(Path(d).is_dir() and any(Path(d).glob("*.json")) for d in icd_dirs)
-    loader = any(Path(p).exists() for p in ("/usr/lib/x86_64-linux-gnu/libvulkan.so.1", "/usr/lib/libvulkan.so.1"))
+    loader = any(
+        Path(p).exists() for p in ("/usr/lib/x86_64-linux-gnu/libvulkan.so.1", "/usr/lib/libvulkan.so.1")
+    )
     return has_icd and (loader or shutil.which("vulkaninfo") is not None)
 
 
@@ -52,7 +87,9 @@ def _activate_tab(viewer, name: str) -> None:
     bp = viewer.get_blueprint()
     tree = bp.blueprint
     names = {
-        path.split("/")[-1]: entry.get("ContainerBlueprint", entry.get("ViewBlueprint", {})).get("display_name")
+        path.split("/")[-1]: entry.get("ContainerBlueprint", entry.get("ViewBlueprint", {})).get(
+            "display_name"
+        )
         for path, entry in tree.items()
     }
     for entry in tree.values():
@@ -69,12 +106,21 @@ def _activate_tab(viewer, name: str) -> None:
     raise KeyError(f"no tab named {name!r} in the recording's blueprint")
 
 
-def _screenshot(viewer, max_size: int, attempts: int = 3) -> bytes:
-    """The whole viewer as PNG; the first capture on a software rasterizer may time out, so retry."""
+def view_id(viewer, name: str) -> str:
+    """The id of the view whose display name is `name` in the blueprint on screen."""
+    for path, entry in viewer.get_blueprint().blueprint.items():
+        view = entry.get("ViewBlueprint")
+        if view and view.get("display_name") == name and path.startswith("/view/"):
+            return path.split("/")[2]
+    raise KeyError(f"no view named {name!r} in the recording's blueprint")
+
+
+def _screenshot(viewer, max_size: int, view: str | None = None, attempts: int = 3) -> bytes:
+    """A PNG of the viewer (or one view); the first capture on a software rasterizer may time out: retry."""
     last: Exception | None = None
     for _ in range(attempts):
         try:
-            png = viewer.take_screenshot(max_size=max_size)
+            png = viewer.take_screenshot(view_id=view, max_size=max_size)
             if png:
                 return png
         except Exception as exc:  # the viewer reports a timeout as a generic error
@@ -84,11 +130,20 @@ def _screenshot(viewer, max_size: int, attempts: int = 3) -> bytes:
 
 
 def render_gallery(
-    rrd: str | os.PathLike, out_dir: str | os.PathLike, shots: list[Shot], *, max_size: int = 1024, settle: float = 2.0
+    rrd: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    shots: list[Shot],
+    *,
+    max_size: int = 1024,
+    settle: float = 2.0,
 ) -> list[Path]:
     """Open `rrd` in a headless viewer, and for each shot activate its tab, set its time, save a PNG."""
     from rerun.experimental import ViewerClient
 
+    if not Path(rrd).is_file():
+        raise FileNotFoundError(
+            f"{rrd}: no such recording; write one with `search3d-rec run INPUT --out {rrd}`"
+        )
     exe = rerun_executable()
     if exe is None:
         raise FileNotFoundError("no `rerun` executable found; install rerun-sdk into this environment")
@@ -96,7 +151,9 @@ def render_gallery(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    with ViewerClient.spawn(headless=True, port=_free_port(), hide_welcome_screen=True, executable_path=exe) as viewer:
+    with ViewerClient.spawn(
+        headless=True, port=_free_port(), hide_welcome_screen=True, executable_path=exe
+    ) as viewer:
         viewer.open(str(Path(rrd).resolve()))
         time.sleep(settle)
         for shot in shots:
@@ -108,7 +165,8 @@ def render_gallery(
             time.sleep(settle)
             path = out_dir / shot.file
             tmp = path.with_name(f".{path.name}.partial")
-            tmp.write_bytes(_screenshot(viewer, max_size))
+            view = None if shot.view is None else view_id(viewer, shot.view)
+            tmp.write_bytes(_screenshot(viewer, max_size, view))
             os.replace(tmp, path)
             written.append(path)
     return written

@@ -10,7 +10,7 @@ import rerun as rr
 from recorders.colors import colormap, palette, rgba32
 from recorders.rerun import paths as P
 from recorders.rerun.scene import boxes3d, layer
-from recorders.rerun.tables import heatmap_legend, ranking_table, vertex_scores
+from recorders.rerun.tables import heatmap_legend, markdown, ranking_table, vertex_scores
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Mesh
 
@@ -24,15 +24,26 @@ def log_query(
 ) -> None:
     """One query at the current time (fixed paths: each query replaces the previous answer): heatmap colours, hit boxes and vertices, ranking, scores, text."""
     scores = vertex_scores(result, hierarchy)
-    rec.log(P.SCENE, layer(P.HEATMAP_LAYER, rgba32(colormap(scores))))
-    rec.log(P.QUERY_LEGEND, rr.TextDocument(heatmap_legend(result, scores)))
+    lo, hi = heatmap_range(scores)
+    rec.log(P.SCENE, layer(P.HEATMAP_LAYER, rgba32(colormap(scores, lo, hi))))
+    rec.log(P.QUERY_LEGEND, markdown(heatmap_legend(result, scores, lo, hi)))
     _log_hits(rec, result.hits[:MAX_HITS], mesh, hierarchy, rotation)
-    rec.log(P.QUERY_RANKING, rr.TextDocument(ranking_table(result)))
+    rec.log(P.QUERY_RANKING, markdown(ranking_table(result)))
     level = result.segment_scores if result.target == "segment" else result.object_scores
     if level is not None and len(level):
         top = np.sort(np.asarray(level, dtype=np.float64))[::-1][:TOP_SCORES]
         rec.log(P.QUERY_SCORES, rr.BarChart(top))
     rec.log(P.QUERY_TEXT, rr.TextDocument(result.query, media_type=rr.MediaType.TEXT))
+
+
+def heatmap_range(scores: np.ndarray) -> tuple[float | None, float | None]:
+    """Colour range of the heatmap: the median vertex score (dark) to the best (yellow), so the answer
+    stands out instead of the bulk of middling scores."""
+    finite = scores[np.isfinite(scores)]
+    if not finite.size:
+        return None, None
+    lo, hi = float(np.median(finite)), float(finite.max())
+    return (lo, hi) if hi > lo else (None, None)
 
 
 def _log_hits(

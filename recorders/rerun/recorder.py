@@ -28,15 +28,15 @@ from recorders.rerun.blueprint import default_blueprint
 from recorders.rerun.camera import CameraLogging
 from recorders.rerun.encoding import same_mesh, vertex_normals
 from recorders.rerun.queries import log_query
-from recorders.rerun.replay import MergeReplay
+from recorders.rerun.replay import HIGHLIGHT, MergeReplay
 from recorders.rerun.scene import SceneFrame, boxes3d, id_colors, layer, scene_frame, sub_mesh
 from recorders.rerun.sinks import Sinks
-from recorders.rerun.tables import md, merge_text, object_name
+from recorders.rerun.tables import markdown, md, merge_text, object_name
 from search3d_rec.gravity import Gravity, estimate_up
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Frame, Mesh, Scan
 
-MAX_PAIR_POINTS = 400  # points per side of a merge highlight
+MAX_PAIR_POINTS = 300  # points per side of a merge highlight
 
 
 def _timed(fn: Callable) -> Callable:
@@ -159,7 +159,12 @@ class RerunRecorder(CameraLogging):
             cameras = [] if self._scan is None else [info.cam_to_world for info in self._scan.infos]
             self._gravity = estimate_up(mesh, cameras)
             self._info["up"] = f"{np.round(self._gravity.up, 4).tolist()} ({self._gravity.source})"
-        self._frame = scene_frame(mesh, self._gravity)
+        centres = (
+            []
+            if self._scan is None
+            else [i.cam_to_world[:3, 3] for i in self._scan.infos if i.cam_to_world is not None]
+        )
+        self._frame = scene_frame(mesh, self._gravity, np.asarray(centres).reshape(-1, 3))
         R = self._frame.rotation
         self.rec.log(P.WORLD, rr.Transform3D(mat3x3=R), static=True)  # input → gravity frame
         shown = ~self._frame.hidden_faces
@@ -204,19 +209,23 @@ class RerunRecorder(CameraLogging):
         centres = [info.cam_to_world[:3, 3] for info in scan.infos if info.cam_to_world is not None]
         if len(centres) >= 2:
             strip = np.asarray(centres, dtype=np.float32)
-            self.rec.log(P.TRAJECTORY, rr.LineStrips3D([strip], radii=0.008, colors=[255, 210, 0]), static=True)
+            self.rec.log(
+                P.TRAJECTORY, rr.LineStrips3D([strip], radii=0.008, colors=[255, 210, 0]), static=True
+            )
         self._log_input_doc()
 
     def _log_input_doc(self) -> None:
         doc = "\n".join(f"- **{k}**: {v}" for k, v in self._info.items())
-        self.rec.log(P.INPUT, rr.TextDocument(doc, media_type=rr.MediaType.MARKDOWN), static=True)
+        self.rec.log(P.INPUT, markdown(doc), static=True)
 
     def _log_ground_truth(self, scan: Scan) -> None:
         gt = scan.gt
         for name, classes in ((P.GT_OBJECTS_LAYER, gt.object_class), (P.GT_PARTS_LAYER, gt.part_class)):
             colors = id_colors(np.asarray(classes), None)
             self.rec.log(P.SCENE, layer(name, rgba32(colors)), static=True)
-        self._info["ground truth"] = f"{len(gt.object_labels)} object classes, {len(gt.part_labels)} part classes"
+        self._info["ground truth"] = (
+            f"{len(gt.object_labels)} object classes, {len(gt.part_labels)} part classes"
+        )
 
     @_timed
     def on_frame(self, frame: Frame) -> None:
@@ -298,12 +307,18 @@ class RerunRecorder(CameraLogging):
 
     def _flush_replay(self) -> None:
         """Log the last merge state when `merge_every` skipped it."""
-        if self._replay is not None and self._replay_logged != self._replay.steps and self._last_merge_step is not None:
+        if (
+            self._replay is not None
+            and self._replay_logged != self._replay.steps
+            and self._last_merge_step is not None
+        ):
             self._at(stage=5, merge_step=self._last_merge_step)
             self._log_segment_colors()
 
     @_timed
-    def on_views(self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]) -> None:
+    def on_views(
+        self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]
+    ) -> None:
         """Stage 4: visible pixels (F_used, M) as a Tensor and a BarChart, and a top-views table."""
         self._log_views(frame_indices, pixel_counts, top_views)
 
@@ -359,14 +374,12 @@ class RerunRecorder(CameraLogging):
         self.rec.log(P.MERGE_LINES, rr.LineStrips3D(np.stack(self._merge_lines), colors=colors, radii=0.004))
         self.rec.log(
             P.MERGE_CURRENT,
-            rr.LineStrips3D([line], colors=[255, 255, 255], radii=0.012, labels=[text], show_labels=True),
+            rr.LineStrips3D([line], colors=[255, 255, 255], radii=-2.5, labels=[text], show_labels=True),
         )
         self._log_pair(mesh, step)
 
     def _log_pair(self, mesh: Mesh, step: int) -> None:
-        """The two sides of the merge as bright points and boxes (side a orange, side b cyan)."""
-        from recorders.rerun.replay import HIGHLIGHT
-
+        """The two sides of the merge as bright points and labelled boxes (a orange = kept, b cyan)."""
         rng = np.random.default_rng(step)
         ids = np.full(mesh.num_vertices, -1, np.int64)
         points, colors = [], []
@@ -377,10 +390,15 @@ class RerunRecorder(CameraLogging):
                 members = rng.choice(members, MAX_PAIR_POINTS, replace=False)
             points.append(mesh.vertices[members])
             colors.append(np.tile(HIGHLIGHT[k], (len(members), 1)))
-        self.rec.log(P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=0.015))
-        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=0.005)
+        # negative radii are screen-space points: the pair stays visible however far the eye is
+        self.rec.log(
+            P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=-3.0)
+        )
+        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=-2.0)
         if len(sides) == 2:
             self.rec.log(f"{P.MERGE_PAIR}/boxes", boxes)
+        else:
+            self.rec.log(f"{P.MERGE_PAIR}/boxes", rr.Clear(recursive=False))
 
     # ------------------------------------------------------------------ stage 6
 
@@ -402,7 +420,7 @@ class RerunRecorder(CameraLogging):
         for key, value in counts.items():
             if isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
                 self.rec.log(f"{P.STATS}/{rr.escape_entity_path_part(str(key))}", rr.Scalars(float(value)))
-        self.rec.log(P.SUMMARY, rr.TextDocument(self.summary()))
+        self.rec.log(P.SUMMARY, markdown(self.summary()))
 
     def summary(self) -> str:
         """Markdown: stage timings and counts, then the recorder's own cost per event."""
@@ -424,7 +442,7 @@ class RerunRecorder(CameraLogging):
         self._flush_replay()
         self._send_blueprint()
         self.rec.reset_time()
-        self.rec.log(P.SUMMARY, rr.TextDocument(self.summary()), static=True)
+        self.rec.log(P.SUMMARY, markdown(self.summary()), static=True)
         self.rec.flush()
         self.rec.disconnect()
         self.sinks.finish()

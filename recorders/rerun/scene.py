@@ -30,8 +30,15 @@ class SceneFrame:
     hidden_faces: np.ndarray  # (F,) bool: ceiling and eye-side wall faces
 
 
-def scene_frame(mesh: Mesh, gravity: Gravity | None, distance: float = 0.06) -> SceneFrame:
-    """Where the viewer looks from, and which structure faces would block that view."""
+def scene_frame(
+    mesh: Mesh, gravity: Gravity | None, cameras: np.ndarray | None = None, distance: float = 0.06
+) -> SceneFrame:
+    """Where the viewer looks from, and which structure faces would block that view.
+
+    The eye looks down at ~50° on the middle of the scene's bounds (gravity frame), from the side the
+    cameras were on when they stood off-centre (a partial scan is seen as it was captured), else from the
+    (−x, −y) corner of a room whose cameras moved around its middle.
+    """
     up = np.array([0.0, 0.0, 1.0]) if gravity is None else np.asarray(gravity.up, np.float64)
     R = rotation_to_z(up)
     pts = mesh.vertices.astype(np.float64) @ R.T
@@ -39,9 +46,13 @@ def scene_frame(mesh: Mesh, gravity: Gravity | None, distance: float = 0.06) -> 
     size = np.maximum(hi - lo, 1e-3)
     target = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2] + 0.3 * size[2]])
     horizontal = float(np.hypot(size[0], size[1]))
-    # From above at ~50° elevation, from the (−x, −y) corner, far enough to frame the whole floor.
-    direction = np.array([-0.45, -0.75, 1.0])
-    eye = target + direction / np.linalg.norm(direction) * (0.95 * horizontal + 0.5 * size[2])
+    side = np.array([-0.45, -0.75])
+    if cameras is not None and len(cameras):
+        offset = (np.asarray(cameras, np.float64) @ R.T).mean(axis=0)[:2] - target[:2]
+        if np.linalg.norm(offset) > 0.25 * horizontal:
+            side = offset / np.linalg.norm(offset) * np.linalg.norm(side)
+    direction = np.array([side[0], side[1], 1.0])
+    eye = target + direction / np.linalg.norm(direction) * (0.8 * horizontal + 0.5 * size[2])
     hidden = np.zeros(len(mesh.faces), bool)
     if gravity is not None and len(mesh.faces):
         eye_input = R.T @ eye
@@ -84,7 +95,9 @@ def dim(colors: np.ndarray, keep: float = 0.35) -> np.ndarray:
     return out.clip(0, 255).astype(np.uint8)
 
 
-def id_colors(ids: np.ndarray, base: np.ndarray | None, keep: float = 0.35, n: int | None = None) -> np.ndarray:
+def id_colors(
+    ids: np.ndarray, base: np.ndarray | None, keep: float = 0.35, n: int | None = None
+) -> np.ndarray:
     """Per-vertex palette colour of `ids` ≥ 0; other vertices dimmed `base` colours (or grey)."""
     ids = np.asarray(ids)
     n = int(ids.max()) + 1 if n is None else n
@@ -118,7 +131,9 @@ def upright_boxes(
     return uniq, centres, (hi - lo) / 2, np.tile(quat, (len(uniq), 1))
 
 
-def boxes3d(vertices: np.ndarray, ids: np.ndarray, rotation: np.ndarray, **fields) -> tuple[np.ndarray, rr.Boxes3D]:
+def boxes3d(
+    vertices: np.ndarray, ids: np.ndarray, rotation: np.ndarray, **fields
+) -> tuple[np.ndarray, rr.Boxes3D]:
     """Upright Boxes3D of the ids (see `upright_boxes`) and the ids they belong to."""
     uniq, centres, half, quats = upright_boxes(vertices, ids, rotation)
     return uniq, rr.Boxes3D(

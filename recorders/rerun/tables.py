@@ -5,11 +5,17 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import rerun as rr
 
 from recorders.rerun.encoding import MAX_MOSAIC
 from search3d_rec.hierarchy import Hierarchy
 
 MAX_TABLE_ROWS = 300
+
+
+def markdown(text: str) -> rr.TextDocument:
+    """A TextDocument rendered as markdown (the default media type is plain text)."""
+    return rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN)
 
 
 def vertex_scores(result: Any, hierarchy: Hierarchy) -> np.ndarray:
@@ -24,14 +30,16 @@ def vertex_scores(result: Any, hierarchy: Hierarchy) -> np.ndarray:
     return out
 
 
-def heatmap_legend(result: Any, scores: np.ndarray) -> str:
-    """Markdown: what `/queries/heatmap` shows for this query (level and the viridis score range)."""
+def heatmap_legend(result: Any, scores: np.ndarray, lo: float | None = None, hi: float | None = None) -> str:
+    """Markdown: what the query tab's heatmap shows for this query (level and the viridis score range)."""
     finite = scores[np.isfinite(scores)]
     if not finite.size:
         return f"**{md(result.query)}**: no scores (grey)"
+    lo = finite.min() if lo is None else lo
+    hi = finite.max() if hi is None else hi
     return (
-        f"**{md(result.query)}**: {result.target} scores (query tab heatmap), viridis "
-        f"{finite.min():.3f} (dark) → {finite.max():.3f} (yellow); grey = unscored"
+        f"**{md(result.query)}**: {result.target} scores, viridis {lo:.3f} (dark, and below) → {hi:.3f} (yellow);"
+        f" all scores {finite.min():.3f} … {finite.max():.3f}; grey = unscored"
     )
 
 

@@ -249,7 +249,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
                               encoder=encoder, scene_out=args.scene_out or None)
     recorder.close()
     if args.json:
-        print(json.dumps([_result_json(r) for r in result.query_results], indent=2, default=_json_default))
+        summary = {**result.counts, "timings": result.timings}  # counts carry "up" and "up_source"
+        doc = {"summary": summary, "queries": [_result_json(r) for r in result.query_results]}
+        print(json.dumps(doc, indent=2, default=_json_default))
     elif not args.quiet:
         for r in result.query_results:
             print(_format_result(r))
