@@ -510,7 +510,7 @@ def test_heatmap_colours_per_query(recording):
     rows = _rows(chunks, "/world/scene")
     assert sorted(r["query"] for r in rows if r.get("Heatmap:vertex_colors") is not None) == [0, 1]
     legend = _rows(chunks, "/world/queries/heatmap")[0]["TextDocument:text"][0]
-    assert "query" in legend and "viridis" in legend
+    assert "viridis" in legend and "grey = unscored" in legend
 
 
 def test_blueprint_tabs_map_the_scene_to_their_layer(recording):

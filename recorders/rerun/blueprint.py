@@ -80,7 +80,7 @@ def default_blueprint(frame: SceneFrame | None = None, *, ground_truth: bool = F
         name="features",
     )
     query = rrb.Horizontal(
-        scene_view("query", P.HEATMAP_LAYER, [f"+ {P.QUERY_RESULTS}", f"+ {P.QUERY_VERTICES}"], frame),
+        scene_view("query", P.HEATMAP_LAYER, [f"+ {P.QUERY_RESULTS}"], frame),
         rrb.Vertical(
             rrb.TextDocumentView(name="ranking", origin=P.QUERY_RANKING),
             rrb.BarChartView(name="scores", origin=P.QUERY_SCORES),

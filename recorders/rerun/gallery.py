@@ -129,15 +129,31 @@ def _screenshot(viewer, max_size: int, view: str | None = None, attempts: int = 
     raise RuntimeError(f"screenshot failed after {attempts} attempts: {last}")
 
 
+def compact_png(png: bytes, max_bytes: int) -> bytes:
+    """The PNG itself when it fits `max_bytes`, else the same picture with an adaptive 256-colour palette."""
+    if len(png) <= max_bytes:
+        return png
+    import io
+
+    from PIL import Image
+
+    img = Image.open(io.BytesIO(png)).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    out = io.BytesIO()
+    img.save(out, format="PNG", optimize=True)
+    return out.getvalue()
+
+
 def render_gallery(
     rrd: str | os.PathLike,
     out_dir: str | os.PathLike,
     shots: list[Shot],
     *,
     max_size: int = 1024,
+    max_bytes: int = 300_000,
     settle: float = 2.0,
 ) -> list[Path]:
-    """Open `rrd` in a headless viewer, and for each shot activate its tab, set its time, save a PNG."""
+    """Open `rrd` in a headless viewer, and for each shot activate its tab, set its time, save a PNG
+    (palette-compressed when it would exceed `max_bytes`)."""
     from rerun.experimental import ViewerClient
 
     if not Path(rrd).is_file():
@@ -166,7 +182,7 @@ def render_gallery(
             path = out_dir / shot.file
             tmp = path.with_name(f".{path.name}.partial")
             view = None if shot.view is None else view_id(viewer, shot.view)
-            tmp.write_bytes(_screenshot(viewer, max_size, view))
+            tmp.write_bytes(compact_png(_screenshot(viewer, max_size, view), max_bytes))
             os.replace(tmp, path)
             written.append(path)
     return written

@@ -394,7 +394,7 @@ class RerunRecorder(CameraLogging):
         self.rec.log(
             P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=-3.0)
         )
-        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=-2.0)
+        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=-3.0)
         if len(sides) == 2:
             self.rec.log(f"{P.MERGE_PAIR}/boxes", boxes)
         else:

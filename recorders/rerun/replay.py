@@ -110,7 +110,7 @@ class MergeReplay:
         out[ok] = self.root[self.base[ok]]
         return out
 
-    def vertex_colors(self, highlight: bool = True, dimmed: bool = True, keep: float = 0.3) -> np.ndarray:
+    def vertex_colors(self, highlight: bool = True, dimmed: bool = True, keep: float = 0.2) -> np.ndarray:
         """(N, 3) uint8: merged segments in (dimmed) palette colours; with `highlight` the last merge's two
         sides bright."""
         table = palette(max(len(self.root), 1))
