@@ -392,7 +392,7 @@ class RerunRecorder(CameraLogging):
             colors.append(np.tile(HIGHLIGHT[k], (len(members), 1)))
         # negative radii are screen-space points: the pair stays visible however far the eye is
         self.rec.log(
-            P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=-3.0)
+            P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=-5.0)
         )
         sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=-3.0)
         if len(sides) == 2:
