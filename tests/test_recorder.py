@@ -279,7 +279,9 @@ def test_query_entities_per_query(recording):
             assert set(ch.timeline_names) == {"query", "stage"}, (path, ch.timeline_names)
     texts = [r["TextDocument:text"] for r in _rows(chunks, "/world/queries/text")]
     assert texts == [[q] for q in QUERIES]  # one answer per query, the next replaces it
-    ranking = [r for r in _rows(chunks, "/world/queries/ranking") if r["query"] == 1][0]["TextDocument:text"][0]
+    ranking = [r for r in _rows(chunks, "/world/queries/ranking") if r["query"] == 1][0]["TextDocument:text"][
+        0
+    ]
     assert "wooden \\| table" in ranking  # user text escaped in the markdown table
     labels = [r for r in _rows(chunks, "/world/queries/results") if r["query"] == 0][0]["Boxes3D:labels"]
     assert labels[0].startswith("#1 seat of the chair · ")
@@ -312,7 +314,9 @@ def test_segment_colours_every_kth_merge_and_the_final_result(recording):
     # −1: before merging; merge_every (24) > NUM_MERGES: step 0 and the last step; NUM_MERGES: renumbered result
     assert sorted(by_step) == [-1, 0, NUM_MERGES - 1, NUM_MERGES]
     pair = _rows(chunks, "/world/merges/pair")
-    assert sorted(r["merge_step"] for r in pair if r.get("Points3D:positions") is not None) == list(range(NUM_MERGES))
+    assert sorted(r["merge_step"] for r in pair if r.get("Points3D:positions") is not None) == list(
+        range(NUM_MERGES)
+    )
     current = [r for r in _rows(chunks, "/world/merges/current") if r.get("LineStrips3D:labels")]
     assert [r["LineStrips3D:labels"][0] for r in current][1].startswith("merge 1: object ")
 
@@ -500,7 +504,9 @@ def test_rgba32_matches_rerun_packing():
 def test_id_context_matches_rerun_construction():
     colors = palette(5)
     ours = id_context([f"c{i}" for i in range(5)], rgba32(colors)).context.as_arrow_array()
-    classes = [(i, f"c{i}", tuple(int(c) for c in colors[i])) for i in range(5)] + [(65535, "none", (128,) * 3)]
+    classes = [(i, f"c{i}", tuple(int(c) for c in colors[i])) for i in range(5)] + [
+        (65535, "none", (128,) * 3)
+    ]
     theirs = rr.AnnotationContext(classes).context.as_arrow_array()
     assert ours.equals(theirs)
 
@@ -519,7 +525,15 @@ def test_blueprint_tabs_map_the_scene_to_their_layer(recording):
     bp = default_blueprint(rec._frame, ground_truth=True)
     tabs = bp.root_container
     names = [c.name for c in tabs.contents]
-    assert names == ["objects", "segments & merging", "features", "query", "camera", "ground truth", "summary"]
+    assert names == [
+        "objects",
+        "segments & merging",
+        "features",
+        "query",
+        "camera",
+        "ground truth",
+        "summary",
+    ]
     layers = {}
     for tab in tabs.contents:
         for view in tab.contents:

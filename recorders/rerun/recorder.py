@@ -27,16 +27,15 @@ from recorders.rerun import paths as P
 from recorders.rerun.blueprint import default_blueprint
 from recorders.rerun.camera import CameraLogging
 from recorders.rerun.encoding import same_mesh, vertex_normals
+from recorders.rerun.merges import MergeLogging
 from recorders.rerun.queries import log_query
-from recorders.rerun.replay import HIGHLIGHT, MergeReplay
+from recorders.rerun.replay import MergeReplay
 from recorders.rerun.scene import SceneFrame, boxes3d, id_colors, layer, scene_frame, sub_mesh
 from recorders.rerun.sinks import Sinks
-from recorders.rerun.tables import markdown, md, merge_text, object_name
+from recorders.rerun.tables import markdown, md, object_name
 from search3d_rec.gravity import Gravity, estimate_up
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Frame, Mesh, Scan
-
-MAX_PAIR_POINTS = 300  # points per side of a merge highlight
 
 
 def _timed(fn: Callable) -> Callable:
@@ -55,7 +54,7 @@ def _timed(fn: Callable) -> Callable:
     return wrapper
 
 
-class RerunRecorder(CameraLogging):
+class RerunRecorder(CameraLogging, MergeLogging):
     """Records every pipeline event to an .rrd file, a loopback live server and/or a spawned viewer."""
 
     def __init__(
@@ -92,11 +91,7 @@ class RerunRecorder(CameraLogging):
         self._gravity: Gravity | None = None
         self._blueprint_sent = False
         self._object_names: list[str] = []
-        self._replay: MergeReplay | None = None
-        self._replay_logged = -1  # merge count of the last logged segment colours
-        self._last_merge_step: int | None = None
-        self._merge_lines: list[np.ndarray] = []
-        self._merge_objects: list[int] = []
+        self._init_merges()
         self._stages: dict[int, tuple[str, float, dict]] = {}
         self._info: dict[str, Any] = {}
 
@@ -297,24 +292,6 @@ class RerunRecorder(CameraLogging):
         self.rec.log(P.MERGE_PAIR, rr.Clear(recursive=True))
         self.rec.log(P.MERGE_CURRENT, rr.Clear(recursive=False))
 
-    def _after_merging(self) -> int:
-        return 0 if self._last_merge_step is None else self._last_merge_step + 1
-
-    def _log_segment_colors(self, highlight: bool = True) -> None:
-        colors = self._replay.vertex_colors(highlight=False, dimmed=highlight)
-        self.rec.log(P.SCENE, layer(P.SEGMENTS_LAYER, rgba32(colors)))
-        self._replay_logged = self._replay.steps
-
-    def _flush_replay(self) -> None:
-        """Log the last merge state when `merge_every` skipped it."""
-        if (
-            self._replay is not None
-            and self._replay_logged != self._replay.steps
-            and self._last_merge_step is not None
-        ):
-            self._at(stage=5, merge_step=self._last_merge_step)
-            self._log_segment_colors()
-
     @_timed
     def on_views(
         self, frame_indices: np.ndarray, pixel_counts: np.ndarray, top_views: list[np.ndarray]
@@ -358,47 +335,7 @@ class RerunRecorder(CameraLogging):
     def on_merge(self, step: int, record: Any, mesh: Mesh, segment_ids: np.ndarray) -> None:
         """Stage 5: one merge → log line, the pair highlighted, its labelled line; state colours every k-th."""
         self._ensure_scene(mesh)
-        self._at(stage=5, merge_step=step)
-        if self._replay is None:  # no on_segments before merging: the first state seen is the base
-            self._replay = MergeReplay(segment_ids, None)
-        self._replay.merge(int(record.a), int(record.b), int(record.object_id))
-        if (self._replay.steps - 1) % self.merge_every == 0:
-            self._log_segment_colors()  # the state after this merge; the pair itself is highlighted below
-        self._last_merge_step = int(step)
-        text = merge_text(step, record)
-        self.rec.log(P.MERGE_LOG, rr.TextLog(text))
-        line = np.stack([record.centroid_a, record.centroid_b]).astype(np.float32)
-        self._merge_lines.append(line)
-        self._merge_objects.append(int(record.object_id))
-        colors = palette(max(self._merge_objects) + 1)[self._merge_objects]
-        self.rec.log(P.MERGE_LINES, rr.LineStrips3D(np.stack(self._merge_lines), colors=colors, radii=0.004))
-        self.rec.log(
-            P.MERGE_CURRENT,
-            rr.LineStrips3D([line], colors=[255, 255, 255], radii=-2.5, labels=[text], show_labels=True),
-        )
-        self._log_pair(mesh, step)
-
-    def _log_pair(self, mesh: Mesh, step: int) -> None:
-        """The two sides of the merge as bright points and labelled boxes (a orange = kept, b cyan)."""
-        rng = np.random.default_rng(step)
-        ids = np.full(mesh.num_vertices, -1, np.int64)
-        points, colors = [], []
-        for k, side in enumerate(self._replay.last):
-            members = np.flatnonzero(np.isin(self._replay.base, side))
-            ids[members] = k
-            if len(members) > MAX_PAIR_POINTS:
-                members = rng.choice(members, MAX_PAIR_POINTS, replace=False)
-            points.append(mesh.vertices[members])
-            colors.append(np.tile(HIGHLIGHT[k], (len(members), 1)))
-        # negative radii are screen-space points: the pair stays visible however far the eye is
-        self.rec.log(
-            P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=-5.0)
-        )
-        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=-3.0)
-        if len(sides) == 2:
-            self.rec.log(f"{P.MERGE_PAIR}/boxes", boxes)
-        else:
-            self.rec.log(f"{P.MERGE_PAIR}/boxes", rr.Clear(recursive=False))
+        self._log_merge(step, record, mesh, segment_ids)
 
     # ------------------------------------------------------------------ stage 6
 

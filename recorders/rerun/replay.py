@@ -1,9 +1,8 @@
-"""Annotation contexts built as Arrow arrays, and the replay of semantic merges as per-step contexts.
+"""Annotation contexts built as Arrow arrays (2D segment images), and the replay of semantic merges.
 
-Merges are replayed without per-vertex data: the per-vertex pre-merge ids are logged once, and each merge
-step re-logs only an AnnotationContext (S entries) in which every pre-merge id takes the colour and label of
-the segment it now belongs to; Rerun resolves class colours through it, so scrubbing `merge_step`
-recolours the mesh.
+Rerun 0.41 colours a Mesh3D by its vertex colours only (per-vertex class ids do not resolve through an
+annotation context on meshes), so the merge replay produces per-vertex colours of the merge state; the
+recorder logs them every `merge_every`-th merge and highlights each merged pair separately.
 """
 
 from __future__ import annotations
