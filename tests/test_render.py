@@ -67,14 +67,19 @@ def _record(out) -> int:
     return merges
 
 
-def _coloured(png_path) -> tuple[int, float]:
-    """(distinct saturated hues covering ≥ 0.5 % of the picture each, share of saturated pixels)."""
+def _coloured(png_path, expected: np.ndarray | None = None) -> tuple[int, float]:
+    """(distinct saturated hues covering ≥ 0.5 % of the picture each — only the hues of `expected` RGB
+    colours when given —, share of saturated pixels)."""
     img = cv2.imread(str(png_path))
     assert img is not None, png_path
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
     saturated = (hsv[..., 1] > 100) & (hsv[..., 2] > 60)
     hues = np.bincount(hsv[..., 0][saturated] // 12, minlength=16)  # 15 bins of 24°
-    return int((hues >= 0.005 * saturated.size).sum()), float(saturated.mean())
+    present = hues >= 0.005 * saturated.size
+    if expected is not None:
+        want = cv2.cvtColor(np.asarray(expected, np.uint8)[None, :, ::-1], cv2.COLOR_BGR2HSV)[0, :, 0] // 12
+        present &= np.isin(np.arange(len(hues)), want)
+    return int(present.sum()), float(saturated.mean())
 
 
 def test_headless_viewer_shows_objects_and_merging(tmp_path):
@@ -88,7 +93,11 @@ def test_headless_viewer_shows_objects_and_merging(tmp_path):
         Shot("segments & merging", "merging.png", sequence=merges - 1, view="merge state"),
     ]
     objects, merging = render_gallery(rrd, tmp_path / "shots", shots, max_size=640)
-    hues, share = _coloured(objects)
-    assert hues >= 3 and share >= 0.05, (hues, share)  # objects in several colours, not one flat wall
-    hues, share = _coloured(merging)
-    assert hues >= 2 and share >= 0.01, (hues, share)  # the merged pair stands out from the dimmed rest
+    from recorders.colors import palette
+
+    hues, share = _coloured(objects, palette(4))  # the room's 4 objects
+    assert hues >= 3 and share >= 0.05, (hues, share)  # objects in their palette colours, not one flat wall
+    from recorders.rerun.replay import HIGHLIGHT
+
+    hues, share = _coloured(merging, HIGHLIGHT)
+    assert hues >= 1 and share >= 0.01, (hues, share)  # the merged pair stands out from the dimmed rest
