@@ -69,7 +69,9 @@ def test_headline_run_on_an_mcap_log_finds_wooden_things(tmp_path):
         code = main(["--quiet", "run", str(log), "--query", "wooden", "--encoder", "demo", "--out", str(rrd),
                      "--scene-out", str(scene_path), "--json", "--top", "5"])
     assert code == 0 and rrd.exists() and scene_path.exists()
-    hits = json.loads(stdout.getvalue())[0]["hits"]
+    doc = json.loads(stdout.getvalue())
+    hits = doc["queries"][0]["hits"]
+    assert doc["summary"]["up_source"] in ("floor", "z-up input", "cameras")
     assert hits
     # The log carries no ground truth: map the fused mesh's vertices onto the synthetic GT mesh.
     scene = load_scene(scene_path)

@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="segment score: mean (paper) or max of the object and segment cosines, or the segment's alone")
     p.add_argument("--no-merge", action="store_true", help="skip semantic merging (ablation)")
     p.add_argument("--top", type=int, default=10, help="results per query")
-    p.add_argument("--json", action="store_true", help="print the query results as JSON")
+    p.add_argument("--json", action="store_true", help="print {\"summary\": ..., \"queries\": [...]} as JSON")
 
     p = sub.add_parser("query", help="answer text queries on a saved scene file (no images needed)")
     p.add_argument("scene", help="a .s3d scene file written by `run`")
