@@ -228,6 +228,7 @@ def run_pipeline(
     `config` defaults to `PipelineConfig()`; `encoder` to the config's; `recorder` (any object with the
     `search3d_rec.recorder.Recorder` methods) receives every intermediate.
     """
+    from search3d_rec.gravity import estimate_up
     from search3d_rec.recorder import NullRecorder
 
     config = config or PipelineConfig()
@@ -247,7 +248,10 @@ def run_pipeline(
         mesh, source = step_geometry(scan, config, progress)
     counts["vertices"] = mesh.num_vertices
     scan = scan.with_mesh(mesh)
-    recorder.on_geometry(mesh, source)
+    with timed(timings, "1 gravity"):  # the display's up; the method stays in the input frame
+        gravity = estimate_up(mesh, [info.cam_to_world for info in scan.infos])
+    counts["up"], counts["up_source"] = gravity.as_dict()["up"], gravity.source
+    recorder.on_geometry(mesh, source, gravity=gravity)
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
     with timed(timings, "2 objects"):
