@@ -12,10 +12,12 @@ from search3d_rec.cli.common import (
     MODES,
     add_input_arguments,
     config_option,
+    dumps,
     loader_options,
     open_input,
     pipeline_config,
     print_results,
+    result_json,
 )
 
 
@@ -54,7 +56,7 @@ def add_parser(subparsers) -> None:
         help="skip semantic merging (ablation)",
     )
     config_option(p, "--top", "top", "results per query", type=int)
-    p.add_argument("--json", action="store_true", help="print the query results as JSON")
+    p.add_argument("--json", action="store_true", help='print {"summary": ..., "queries": [...]} as JSON')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,8 +104,11 @@ def run(args: argparse.Namespace) -> int:
             raise
         if recorder is not None:
             recorder.close()
-    if args.json or not args.quiet:
-        print_results(result.query_results, args.json)
+    if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
+        summary = {**result.counts, "timings": result.timings}
+        print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
+    elif not args.quiet:
+        print_results(result.query_results, False)
     if not args.json and not args.quiet:
         print(format_summary(result, args, time.perf_counter() - started))
     if args.serve:
