@@ -64,6 +64,29 @@ class PipelineResult:
     query_results: list = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     counts: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # caveats for the summary (honest answers)
+
+
+DEMO_NOTE = (
+    "the offline demo encoder knows only the procedural rooms' look; its scores on this input are not "
+    "meaningful; use --encoder siglip with local weights"
+)
+
+
+def is_procedural(scan: Scan) -> bool:
+    """True for a procedural room, opened directly or exported to a folder that says where it came from."""
+    exported = (scan.metadata or {}).get("exported_from") or {}
+    sources = (str(scan.loader or ""), str(scan.source or ""), str(exported.get("loader") or ""),
+               str(exported.get("source") or ""))
+    return any(s == "synthetic" or s.startswith("synthetic:") or s.startswith("synthetic?") for s in sources)
+
+
+def honesty_notes(scan: Scan, encoder) -> list[str]:
+    """Caveats a user must see with the answers (said once: an INFO line, the summary, the recording)."""
+    if str(getattr(encoder, "name", "")).startswith("demo") and not is_procedural(scan):
+        log.info("note: %s", DEMO_NOTE)
+        return [DEMO_NOTE]
+    return []
 
 
 def prepare_encoder(config: PipelineConfig, queries: list[str]):
@@ -84,16 +107,29 @@ def limit_frames(scan: Scan, max_frames: int | None) -> Scan:
 
 
 def _posed(scan: Scan) -> Scan:
-    """Drop frames without a pose (counted); the method needs posed frames."""
+    """Drop frames without a valid pose or intrinsics (counted); the method needs posed, calibrated frames."""
+    from search3d_rec.geometry import has_valid_intrinsics
+    from search3d_rec.scan import is_valid_pose
+
     posed = [info for info in scan.infos if info.cam_to_world is not None]
     if not posed:
         raise InputError(
             f"{scan.source}: no frame has a camera pose; estimate poses with `--poses kiss-icp`"
         )
-    if len(posed) == len(scan.infos):
+    rigid = [info for info in posed if is_valid_pose(info.cam_to_world)]
+    if not rigid:
+        raise InputError(f"{scan.source}: no camera pose is a rigid transform (rotation + translation, last row "
+                         "0 0 0 1); check the pose files")
+    calibrated = [info for info in rigid if has_valid_intrinsics(info.K)]
+    if not calibrated:
+        raise InputError(f"{scan.source}: the camera intrinsics are invalid (fx, fy must be > 0); check the "
+                         "intrinsics file")
+    if len(calibrated) == len(scan.infos):
         return scan
-    log.warning("skipped %d frame(s) without a pose", len(scan.infos) - len(posed))
-    return scan.with_infos(posed)
+    log.warning("skipped %d frame(s): %d without a pose, %d with a non-rigid pose, %d with invalid intrinsics",
+                len(scan.infos) - len(calibrated), len(scan.infos) - len(posed), len(posed) - len(rigid),
+                len(rigid) - len(calibrated))
+    return scan.with_infos(calibrated)
 
 
 def _teeing_scan(scan: Scan, recorder) -> Scan:
@@ -240,7 +276,10 @@ def run_pipeline(
     counts: dict[str, Any] = {}
 
     scan = _posed(limit_frames(scan, config.max_frames))
+    notes = honesty_notes(scan, encoder)
     recorder.on_scan(scan)
+    for note in notes:
+        recorder.on_note(note)
     scan = _teeing_scan(scan, recorder)
     counts["frames"] = len(scan)
 
@@ -278,6 +317,11 @@ def run_pipeline(
     recorder.on_features(mesh, hierarchy, "objects")
     seen = int(sum(len(v) > 0 for v in selection.top_views))
     counts["objects seen"] = seen
+    if seen == 0:
+        unread = scan.skipped_frames
+        why = f"; {len(unread)} could not be read (first: {unread[0]})" if unread else ""
+        raise InputError(f"{scan.source}: no object is visible in any of the {len(positions)} sampled frame(s)"
+                         f"{why}; check the images, or sample more frames with a smaller --frame-step")
     recorder.on_stage(4, "object features", timings["4 object features"], {"objects seen": seen})
 
     with timed(timings, "5 segment features"):
@@ -305,7 +349,7 @@ def run_pipeline(
     hierarchy.params.update(_method_params(config, encoder))
 
     # 6 scene file + search
-    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts)
+    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts, notes)
     if scene_out:
         with timed(timings, "6 scene file"):
             write_scene(result, scene_out, encoder)

@@ -156,6 +156,7 @@ class Scan:
         self.loader = loader
         self.pose_source = pose_source
         self.skipped_frames: list[str] = []
+        self._reported: set[str] = set()  # skip reasons already logged (shared with derived scans)
 
     def __len__(self) -> int:
         return len(self.infos)
@@ -188,9 +189,11 @@ class Scan:
                 yield self[i]
             except FrameReadError as err:
                 self.skipped_frames.append(str(err))
-        new = self.skipped_frames[skipped_before:]
-        if new:
-            log.warning("skipped %d unreadable frame(s): %s", len(new), "; ".join(new[:5]))
+        new = [r for r in self.skipped_frames[skipped_before:] if r not in self._reported]
+        if new:  # each unreadable frame is reported once, however many passes read it
+            self._reported.update(new)
+            shown = "; ".join(new[:2]) + ("; ..." if len(new) > 2 else "")
+            log.warning("skipped %d unreadable frame(s): %s", len(new), shown[:240])
 
     @property
     def has_poses(self) -> bool:
@@ -205,7 +208,7 @@ class Scan:
 
     def with_infos(self, infos: Sequence[FrameInfo], pose_source: str | None = None) -> Scan:
         """The same recording with other frame metadata (e.g. estimated poses, a frame subset)."""
-        return Scan(
+        scan = Scan(
             self.name,
             self.source,
             infos,
@@ -216,6 +219,8 @@ class Scan:
             loader=self.loader,
             pose_source=self.pose_source if pose_source is None else pose_source,
         )
+        scan._reported = self._reported
+        return scan
 
     def read_pixels(self, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
         """(colour, depth) of one frame, straight from the source."""
@@ -250,11 +255,16 @@ def scale_intrinsics(K: np.ndarray, src_wh: tuple[int, int], dst_wh: tuple[int, 
 
 
 def is_valid_pose(T: np.ndarray | None) -> bool:
-    """A finite 4×4 rigid transform (ScanNet marks invalid poses with all -inf rows)."""
+    """A finite 4×4 rigid transform: rotation, translation, last row 0 0 0 1 (ScanNet marks invalid poses
+    with all -inf rows; a projective last row or huge entries are refused, not computed with)."""
     if T is None:
         return False
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         return False
+    if not np.allclose(T[3], (0.0, 0.0, 0.0, 1.0), atol=1e-6):
+        return False
     R = T[:3, :3]
+    if np.abs(R).max() > 1.0 + 1e-3 or np.abs(T[:3, 3]).max() > 1e6:  # rotation entries lie in [-1, 1];
+        return False  # a translation beyond 1000 km is a broken file, and would overflow later products
     return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1.0) < 1e-3)

@@ -56,6 +56,7 @@ KINDS = {  # schema name with "/msg/" removed → what the loader does with it
     "sensor_msgs/PointCloud2": "pointcloud",
 }
 IMAGE_KINDS = ("image", "compressed")
+PROBE_MESSAGES = 20  # image messages tried per topic to learn its format (a damaged first one is skipped)
 
 
 # --- input files -------------------------------------------------------------------------------
@@ -106,9 +107,10 @@ class TopicInfo:
     refs: list[MsgRef] = field(default_factory=list)  # image and point-cloud topics only
     encoding: str = ""  # image encoding or compressed format of the first message
     frame_id: str = ""
-    size: tuple[int, int] | None = None  # (W, H) of the first image
+    size: tuple[int, int] | None = None  # (W, H) of the first decodable image
     role: str = ""  # "color" | "depth" for image topics
-    problem: str = ""  # why the first image could not be decoded
+    problem: str = ""  # why no image of the first PROBE_MESSAGES could be decoded ('' once one decodes)
+    probes: int = 0  # messages decoded to find the format (until one decodes)
 
 
 @dataclass
@@ -117,6 +119,7 @@ class Damage:
     bad_chunks: int = 0
     bad_chunk_bytes: int = 0
     undecodable: Counter = field(default_factory=Counter)  # topic → messages that failed to decode
+    reported: bool = False  # the warning line was logged
 
     def summary(self) -> str:
         parts = list(self.truncated)
@@ -259,12 +262,14 @@ def _index_message(
             info.refs.append(ref._replace(stamp=stamp))
             return
         if info.kind in IMAGE_KINDS:
-            if encoding == "cdr" and info.refs:  # stamp without decoding the pixels
+            probing = info.size is None and info.probes < PROBE_MESSAGES
+            if encoding == "cdr" and info.refs and not probing:  # stamp without decoding the pixels
                 stamp, _ = cdr_header(data)
             else:
                 msg = decoders.decode(schema, encoding, data)
                 stamp = stamp_ns(msg)
-                if not info.refs:
+                if probing:  # the format comes from the first decodable message, not the first one
+                    info.probes += 1
                     _describe_image(info, msg)
             info.refs.append(ref._replace(stamp=stamp))
             return
@@ -289,15 +294,19 @@ def _index_message(
 
 
 def _describe_image(info: TopicInfo, msg) -> None:
-    """Encoding, frame, size and role of an image topic, from its first message."""
-    info.encoding = str(getattr(msg, "format", None) or getattr(msg, "encoding", ""))
-    info.frame_id = frame_id_of(msg)
+    """Encoding, frame, size and role of an image topic, from a message; a message that does not decode
+    leaves the topic undescribed (the next one is tried) and is skipped, counted, when frames are read."""
+    encoding = str(getattr(msg, "format", None) or getattr(msg, "encoding", ""))
     try:
         role, pixels = decode_image(msg)
-        info.role, info.size = role, (int(pixels.shape[1]), int(pixels.shape[0]))
     except Exception as err:  # unsupported encoding or bad data: guess the role from the name
-        info.problem = str(err)
-        info.role = "depth" if "depth" in info.topic.lower() or info.encoding in DEPTH_ENCODINGS else "color"
+        if not info.problem:
+            info.problem = str(err)
+            info.encoding, info.frame_id = encoding, frame_id_of(msg)
+            info.role = "depth" if "depth" in info.topic.lower() or encoding in DEPTH_ENCODINGS else "color"
+        return
+    info.encoding, info.frame_id, info.problem = encoding, frame_id_of(msg), ""
+    info.role, info.size = role, (int(pixels.shape[1]), int(pixels.shape[0]))
 
 
 def index_for(path: str | os.PathLike) -> LogIndex:
@@ -315,8 +324,14 @@ def index_for(path: str | os.PathLike) -> LogIndex:
 @lru_cache(maxsize=4)
 def _index_of(files: tuple[tuple[str, int, int], ...]) -> LogIndex:
     index = build_index([Path(f) for f, _, _ in files])
+    return index
+
+
+def report_damage(index: LogIndex) -> None:
+    """One warning line about a damaged log that is still used (once per index); a log that cannot be
+    used says so in its error instead."""
     damage = index.damage.summary()
-    if damage:
+    if damage and not index.damage.reported:
+        index.damage.reported = True
         kept = sum(t.count for t in index.topics.values())
         log.warning("%s: damaged log, reading what is readable (%d messages): %s", index.name, kept, damage)
-    return index

@@ -70,8 +70,11 @@ class RerunRecorder(CameraLogging, MergeLogging):
         jpeg_quality: int = 85,
         depth: str = "png",
         merge_every: int = 24,
+        partial: str | os.PathLike | None = None,
     ) -> None:
         """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
+
+        `partial`: write the file there and leave renaming it to the caller (see `Sinks`).
 
         `merge_every`: log the per-vertex colours of the merge state on every k-th merge (and the last);
         the merged pair, its line and its log line are logged on every merge.
@@ -94,9 +97,10 @@ class RerunRecorder(CameraLogging, MergeLogging):
         self._init_merges()
         self._stages: dict[int, tuple[str, float, dict]] = {}
         self._info: dict[str, Any] = {}
+        self._notes: list[str] = []
 
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port)
+        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port, partial=partial)
         self.rec.log(P.ROOT, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.rec.log(P.CAMERA, rr.TransformAxes3D(0.15), static=True)
 
@@ -359,9 +363,15 @@ class RerunRecorder(CameraLogging, MergeLogging):
                 self.rec.log(f"{P.STATS}/{rr.escape_entity_path_part(str(key))}", rr.Scalars(float(value)))
         self.rec.log(P.SUMMARY, markdown(self.summary()))
 
+    def on_note(self, text: str) -> None:
+        """A caveat for the run summary (shown at its top)."""
+        self._notes.append(str(text))
+
     def summary(self) -> str:
-        """Markdown: stage timings and counts, then the recorder's own cost per event."""
-        lines = ["# search3d-rec run", "", "| stage | name | seconds | counts |", "|---|---|---|---|"]
+        """Markdown: caveats, stage timings and counts, then the recorder's own cost per event."""
+        lines = ["# search3d-rec run", ""]
+        lines += [f"> **Note:** {md(note)}" for note in self._notes] + ([""] if self._notes else [])
+        lines += ["| stage | name | seconds | counts |", "|---|---|---|---|"]
         for stage, (name, seconds, counts) in sorted(self._stages.items()):
             text = ", ".join(f"{k}={v}" for k, v in counts.items())
             lines.append(f"| {stage} | {md(name)} | {seconds:.2f} | {md(text)} |")
@@ -387,5 +397,18 @@ class RerunRecorder(CameraLogging, MergeLogging):
     def __enter__(self) -> RerunRecorder:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def abort(self) -> None:
+        """Stop recording after a failure: disconnect the sinks and remove the temporary file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.rec.disconnect()
+        finally:
+            self.sinks.discard()
+
+    def __exit__(self, exc_type, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
