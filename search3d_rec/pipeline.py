@@ -60,6 +60,7 @@ class PipelineResult:
     query_results: list = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     counts: dict[str, Any] = field(default_factory=dict)
+    best_views: Any = None  # best_views.BestViews: the frame showing each object / segment best
 
 
 def prepare_encoder(config: PipelineConfig, queries: list[str]):
@@ -118,7 +119,7 @@ def run_pipeline(
     scene_out: str | None = None,
 ) -> PipelineResult:
     """Build the hierarchy with features for `scan`, answer `queries`, optionally write the scene file."""
-    from search3d_rec import geometry, objects
+    from search3d_rec import best_views, geometry, objects
     from search3d_rec.hierarchy import build_hierarchy
     from search3d_rec.object_features import encode, views
     from search3d_rec.recorder import NullRecorder
@@ -229,9 +230,11 @@ def run_pipeline(
                       {"merges": len(merges), "segments": hierarchy.num_segments})
 
     hierarchy.params.update(_method_params(config, encoder))
+    with timed(timings, "5c best views"):
+        best = best_views.best_views(scan, hierarchy, views, depth_tol=config.object_depth_tol)
 
     # 6 scene file + search
-    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts)
+    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts, best)
     if scene_out:
         with timed(timings, "6 scene file"):
             write_scene(result, scene_out, encoder)
@@ -270,7 +273,7 @@ def write_scene(result: PipelineResult, path: str, encoder) -> None:
         "created_unix": int(time.time()),
     }
     save_scene(path, result.mesh, result.hierarchy, encoder.name, encoder.dim,
-               params=result.hierarchy.params, provenance=provenance, merges=result.merges)
+               params=result.hierarchy.params, provenance=provenance, merges=result.merges, views=result.best_views)
 
 
 def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: str = "auto",

@@ -2,7 +2,7 @@
 
 Layout: a zip archive holding `header.json` (first) and one `.npy` array per entry.
 
-    header.json           {"format": "search3d-rec scene", "version": 1, "encoder": {"name", "dim"},
+    header.json           {"format": "search3d-rec scene", "version": 2, "encoder": {"name", "dim"},
                            "num_objects", "params", "hierarchy_params", "provenance", "arrays": [...]}
     vertices.npy          (N, 3) float32        colors.npy (N, 3) uint8 (optional)
     faces.npy             (F, 3) int32
@@ -12,6 +12,11 @@ Layout: a zip archive holding `header.json` (first) and one `.npy` array per ent
     object_features.npy   (M, D) float16        segment_features.npy (S, D) float16 (optional)
     merges_int.npy        (K, 6) int64 step, object_id, a, b, size_a, size_b          (optional)
     merges_float.npy      (K, 8) float64 distance, cosine, centroid_a xyz, centroid_b xyz
+    object_view_frame.npy (M,) int64 input frame index of each object's best view, -1 none   (v2, optional)
+    object_view_time.npy  (M,) int64 that frame's sensor timestamp (ns)                      (v2, optional)
+    segment_view_frame.npy, segment_view_time.npy  (S,) int64 the same per segment           (v2, optional)
+
+Version 2 added the best views; version 1 files read as before (`SceneFile.views` is None).
 
 Features are float16 on disk and float32, re-normalised, in memory. Files are written to a temporary
 name in the target folder and renamed into place, so a reader never sees a partial file.
@@ -32,13 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from search3d_rec import __version__
+from search3d_rec.best_views import BestViews
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Mesh
 from search3d_rec.segment_features.merging import MergeRecord
 
 FORMAT_NAME = "search3d-rec scene"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: best view frame + sensor time per object and segment
 HEADER = "header.json"
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed entry times: same content, same bytes
 
@@ -54,6 +60,7 @@ class SceneFile:
     merges: list[MergeRecord] | None = None
     path: str = ""
     format_version: int = FORMAT_VERSION
+    views: BestViews | None = None  # None for files written before version 2
 
 
 def _json_default(obj):
@@ -109,10 +116,14 @@ def _check_shapes(arrays: dict[str, np.ndarray], num_objects: int, dim: int) -> 
     want = {"vertices": (n, 3), "faces": (arrays["faces"].shape[0], 3), "object_ids": (n,), "segment_ids": (n,),
             "segment_ids_raw": (n,),
             "colors": (n, 3), "object_scores": (num_objects,), "object_features": (num_objects, dim),
-            "segment_features": (s, dim)}
+            "segment_features": (s, dim), "object_view_frame": (num_objects,), "object_view_time": (num_objects,),
+            "segment_view_frame": (s,), "segment_view_time": (s,)}
     for name, shape in want.items():
         if name in arrays and arrays[name].shape != shape:
             return f"{name} has shape {arrays[name].shape}, expected {shape}"
+    view_names = ("object_view_frame", "object_view_time", "segment_view_frame", "segment_view_time")
+    if any(k in arrays for k in view_names) and not all(k in arrays for k in view_names):
+        return "best-view arrays are incomplete"
     if "merges_int" in arrays and arrays["merges_int"].shape[0] != arrays["merges_float"].shape[0]:
         return "merge log arrays differ in length"
     if arrays["faces"].size and (arrays["faces"].min() < 0 or arrays["faces"].max() >= n):
@@ -133,6 +144,7 @@ def save_scene(
     params: dict,
     provenance: dict,
     merges: list[MergeRecord] | None = None,
+    views: BestViews | None = None,
 ) -> None:
     """Write a scene file atomically (temporary name in the same folder, then os.replace)."""
     path = Path(path)
@@ -158,6 +170,8 @@ def save_scene(
         arrays["segment_features"] = _unit16(h.segment_features)
     if merges:
         arrays.update(_merge_arrays(merges))
+    if views is not None:
+        arrays.update({k: np.asarray(v, np.int64) for k, v in views.arrays().items()})
     problem = _check_shapes(arrays, int(h.num_objects), int(encoder_dim))
     if problem:
         raise InputError(f"{path}: cannot save an inconsistent scene: {problem}")
@@ -247,7 +261,7 @@ def load_scene(path: str | os.PathLike) -> SceneFile:
     )
     merges = _merge_records(arrays["merges_int"], arrays["merges_float"]) if "merges_int" in arrays else None
     return SceneFile(mesh, hierarchy, header["encoder"]["name"], dim, params, header.get("provenance", {}),
-                     merges, path, header["version"])
+                     merges, path, header["version"], BestViews.from_arrays(arrays))
 
 
 def check_encoder(scene: SceneFile, encoder) -> None:
