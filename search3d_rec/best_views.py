@@ -77,7 +77,9 @@ def best_views(scan: Scan, hierarchy: Hierarchy, views: ObjectViews, depth_tol: 
             for p in v:
                 owners.setdefault(int(p), []).append(o)
         parent = np.asarray(hierarchy.segment_object)
-        for pos, frame in read_posed_frames(scan, np.asarray(candidates, np.int64)):  # ascending: ties → earlier
+        for pos, frame in read_posed_frames(
+            scan, np.asarray(candidates, np.int64)
+        ):  # ascending: ties → earlier
             counts, _ = frame_object_pixels(frame, verts, seg_ids, S, depth_tol)
             better = np.isin(parent, owners[pos]) & (counts > seg_best)
             seg_best[better] = counts[better]
@@ -88,7 +90,9 @@ def best_views(scan: Scan, hierarchy: Hierarchy, views: ObjectViews, depth_tol: 
 
     def frames(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ok = pos >= 0
-        return np.where(ok, index[np.clip(pos, 0, None)], NO_VIEW), np.where(ok, stamp[np.clip(pos, 0, None)], NO_VIEW)
+        return np.where(ok, index[np.clip(pos, 0, None)], NO_VIEW), np.where(
+            ok, stamp[np.clip(pos, 0, None)], NO_VIEW
+        )
 
     if not len(index):
         return BestViews.empty(M, S)

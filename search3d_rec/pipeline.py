@@ -258,7 +258,7 @@ def _method_params(config: PipelineConfig, encoder) -> dict:
     return params
 
 
-def write_scene(result: PipelineResult, path: str, encoder) -> None:
+def write_scene(result: PipelineResult, path: str, encoder, extra_provenance: dict | None = None) -> None:
     from search3d_rec import __version__
     from search3d_rec.scenefile import save_scene
 
@@ -271,6 +271,7 @@ def write_scene(result: PipelineResult, path: str, encoder) -> None:
         "pose_source": scan.pose_source,
         "tool_version": __version__,
         "created_unix": int(time.time()),
+        **(extra_provenance or {}),
     }
     save_scene(path, result.mesh, result.hierarchy, encoder.name, encoder.dim,
                params=result.hierarchy.params, provenance=provenance, merges=result.merges, views=result.best_views)

@@ -224,6 +224,18 @@ def _read_header(zf: zipfile.ZipFile, path: str) -> dict:
     return header
 
 
+def read_header(path: str | os.PathLike) -> dict:
+    """Only the header of a scene file (cheap: no arrays are read); InputError when it is not one."""
+    path = str(path)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return _read_header(zf, path)
+    except InputError:
+        raise
+    except (zipfile.BadZipFile, OSError, KeyError, ValueError) as err:
+        raise InputError(f"{path}: not a search3d-rec scene file or corrupt ({type(err).__name__}: {err})") from None
+
+
 def load_scene(path: str | os.PathLike) -> SceneFile:
     """Read a scene file; InputError naming the file when it is missing, foreign, corrupt or too new."""
     path = str(path)

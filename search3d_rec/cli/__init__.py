@@ -7,6 +7,7 @@ only with --debug).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import os
@@ -17,6 +18,7 @@ from pathlib import Path
 from search3d_rec.errors import InputError
 
 log = logging.getLogger("search3d_rec")
+FLEET_COMMANDS = ("batch", "index", "search", "view")  # modules with add_parser(subparsers) and run(args) -> int
 
 
 class _Parser(argparse.ArgumentParser):
@@ -112,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     from search3d_rec.eval import synthetic as eval_synthetic
 
     bench.add_arguments(sub.add_parser("bench", help="stage timings, memory and sizes on synthetic rooms"))
+    for name in FLEET_COMMANDS:
+        importlib.import_module(f"search3d_rec.cli.{name}").add_parser(sub)
     eval_synthetic.add_arguments(sub.add_parser("eval", help="benchmark the method on procedural rooms with ground truth"))
     return parser
 
@@ -143,6 +147,8 @@ def _one_line(text: str) -> str:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
+    if args.command in FLEET_COMMANDS:
+        return importlib.import_module(f"search3d_rec.cli.{args.command}").run(args)
     if args.command == "inspect":
         return _cmd_inspect(args)
     if args.command == "run":

@@ -1,0 +1,283 @@
+"""Fleet index benchmark: build time, disk size, query latency, recall@10 against exact search, memory.
+
+Synthetic feature tables with cluster structure like real vision-language features: objects are drawn
+around class centres (one per ~100 objects), segments around their object, queries around a class centre
+plus a shared text offset (text and image embeddings occupy different cones). 8 segments per object.
+Each size runs the real index code (store + FAISS IVF-PQ + exact rerank) and, in a fresh process, the
+hierarchical segment search (mode avg) and the object search; recall@10 is against brute force.
+
+    python examples/bench_index.py --rows 10000 100000 1000000 --dims 256 1152 --work /tmp/bench_index
+    python examples/bench_index.py --rows 100000 --dims 1152 --lancedb        # the LanceDB comparison
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from search3d_rec.fleet import store
+from search3d_rec.fleet.rows import OBJECT_META, SEGMENT_META, SceneRows
+from search3d_rec.fleet.search import FleetSearcher
+
+SEGMENTS_PER_OBJECT = 8
+RECORDING_ROWS = 50_000  # segment rows per synthetic "recording"
+SEED = 7
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def make_index(folder: Path, rows: int, dim: int) -> dict:
+    """Write a synthetic index of `rows` segments; returns build timings (tables, ANN) and sizes."""
+    rng = np.random.default_rng(SEED)
+    n_obj = rows // SEGMENTS_PER_OBJECT
+    centres = _unit(rng.standard_normal((max(n_obj // 100, 16), dim)))
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    manifest = store._empty_manifest("synthetic", dim, 0)  # ANN at every size; "exact" runs switch it off
+    for table in store.META:
+        for suffix in (".f16", ".meta"):
+            (folder / f"{table}{suffix}").touch()
+    t0 = time.perf_counter()
+    for rec, start in enumerate(range(0, n_obj, RECORDING_ROWS // SEGMENTS_PER_OBJECT)):
+        m = min(RECORDING_ROWS // SEGMENTS_PER_OBJECT, n_obj - start)
+        cls = rng.integers(0, len(centres), m)
+        obj = _unit(centres[cls] + rng.standard_normal((m, dim)) / np.sqrt(dim))
+        parent = np.repeat(np.arange(m), SEGMENTS_PER_OBJECT)
+        seg = _unit(obj[parent] + 0.7 * rng.standard_normal((len(parent), dim)) / np.sqrt(dim))
+        om = np.zeros(m, OBJECT_META)
+        om["object"] = np.arange(m)
+        sm = np.zeros(len(parent), SEGMENT_META)
+        sm["segment"] = np.arange(len(parent))
+        sm["object"] = parent
+        sm["parent_row"] = parent
+        sm["view_frame"] = sm["view_time"] = -1
+        om["view_frame"] = om["view_time"] = -1
+        rows_ = SceneRows(f"rec{rec:04d}", obj.astype(np.float16), om, seg.astype(np.float16), sm)
+        store.append_rows(folder, manifest, rows_, f"rec{rec:04d}.s3d", "synthetic")
+    t_tables = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    store.update_ann(folder, manifest)
+    t_ann = time.perf_counter() - t0
+    store.write_manifest(folder, manifest)
+    np.save(
+        folder / "bench_queries.npy",
+        _unit(
+            centres[rng.integers(0, len(centres), 200)]
+            + 0.9 * _unit(rng.standard_normal((1, dim)))
+            + 0.5 * _unit(rng.standard_normal((200, dim)))
+        ),
+    )
+    size = sum(p.stat().st_size for p in folder.iterdir() if p.suffix != ".npy")
+    return {"tables_s": t_tables, "ann_s": t_ann, "disk_mb": size / 2**20, "build_rss_mb": _rss_mb()}
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def exact_topk(index: store.FleetIndex, text: np.ndarray, level: str, k: int = 10) -> np.ndarray:
+    """Brute-force top-k rows (Q, k) of the avg segment score or the object cosine, in chunks."""
+    obj = index.features("objects")
+    obj_cos = np.concatenate(
+        [text @ np.asarray(obj[a : a + 65536], np.float32).T for a in range(0, len(obj), 65536)], 1
+    )
+    if level == "object":
+        return np.argsort(-obj_cos, axis=1, kind="stable")[:, :k]
+    seg = index.features("segments")
+    parent = np.asarray(index.meta("segments")["parent_row"])
+    best = np.full((len(text), 0), 0, np.int64)
+    best_s = np.zeros((len(text), 0), np.float32)
+    for a in range(0, len(seg), 65536):
+        s = (text @ np.asarray(seg[a : a + 65536], np.float32).T + obj_cos[:, parent[a : a + 65536]]) * 0.5
+        rows = np.concatenate([best, np.broadcast_to(np.arange(a, a + s.shape[1]), s.shape)], 1)
+        scores = np.concatenate([best_s, s], 1)
+        order = np.argsort(-scores, axis=1, kind="stable")[:, :k]
+        best, best_s = np.take_along_axis(rows, order, 1), np.take_along_axis(scores, order, 1)
+    return best
+
+
+def search_bench(folder: Path, exact: bool) -> dict:
+    """Latency p50/p95 and recall@10 of the index's search (run in its own process for a clean RSS)."""
+    index = store.FleetIndex.open(folder)
+    if exact:
+        index.manifest["ann"] = {}
+    text = np.load(folder / "bench_queries.npy")
+    searcher = FleetSearcher(index, mode="avg")
+    out = {}
+    for level in ("segment", "object"):
+        times, found = [], []
+        for i in range(len(text)):
+            t0 = time.perf_counter()
+            res = searcher.search_embeddings(text[i : i + 1], ["q"], level, 10)[0]
+            times.append(time.perf_counter() - t0)
+            found.append(res)
+        meta = index.meta("segments" if level == "segment" else "objects")
+        starts = {r["name"]: r["segments" if level == "segment" else "objects"][0] for r in index.recordings}
+        got = [[starts[h.recording] + h.id for h in r.hits] for r in found]
+        truth = exact_topk(index, text, level)
+        recall = np.mean([len(set(g) & set(t.tolist())) / 10 for g, t in zip(got, truth, strict=True)])
+        warm = np.asarray(times[5:]) * 1000
+        out[level] = {
+            "p50_ms": float(np.percentile(warm, 50)),
+            "p95_ms": float(np.percentile(warm, 95)),
+            "recall10": float(recall),
+            "exact": bool(found[0].exact),
+            "rows": int(len(meta)),
+        }
+    out["rss_mb"] = _rss_mb()
+    return out
+
+
+def lancedb_bench(folder: Path) -> dict:
+    """The same augmented segment-avg vectors in LanceDB (IVF_PQ, refine), for the store choice."""
+    import lancedb
+    import pyarrow as pa
+
+    from search3d_rec.fleet import ann
+
+    index = store.FleetIndex.open(folder)
+    rows, dim = index.rows("segments"), index.dim
+    dp = ann.padded_dim(dim)
+    db_dir = folder.parent / (folder.name + ".lance")
+    shutil.rmtree(db_dir, ignore_errors=True)
+    db = lancedb.connect(str(db_dir))
+    t0 = time.perf_counter()
+    table = None
+    for a in range(0, rows, 65536):
+        vec = ann.pad(index.augmented("segments_avg", a, min(a + 65536, rows)), dim)
+        batch = pa.table(
+            {
+                "row": pa.array(np.arange(a, a + len(vec))),
+                "vector": pa.FixedSizeListArray.from_arrays(pa.array(vec.reshape(-1)), dp),
+            }
+        )
+        table = db.create_table("segments", batch) if table is None else table
+        if a:
+            table.add(batch)
+    t_tables = time.perf_counter() - t0
+    nlist = ann.default_nlist(rows)
+    t0 = time.perf_counter()
+    table.create_index(
+        metric="dot",
+        vector_column_name="vector",
+        index_type="IVF_PQ",
+        num_partitions=nlist,
+        num_sub_vectors=dp // ann.SUB_DIM,
+    )
+    t_ann = time.perf_counter() - t0
+    text = np.load(folder / "bench_queries.npy")
+    truth = exact_topk(index, text, "segment")
+    times, recalls = [], []
+    for i, t in enumerate(text):
+        q = np.concatenate([t, [1.0], np.zeros(dp - dim - 1)]).astype(np.float32)
+        t0 = time.perf_counter()
+        res = (
+            table.search(q)
+            .distance_type("dot")
+            .nprobes(32)
+            .refine_factor(10)
+            .limit(10)
+            .select(["row"])
+            .to_arrow()
+        )
+        times.append(time.perf_counter() - t0)
+        recalls.append(len(set(res["row"].to_pylist()) & set(truth[i].tolist())) / 10)
+    size = sum(f.stat().st_size for f in db_dir.rglob("*") if f.is_file())
+    warm = np.asarray(times[5:]) * 1000
+    return {
+        "tables_s": t_tables,
+        "ann_s": t_ann,
+        "disk_mb": size / 2**20,
+        "p50_ms": float(np.percentile(warm, 50)),
+        "p95_ms": float(np.percentile(warm, 95)),
+        "recall10": float(np.mean(recalls)),
+        "rss_mb": _rss_mb(),
+    }
+
+
+def _child(args: list[str]) -> dict:
+    cmd = [sys.executable, __file__, *args]
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    if done.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rows", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
+    p.add_argument("--dims", type=int, nargs="+", default=[256, 1152])
+    p.add_argument(
+        "--work", default="bench_index_work", help="folder for the synthetic indexes (deleted after)"
+    )
+    p.add_argument(
+        "--exact-up-to", type=int, default=100_000, help="also time exact search up to this many rows"
+    )
+    p.add_argument("--lancedb", action="store_true", help="also measure LanceDB on the same vectors")
+    p.add_argument("--keep", action="store_true")
+    p.add_argument("--_build", nargs=3, help=argparse.SUPPRESS)
+    p.add_argument("--_search", nargs=2, help=argparse.SUPPRESS)
+    p.add_argument("--_lance", nargs=1, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args._build:
+        print(json.dumps(make_index(Path(args._build[0]), int(args._build[1]), int(args._build[2]))))
+        return
+    if args._search:
+        print(json.dumps(search_bench(Path(args._search[0]), args._search[1] == "exact")))
+        return
+    if args._lance:
+        print(json.dumps(lancedb_bench(Path(args._lance[0]))))
+        return
+    work = Path(args.work)
+    print(
+        f"{'rows':>9} {'dim':>5} {'level':>8} {'search':>7} {'build s':>8} {'disk MB':>8} {'p50 ms':>7} "
+        f"{'p95 ms':>7} {'recall@10':>9} {'RSS MB':>7}",
+        flush=True,
+    )
+    for dim in args.dims:
+        for rows in args.rows:
+            folder = work / f"idx_{rows}_{dim}"
+            built = _child(["--_build", str(folder), str(rows), str(dim)])
+            kinds = ["ann", "exact"] if rows <= args.exact_up_to else ["ann"]
+            for kind in kinds:
+                res = _child(["--_search", str(folder), kind])
+                for level in ("segment", "object"):
+                    r = res[level]
+                    mode = "exact" if r["exact"] else "ivfpq"
+                    print(
+                        f"{r['rows']:>9} {dim:>5} {level:>8} {mode:>7} {built['tables_s'] + built['ann_s']:>8.1f} "
+                        f"{built['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['recall10']:>9.3f} "
+                        f"{res['rss_mb']:>7.0f}",
+                        flush=True,
+                    )
+            if args.lancedb:
+                r = _child(["--_lance", str(folder)])
+                print(
+                    f"{rows:>9} {dim:>5} {'segment':>8} {'lancedb':>7} {r['tables_s'] + r['ann_s']:>8.1f} "
+                    f"{r['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['recall10']:>9.3f} "
+                    f"{r['rss_mb']:>7.0f}",
+                    flush=True,
+                )
+            print(
+                f"   build: tables {built['tables_s']:.1f} s, ANN {built['ann_s']:.1f} s, build RSS "
+                f"{built['build_rss_mb']:.0f} MB",
+                flush=True,
+            )
+            if not args.keep:
+                shutil.rmtree(folder, ignore_errors=True)
+                shutil.rmtree(folder.parent / (folder.name + ".lance"), ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

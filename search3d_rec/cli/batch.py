@@ -1,0 +1,217 @@
+"""`search3d-rec batch`: many recordings → one scene file each, in parallel on Ray.
+
+    search3d-rec batch logs/*.mcap scans/* --out-dir scenes/ [--workers N] [--ray ADDRESS|auto] [--record]
+
+Default: a local Ray started for the batch and stopped after it (127.0.0.1, no dashboard), one worker per
+core. `--ray auto` or `--ray ray://host:port` uses an existing cluster (inputs and --out-dir must then be
+on storage every node sees). `--no-ray` (with `--workers 1`) runs in this process, for debugging.
+
+A recording whose scene file already carries the same input fingerprint (input size + mtime, pipeline
+settings, encoder) is skipped; `--force` redoes it. Exit code: 0 all done, 2 some input bad, 1 an
+internal error. Ctrl-C stops the workers; finished outputs stay, no partial file is left.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import sys
+import time
+
+from search3d_rec.cli.batch_worker import Job, Worker, expand_inputs, input_fingerprint, is_done, output_name
+from search3d_rec.errors import InputError
+
+CONFIG_FLAGS = {  # flag → (PipelineConfig field, type)
+    "--encoder": ("encoder", str),
+    "--objects": ("objects", str),
+    "--segments2d": ("segments2d", str),
+    "--frame-step": ("frame_step", int),
+    "--max-frames": ("max_frames", int),
+    "--device": ("device", str),
+}
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("batch", help="process many recordings in parallel (Ray) into scene files")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="paths or globs of anything `run` accepts")
+    p.add_argument("--out-dir", default="scenes", help="folder for <name>.s3d (+ .rrd)")
+    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: one per CPU core)")
+    p.add_argument(
+        "--ray", default=None, metavar="ADDRESS", help="existing Ray cluster: auto or ray://host:port"
+    )
+    p.add_argument("--no-ray", action="store_true", help="run in this process, one recording after another")
+    p.add_argument("--query", action="append", default=[], help="a text query answered per recording")
+    p.add_argument("--record", action="store_true", help="also write <name>.rrd")
+    p.add_argument("--force", action="store_true", help="redo recordings whose outputs are up to date")
+    p.add_argument(
+        "--worker-memory",
+        type=float,
+        default=6.0,
+        metavar="GB",
+        help="memory bound per worker: Ray schedules by it and a worker above it is stopped",
+    )
+    for flag, (field, kind) in CONFIG_FLAGS.items():
+        p.add_argument(flag, dest=field, type=kind, default=None, help=f"as for `run` ({field})")
+    p.add_argument("--no-merge", dest="merge", action="store_const", const=False, default=None)
+    p.add_argument("--loader", help="force a loader by name")
+    p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="loader option (repeatable)")
+    p.add_argument("--poses", choices=["input", "kiss-icp"], default="input")
+
+
+def _config(args: argparse.Namespace) -> dict:
+    import dataclasses
+
+    from search3d_rec.pipeline import PipelineConfig
+
+    given = {f: getattr(args, f) for f, _ in CONFIG_FLAGS.values() if getattr(args, f, None) is not None}
+    if args.merge is not None:
+        given["merge"] = args.merge
+    if given.get("frame_step", 1) < 1 or (given.get("max_frames") or 1) < 1:
+        raise InputError("--frame-step and --max-frames must be at least 1")
+    return dataclasses.asdict(PipelineConfig(**given))
+
+
+def _options(items: list[str] | None) -> dict:
+    options = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"--opt expects key=value, got {item!r}")
+        for cast in (int, float):
+            try:
+                value = cast(value)
+                break
+            except ValueError:
+                pass
+        options[key.strip().replace("-", "_")] = value
+    return options
+
+
+def plan(args: argparse.Namespace, config: dict, encoder_name: str) -> tuple[list[Job], list[dict]]:
+    """The jobs to run and the result rows already known (skipped, or globs that matched nothing)."""
+    inputs, missing = expand_inputs(args.inputs)
+    out_dir = os.path.abspath(args.out_dir)
+    options = _options(args.opt)
+    settings = {
+        "config": config,
+        "encoder": encoder_name,
+        "loader": args.loader,
+        "options": options,
+        "poses": args.poses,
+    }
+    taken: set[str] = set()
+    jobs, rows = [], []
+    for pattern in missing:
+        rows.append(
+            {
+                "name": pattern,
+                "input": pattern,
+                "status": "bad input",
+                "message": f"{pattern}: no such file, folder or matching glob",
+            }
+        )
+    for source in inputs:
+        job = Job(
+            source,
+            output_name(source, taken),
+            out_dir,
+            input_fingerprint(source, settings),
+            args.record,
+            args.loader,
+            options,
+            args.poses,
+        )
+        if not args.force and is_done(job):
+            rows.append(
+                {
+                    "name": job.name,
+                    "input": source,
+                    "scene": job.scene_path,
+                    "status": "skipped",
+                    "message": "up to date (same input fingerprint); --force redoes it",
+                }
+            )
+        else:
+            jobs.append(job)
+    return jobs, rows
+
+
+def run(args: argparse.Namespace) -> int:
+    from search3d_rec.cli.batch_runner import run_in_process, run_on_ray
+    from search3d_rec.cli.batch_summary import exit_code, print_summary, write_summary
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers must be at least 1")
+    if args.no_ray and (args.workers or 1) != 1:
+        raise InputError("--no-ray runs in this process: use it with --workers 1 (or leave --workers out)")
+    if args.no_ray and args.ray:
+        raise InputError("--no-ray and --ray exclude each other")
+    os.makedirs(args.out_dir, exist_ok=True)
+    config = _config(args)
+    from search3d_rec.pipeline import PipelineConfig, prepare_encoder
+
+    encoder = prepare_encoder(
+        PipelineConfig(**config), args.query
+    )  # fail fast; its name is in the fingerprint
+    config["encoder"] = encoder.name  # workers load exactly this encoder ("auto" resolved once)
+    jobs, rows = plan(args, config, encoder.name)
+    started = time.perf_counter()
+    interrupted = False
+    try:
+        if args.no_ray:
+            rows += run_in_process(jobs, _reuse(encoder, config, args.query), quiet=args.quiet)
+        else:
+            del encoder  # the workers load their own
+            rows += run_on_ray(
+                jobs,
+                config,
+                args.query,
+                workers=args.workers,
+                address=args.ray,
+                memory_gb=args.worker_memory,
+                quiet=args.quiet,
+            )
+    except KeyboardInterrupt as stop:
+        interrupted = True
+        rows += list(stop.args[0]) if stop.args and isinstance(stop.args[0], list) else []
+    finally:
+        _remove_partials(args.out_dir, jobs)
+    wall = time.perf_counter() - started
+    write_summary(os.path.join(args.out_dir, "batch_summary.json"), rows, wall)
+    if not args.quiet:
+        print_summary(rows, wall)
+    if interrupted:
+        print(
+            "search3d-rec: interrupted; finished recordings are kept, rerun to do the rest", file=sys.stderr
+        )
+        return 130
+    for row in rows:
+        if row["status"] in ("bad input", "error"):
+            print(
+                f"search3d-rec: {row['status']}: {row.get('input', row['name'])}: {row['message']}",
+                file=sys.stderr,
+            )
+    return exit_code(rows)
+
+
+def _reuse(encoder, config: dict, queries: list[str]) -> Worker:
+    """An in-process worker around the encoder already loaded (no second load)."""
+    from search3d_rec.pipeline import PipelineConfig
+
+    worker = Worker.__new__(Worker)
+    worker.config, worker.queries, worker.encoder = PipelineConfig(**config), list(queries), encoder
+    worker.stage, worker.current, worker.memory_limit_mb = "idle", "", None
+    worker._peak = 0.0
+    return worker
+
+
+def _remove_partials(out_dir: str, jobs: list[Job]) -> None:
+    """Temporary files of recordings that were cut off (a stopped worker cannot clean up after itself)."""
+    for job in jobs:
+        for pattern in (f".{job.name}.s3d.*.tmp", f".{job.name}.rrd.*.tmp"):
+            for path in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
+                try:
+                    os.unlink(path)
+                except OSError:
+                    pass

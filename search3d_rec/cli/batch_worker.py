@@ -1,0 +1,243 @@
+"""One recording of a batch: open it, run the pipeline, write `<name>.s3d` (+ `.rrd`) atomically.
+
+`Worker` holds one encoder for all the recordings it processes (loaded once), reports the stage it is in,
+its peak memory per recording and CPU seconds per stage, and turns every failure into a result line:
+bad input (InputError) or internal error, so one bad recording never stops the others.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import hashlib
+import json
+import os
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from search3d_rec.errors import InputError
+from search3d_rec.scenefile import read_header
+
+FINGERPRINT_KEY = "batch_fingerprint"
+
+
+@dataclass
+class Job:
+    input: str  # path or spec, as `run` accepts it (paths made absolute by the driver)
+    name: str  # output stem
+    out_dir: str
+    fingerprint: str
+    record: bool = False
+    loader: str | None = None
+    options: dict = field(default_factory=dict)
+    poses: str = "input"
+
+    @property
+    def scene_path(self) -> str:
+        return os.path.join(self.out_dir, f"{self.name}.s3d")
+
+    @property
+    def rrd_path(self) -> str:
+        return os.path.join(self.out_dir, f"{self.name}.rrd")
+
+
+def expand_inputs(patterns: list[str]) -> tuple[list[str], list[str]]:
+    """(inputs, patterns that matched nothing). Globs are expanded (sorted); specs such as `synthetic:...`
+    and existing paths pass as they are."""
+    found, missing = [], []
+    for pattern in patterns:
+        if ":" in pattern.split("/")[0] and not os.path.exists(pattern):  # a loader spec, not a path
+            found.append(pattern)
+        elif glob.has_magic(pattern):
+            hits = sorted(glob.glob(pattern))
+            (found.extend(hits) if hits else missing.append(pattern))
+        else:
+            found.append(os.path.abspath(pattern) if os.path.exists(pattern) else pattern)
+    return list(dict.fromkeys(found)), missing
+
+
+def output_name(source: str, taken: set[str]) -> str:
+    """A file-system-safe output stem for an input (`log.mcap` → `log`), unique among `taken`."""
+    if os.path.exists(source):
+        path = Path(source.rstrip("/"))
+        stem = path.name if path.is_dir() else path.stem
+    else:
+        stem = source
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", stem).strip("._") or "recording"
+    name, k = stem, 2
+    while name in taken:
+        name, k = f"{stem}-{k}", k + 1
+    taken.add(name)
+    return name
+
+
+def input_fingerprint(source: str, settings: dict) -> str:
+    """sha256 over the input's identity (size + mtime of every file, or the spec text) and the settings
+    (pipeline config, encoder, loader options) that shape the scene file."""
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode())
+    if os.path.isdir(source):
+        for root, dirs, files in os.walk(source):
+            dirs.sort()
+            for name in sorted(files):
+                st = os.stat(os.path.join(root, name))
+                digest.update(
+                    f"{os.path.relpath(os.path.join(root, name), source)}:{st.st_size}:{st.st_mtime_ns};".encode()
+                )
+    elif os.path.exists(source):
+        st = os.stat(source)
+        digest.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+    else:
+        digest.update(source.encode())
+    return digest.hexdigest()
+
+
+def is_done(job: Job) -> bool:
+    """The output exists, is a readable scene file and carries this job's fingerprint (and the .rrd too
+    when recording)."""
+    if not os.path.isfile(job.scene_path) or (job.record and not os.path.isfile(job.rrd_path)):
+        return False
+    try:
+        return read_header(job.scene_path).get("provenance", {}).get(FINGERPRINT_KEY) == job.fingerprint
+    except InputError:
+        return False
+
+
+def peak_rss_mb() -> float:
+    import psutil
+
+    return psutil.Process().memory_info().rss / 2**20
+
+
+class _StageRecorder:
+    """Forwards every event to the real recorder; `on_stage` also notes CPU seconds per stage."""
+
+    # The pipeline reports stages 2 and 3 together (after both ran), so their CPU time is one entry.
+    STAGES = {
+        1: "1 geometry",
+        2: "2-3 objects + segments",
+        3: "2-3 objects + segments",
+        4: "4 object features",
+        5: "5 segment features",
+        6: "6 scene file/search",
+    }
+
+    def __init__(self, inner, worker: Worker) -> None:
+        self._inner = inner
+        self._worker = worker
+        self._cpu = time.process_time()
+        self.stage_cpu: dict[str, float] = {}
+
+    def on_stage(self, stage: int, name: str, seconds: float, counts: dict) -> None:
+        now = time.process_time()
+        key = self.STAGES.get(stage, name)
+        self.stage_cpu[key] = self.stage_cpu.get(key, 0.0) + now - self._cpu
+        self._cpu = now
+        self._worker.stage = self.STAGES.get(stage + 1, "writing")
+        self._inner.on_stage(stage, name, seconds, counts)
+
+    def __getattr__(self, name: str):
+        return getattr(self._inner, name)
+
+
+class Worker:
+    """Processes jobs with one encoder; `stage` and `memory_mb` are read by the progress display."""
+
+    def __init__(self, config: dict, queries: list[str], memory_limit_mb: float | None = None) -> None:
+        from search3d_rec.pipeline import PipelineConfig, prepare_encoder
+
+        self.config = PipelineConfig(**config)
+        self.queries = list(queries)
+        self.encoder = prepare_encoder(self.config, self.queries)  # once per worker
+        self.stage = "idle"
+        self.current = ""
+        self.memory_limit_mb = memory_limit_mb
+        self._peak = peak_rss_mb()
+        self._watch = threading.Event()
+        if memory_limit_mb:
+            threading.Thread(target=self._watchdog, daemon=True).start()
+
+    def _watchdog(self) -> None:
+        """Sample RSS; past the bound the worker process exits (its recording is reported, others go on)."""
+        while not self._watch.wait(0.2):
+            rss = peak_rss_mb()
+            self._peak = max(self._peak, rss)
+            if self.memory_limit_mb and rss > self.memory_limit_mb:
+                os._exit(137)
+
+    def status(self) -> tuple[str, str, float]:
+        return self.current, self.stage, peak_rss_mb()
+
+    def process(self, job: Job) -> dict:
+        self.current, self.stage = job.name, "opening input"
+        self._peak = peak_rss_mb()
+        started, cpu0 = time.perf_counter(), time.process_time()
+        row = {"name": job.name, "input": job.input, "scene": job.scene_path}
+        try:
+            row.update(self._run(job))
+            row["status"] = "ok"
+        except InputError as err:
+            row.update(status="bad input", message=" ".join(str(err).split()))
+        except Exception as err:  # noqa: BLE001 - one recording's crash is its own result line
+            row.update(status="error", message=f"{type(err).__name__}: {' '.join(str(err).split())}")
+        row["seconds"] = time.perf_counter() - started
+        row["cpu_seconds"] = time.process_time() - cpu0
+        row["peak_rss_mb"] = max(self._peak, peak_rss_mb())
+        self.current, self.stage = "", "idle"
+        return row
+
+    def _run(self, job: Job) -> dict:
+        from loaders import open_scan
+        from search3d_rec.pipeline import run_pipeline, write_scene
+        from search3d_rec.recorder import NullRecorder
+
+        scan = open_scan(job.input, loader=job.loader, **job.options)
+        if job.poses == "kiss-icp":
+            from loaders.kiss_icp import estimate_poses
+
+            scan = estimate_poses(scan)
+        inner, tmp_rrd = NullRecorder(), None
+        if job.record:
+            from recorders.rerun import RerunRecorder
+
+            tmp_rrd = os.path.join(job.out_dir, f".{job.name}.rrd.{os.getpid()}.tmp")
+            inner = RerunRecorder(tmp_rrd, recording_id=job.name)
+        recorder = _StageRecorder(inner, self)
+        try:
+            result = run_pipeline(
+                scan, self.config, recorder=recorder, queries=self.queries, encoder=self.encoder
+            )
+            self.stage = "6 scene file/search"
+            cpu = time.process_time()
+            write_scene(
+                result,
+                job.scene_path,
+                self.encoder,
+                {FINGERPRINT_KEY: job.fingerprint, "batch_input": job.input},
+            )
+            recorder.stage_cpu["6 scene file/search"] = recorder.stage_cpu.get("6 scene file/search", 0.0) + (
+                time.process_time() - cpu
+            )
+            inner.close()
+            if tmp_rrd:
+                os.replace(tmp_rrd, job.rrd_path)
+        finally:
+            if tmp_rrd and os.path.exists(tmp_rrd):
+                os.unlink(tmp_rrd)
+        return {
+            "frames": result.counts.get("frames"),
+            "objects": result.hierarchy.num_objects,
+            "segments": result.hierarchy.num_segments,
+            "stage_cpu": recorder.stage_cpu,
+            "stage_wall": dict(result.timings),
+            "hits": {
+                r.query: [(h.kind, int(h.id), round(float(h.score), 4)) for h in r.hits[:3]]
+                for r in result.query_results
+            },
+        }
+
+
+def config_dict(config) -> dict:
+    return dataclasses.asdict(config)

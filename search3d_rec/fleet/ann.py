@@ -1,0 +1,115 @@
+"""Approximate candidates for the hierarchical scores: FAISS IVF-PQ over augmented vectors, reranked exactly.
+
+Every score the search uses is an inner product of the query [t, 1] with a stored vector [v, c]:
+
+* object / segment cosine:  v = f (unit), c = 0; an unseen item (zero feature) has v = 0, c = −1, so it
+  scores `ZERO_FEATURE_SCORE` exactly as in `search3d_rec.search`;
+* segment "avg" score ½(cos(t, f_obj) + cos(t, f_seg)):  v = ½(f_obj + f_seg), c = 0 — the same rule per
+  term (a zero term contributes −½ to c).
+
+So one IVF-PQ index per table ("objects", "segments", "segments_avg") proposes candidates with the exact
+score's geometry; the caller reranks them with the float16 features from disk. Vectors are zero-padded
+to a multiple of `SUB_DIM` so that each PQ sub-quantizer sees `SUB_DIM` dimensions. The PQ codes (about
+D/8 bytes a row) are what stays in memory; the features stay on disk.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+SUB_DIM = 8  # dimensions per PQ sub-quantizer (8 bits each)
+TRAIN_ROWS = 65_536  # rows sampled to train the coarse and product quantizers
+CHUNK = 65_536  # rows converted and added at a time (bounds the build's memory)
+SEED = 0
+
+Chunks = Callable[[int, int], np.ndarray]  # (start, stop) -> (n, D+1) float32 augmented rows
+
+
+def padded_dim(dim: int) -> int:
+    return int(math.ceil((dim + 1) / SUB_DIM) * SUB_DIM)
+
+
+def pad(rows: np.ndarray, dim: int) -> np.ndarray:
+    """(n, D+1) augmented rows → (n, padded_dim(D)) contiguous float32."""
+    out = np.zeros((rows.shape[0], padded_dim(dim)), np.float32)
+    out[:, : rows.shape[1]] = rows
+    return out
+
+
+def default_nlist(rows: int) -> int:
+    """Inverted lists: about √rows (clamped), so a probe scans a few thousand codes."""
+    return int(np.clip(2 ** round(math.log2(max(math.sqrt(rows), 1))), 16, 4096))
+
+
+@dataclass
+class AnnParams:
+    nlist: int
+    nprobe: int
+    refine: int  # candidates reranked exactly = top × refine
+
+    def as_dict(self) -> dict:
+        return {"nlist": self.nlist, "nprobe": self.nprobe, "refine": self.refine}
+
+
+def _chunks(start: int, stop: int) -> Iterator[tuple[int, int]]:
+    for a in range(start, stop, CHUNK):
+        yield a, min(a + CHUNK, stop)
+
+
+def train(rows: int, dim: int, get: Chunks, nlist: int):
+    """An empty trained IVF-PQ index (inner product) from a seeded sample of `rows` augmented rows."""
+    import faiss
+
+    dp = padded_dim(dim)
+    rng = np.random.default_rng(SEED)
+    take = np.sort(rng.choice(rows, size=min(rows, max(TRAIN_ROWS, 40 * nlist)), replace=False))
+    sample = _gather(get, take, dim)
+    quantizer = faiss.IndexFlatIP(dp)
+    index = faiss.IndexIVFPQ(quantizer, dp, nlist, dp // SUB_DIM, 8, faiss.METRIC_INNER_PRODUCT)
+    index.cp.seed = SEED
+    index.pq.cp.seed = SEED
+    index.train(sample)
+    return index
+
+
+def _gather(get: Chunks, take: np.ndarray, dim: int) -> np.ndarray:
+    """Sampled rows, read chunk by chunk (never the whole table at once)."""
+    parts = []
+    for a, b in _chunks(0, int(take[-1]) + 1):
+        sel = take[(take >= a) & (take < b)]
+        if sel.size:
+            parts.append(pad(get(a, b)[sel - a], dim))
+    return np.concatenate(parts)
+
+
+def add(index, start: int, stop: int, dim: int, get: Chunks) -> None:
+    """Append rows start..stop (their ids are their row numbers: the index must hold exactly `start`)."""
+    if index.ntotal != start:
+        raise ValueError(f"ANN index holds {index.ntotal} rows, cannot append from row {start}")
+    for a, b in _chunks(start, stop):
+        index.add(pad(get(a, b), dim))
+
+
+def candidates(index, query: np.ndarray, k: int, nprobe: int) -> np.ndarray:
+    """Row numbers of the (approximately) `k` best rows for one augmented query (1, D+1)."""
+    index.nprobe = nprobe
+    dim = query.shape[1] - 1
+    _, ids = index.search(pad(query, dim), k)
+    ids = ids[0]
+    return ids[ids >= 0]
+
+
+def write(index, path: str) -> None:
+    import faiss
+
+    faiss.write_index(index, path)
+
+
+def read(path: str):
+    import faiss
+
+    return faiss.read_index(path)

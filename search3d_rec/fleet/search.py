@@ -1,0 +1,188 @@
+"""Hierarchical search across recordings: the per-scene scoring of `search3d_rec.search`, over an index.
+
+Scores are exactly those of `query` on one scene (object cosine; segment ½(object + segment cosine),
+max, or the segment's own, by `mode`; unseen items −1), computed by the same `SearchIndex`. What differs
+is which rows are scored:
+
+* a table below the index's `exact_below` rows: all of them (exact, like `query`);
+* a larger table: the candidates its IVF-PQ index proposes for the very score being ranked (top × refine
+  rows, plus rows appended after the ANN was last extended), reranked exactly from the float16 features.
+  For `mode="max"` the candidates are the best segments by their own cosine together with the segments of
+  the best objects: a segment in the top-N by max(a, b) is in the top-N by a or by b.
+
+Ranking ties go to the lower row (older recording first, then lower id), as in `query`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from search3d_rec.errors import InputError
+from search3d_rec.fleet import ann
+from search3d_rec.fleet.store import FleetIndex
+from search3d_rec.search import MODES, TARGETS, SearchIndex, auto_level, normalize
+
+
+@dataclass
+class FleetHit:
+    rank: int  # 0-based
+    kind: str  # "object" | "segment"
+    recording: str
+    scene: str  # the scene file it came from
+    id: int  # object or segment id in that scene
+    object_id: int
+    score: float
+    box: list[float]  # min xyz, max xyz (metres, the scene's frame)
+    view_frame: int  # input frame index of the best view (-1: unknown)
+    view_time: int  # its sensor timestamp, ns (-1: unknown)
+
+
+@dataclass
+class FleetResult:
+    query: str
+    target: str
+    hits: list[FleetHit]
+    exact: bool  # every row was scored (no ANN involved)
+
+
+class FleetSearcher:
+    """Queries against an opened index; encodes texts with the index's encoder when given texts."""
+
+    def __init__(self, index: FleetIndex, encoder=None, mode: str = "avg") -> None:
+        if mode not in MODES:
+            raise InputError(f"unknown hierarchical score mode {mode!r}; use avg, max or segment")
+        if encoder is not None and (encoder.name != index.encoder_name or int(encoder.dim) != index.dim):
+            raise InputError(
+                f"{index.folder}: index built with {index.encoder_name} (dim {index.dim}) but the query encoder "
+                f"is {encoder.name} (dim {encoder.dim}); search with --encoder {index.encoder_name}"
+            )
+        self.index = index
+        self.encoder = encoder
+        self.mode = mode
+        self._full: SearchIndex | None = None
+
+    def search(self, queries: Sequence[str], level: str = "auto", top: int = 10) -> list[FleetResult]:
+        """Encode the texts with the index's encoder, then `search_embeddings`."""
+        if self.encoder is None:
+            raise InputError("no text encoder given; pass one or use search_embeddings")
+        queries = list(queries)
+        for q in queries:
+            if not isinstance(q, str) or not q.strip():
+                raise InputError(f"empty query {q!r}; pass some text, e.g. --query 'wooden chair'")
+            self.encoder.check_query(q)
+        text = np.asarray(self.encoder.encode_texts(queries), np.float32)
+        return self.search_embeddings(text, queries, level, top)
+
+    def search_embeddings(
+        self, text: np.ndarray, queries: Sequence[str], level: str = "auto", top: int = 10
+    ) -> list[FleetResult]:
+        """Rank rows of every recording for each (Q, D) text embedding."""
+        text = np.atleast_2d(np.asarray(text, np.float32))
+        if level not in TARGETS:
+            raise InputError(f"unknown search level {level!r}; use one of {', '.join(TARGETS)}")
+        if text.shape != (len(queries), self.index.dim):
+            raise InputError(
+                f"{text.shape} text embeddings for {len(queries)} queries of dim {self.index.dim}"
+            )
+        if not isinstance(top, int) or top < 1:
+            raise InputError(f"top must be a positive number of results, got {top!r}")
+        if not self.index.rows("objects"):
+            return [FleetResult(q, "object", [], True) for q in queries]
+        text = normalize(text)[0]
+        return [self._one(text[i : i + 1], q, self._target(q, level), top) for i, q in enumerate(queries)]
+
+    def _target(self, query: str, level: str) -> str:
+        has_segments = self.index.rows("segments") > 0
+        if level == "segment" and not has_segments:
+            raise InputError("the index has no segment features; search with --level object")
+        if level == "auto":
+            return auto_level(query) if has_segments else "object"
+        return level
+
+    def _one(self, t: np.ndarray, query: str, target: str, top: int) -> FleetResult:
+        if target == "object":
+            tables = ["objects"]
+        else:
+            tables = {"avg": ["segments_avg"], "segment": ["segments"], "max": ["segments", "objects"]}[
+                self.mode
+            ]
+        if any(self.index.ann(table) is None for table in tables):
+            res = self._full_index().search(t, [query], target, self.mode, top)[0]
+            rows_obj, rows_seg = np.arange(self.index.rows("objects")), np.arange(self.index.rows("segments"))
+            return FleetResult(query, target, self._hits(res.hits, rows_obj, rows_seg), True)
+        aug = np.concatenate([t, np.ones((1, 1), np.float32)], axis=1)
+        if target == "object":
+            obj_rows = self._candidates("objects", aug, top)
+            sub = self._sub_index(obj_rows, None)
+            res = sub.search(t, [query], "object", self.mode, top)[0]
+            return FleetResult(query, target, self._hits(res.hits, obj_rows, None), False)
+        seg_rows = self._candidates(tables[0], aug, top)
+        if self.mode == "max":
+            best_objects = self._candidates("objects", aug, top)
+            parents = np.asarray(self.index.meta("segments")["parent_row"])
+            seg_rows = np.union1d(seg_rows, np.flatnonzero(np.isin(parents, best_objects)))
+        parent = np.asarray(self.index.meta("segments")["parent_row"][seg_rows])
+        obj_rows = np.unique(parent)
+        sub = self._sub_index(obj_rows, seg_rows, np.searchsorted(obj_rows, parent))
+        res = sub.search(t, [query], "segment", self.mode, top)[0]
+        return FleetResult(query, target, self._hits(res.hits, obj_rows, seg_rows), False)
+
+    def _candidates(self, table: str, aug: np.ndarray, top: int) -> np.ndarray:
+        """Sorted candidate rows of a table: the ANN's top × refine, plus rows the ANN does not hold yet."""
+        entry = self.index.ann_entry(table)
+        found = ann.candidates(self.index.ann(table), aug, top * int(entry["refine"]), int(entry["nprobe"]))
+        base = "objects" if table == "objects" else "segments"
+        tail = np.arange(int(entry["rows"]), self.index.rows(base))
+        return np.union1d(found, tail).astype(np.int64)
+
+    def _sub_index(self, obj_rows: np.ndarray, seg_rows: np.ndarray | None, seg_object=None) -> SearchIndex:
+        obj, obj_valid = normalize(np.asarray(self.index.features("objects")[obj_rows], np.float32))
+        seg = seg_valid = None
+        if seg_rows is not None:
+            seg, seg_valid = normalize(np.asarray(self.index.features("segments")[seg_rows], np.float32))
+            seg = np.ascontiguousarray(seg.T)
+        else:
+            seg_object = np.zeros(0, np.intp)
+        return SearchIndex(
+            np.ascontiguousarray(obj.T), obj_valid, seg, seg_valid, np.asarray(seg_object, np.intp)
+        )
+
+    def _full_index(self) -> SearchIndex:
+        if self._full is None:
+            has_seg = self.index.rows("segments") > 0
+            seg_rows = np.arange(self.index.rows("segments")) if has_seg else None
+            parents = np.asarray(self.index.meta("segments")["parent_row"]) if has_seg else None
+            self._full = self._sub_index(np.arange(self.index.rows("objects")), seg_rows, parents)
+        return self._full
+
+    def _hits(self, hits, obj_rows: np.ndarray, seg_rows: np.ndarray | None) -> list[FleetHit]:
+        out = []
+        recordings = self.index.recordings
+        for h in hits:
+            if h.kind == "object":
+                row = int(obj_rows[h.id])
+                m = self.index.meta("objects")[row]
+                item = int(m["object"])
+            else:
+                row = int(seg_rows[h.id])
+                m = self.index.meta("segments")[row]
+                item = int(m["segment"])
+            rec = recordings[int(m["recording"])]
+            out.append(
+                FleetHit(
+                    h.rank,
+                    h.kind,
+                    rec["name"],
+                    rec["scene"],
+                    item,
+                    int(m["object"]),
+                    float(h.score),
+                    [round(float(x), 4) for x in m["box"]],
+                    int(m["view_frame"]),
+                    int(m["view_time"]),
+                )
+            )
+        return out

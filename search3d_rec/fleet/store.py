@@ -1,0 +1,292 @@
+"""The on-disk fleet index: a folder of append-only tables plus a manifest, written so a crash loses nothing.
+
+    manifest.json      format, version, encoder {name, dim}, recordings (name, scene, fingerprint, row
+                       ranges), row counts per table, the ANN indexes and their parameters
+    objects.f16        (M, D) float16 object features, raw row-major      objects.meta   (M,) OBJECT_META
+    segments.f16       (S, D) float16 segment features                    segments.meta  (S,) SEGMENT_META
+    <table>.ivfpq      FAISS IVF-PQ over the augmented rows of a table, once it has `exact_below` rows
+
+The manifest is the truth: it is replaced atomically last, and rows past its counts (left by an
+interrupted `add`) are cut off by the next `add`. Tables are memory-mapped when searched, so an index far
+larger than memory can be searched; only the PQ codes are read into memory.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from search3d_rec.atomic import atomic_output
+from search3d_rec.errors import InputError
+from search3d_rec.fleet import ann
+from search3d_rec.fleet.rows import (
+    OBJECT_META,
+    SEGMENT_META,
+    SceneRows,
+    file_fingerprint,
+    recording_name,
+    scene_rows,
+)
+from search3d_rec.scenefile import load_scene
+
+log = logging.getLogger("search3d_rec")
+
+FORMAT = "search3d-rec fleet index"
+VERSION = 1
+MANIFEST = "manifest.json"
+META = {"objects": OBJECT_META, "segments": SEGMENT_META}
+ANN_TABLES = {"objects": "objects", "segments": "segments", "segments_avg": "segments"}  # ANN → row table
+EXACT_BELOW = 50_000  # rows: below this a table is searched exactly (see README: faster there)
+MIN_ANN_ROWS = 2_048  # product quantizers need a few hundred training rows per 256 codes
+
+
+class FleetIndex:
+    """An opened index: memory-mapped tables, lazily loaded ANN indexes."""
+
+    def __init__(self, folder: str | os.PathLike, manifest: dict) -> None:
+        self.folder = Path(folder)
+        self.manifest = manifest
+        self._ann: dict[str, object] = {}
+
+    @classmethod
+    def open(cls, folder: str | os.PathLike) -> FleetIndex:
+        folder = Path(folder)
+        path = folder / MANIFEST
+        if not path.is_file():
+            raise InputError(
+                f"{folder}: not a fleet index (no {MANIFEST}); make one with `search3d-rec index build`"
+            )
+        try:
+            manifest = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise InputError(
+                f"{path}: corrupt fleet index manifest ({err}); rebuild with `index build`"
+            ) from None
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+            raise InputError(f"{folder}: not a search3d-rec fleet index")
+        if manifest.get("version", 0) > VERSION:
+            raise InputError(
+                f"{folder}: written by a newer search3d-rec (index v{manifest['version']}); upgrade"
+            )
+        index = cls(folder, manifest)
+        for table in META:
+            size = (folder / f"{table}.f16").stat().st_size if (folder / f"{table}.f16").exists() else 0
+            if size < index.rows(table) * index.dim * 2:
+                raise InputError(
+                    f"{folder}: {table}.f16 is shorter than the manifest says; rebuild the index"
+                )
+        return index
+
+    @property
+    def dim(self) -> int:
+        return int(self.manifest["encoder"]["dim"])
+
+    @property
+    def encoder_name(self) -> str:
+        return str(self.manifest["encoder"]["name"])
+
+    @property
+    def recordings(self) -> list[dict]:
+        return self.manifest["recordings"]
+
+    @property
+    def exact_below(self) -> int:
+        return int(self.manifest.get("exact_below", EXACT_BELOW))
+
+    def rows(self, table: str) -> int:
+        return int(self.manifest["rows"][table])
+
+    def features(self, table: str) -> np.ndarray:
+        """(rows, D) float16, memory-mapped (empty array for an empty table)."""
+        n = self.rows(table)
+        if not n:
+            return np.zeros((0, self.dim), np.float16)
+        return np.memmap(self.folder / f"{table}.f16", np.float16, "r", shape=(n, self.dim))
+
+    def meta(self, table: str) -> np.ndarray:
+        n = self.rows(table)
+        if not n:
+            return np.zeros(0, META[table])
+        return np.memmap(self.folder / f"{table}.meta", META[table], "r", shape=(n,))
+
+    def augmented(self, table: str, start: int, stop: int) -> np.ndarray:
+        """(n, D+1) float32 rows [v, c] of an ANN table (see ann.py) for rows start..stop."""
+        if table == "segments_avg":
+            seg = _with_offset(self.features("segments")[start:stop])
+            parent = np.asarray(self.meta("segments")["parent_row"][start:stop])
+            obj = _with_offset(self.features("objects")[parent])
+            return (seg + obj) * np.float32(0.5)
+        return _with_offset(self.features(ANN_TABLES[table])[start:stop])
+
+    def ann(self, table: str):
+        """The FAISS index of an ANN table, or None while the table is searched exactly."""
+        entry = self.manifest.get("ann", {}).get(table)
+        if entry is None:
+            return None
+        if table not in self._ann:
+            self._ann[table] = ann.read(str(self.folder / entry["file"]))
+        return self._ann[table]
+
+    def ann_entry(self, table: str) -> dict | None:
+        return self.manifest.get("ann", {}).get(table)
+
+
+def _with_offset(feats: np.ndarray) -> np.ndarray:
+    """[f, c]: unit rows with c = 0; zero rows (unseen) with c = −1."""
+    f = np.asarray(feats, np.float32)
+    valid = np.any(f != 0, axis=1)
+    return np.concatenate([f, np.where(valid, 0.0, -1.0).astype(np.float32)[:, None]], axis=1)
+
+
+def _empty_manifest(encoder_name: str, dim: int, exact_below: int) -> dict:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "encoder": {"name": encoder_name, "dim": int(dim)},
+        "recordings": [],
+        "rows": {"objects": 0, "segments": 0},
+        "ann": {},
+        "exact_below": int(exact_below),
+    }
+
+
+def _check_encoder(manifest: dict, scene, path: str) -> None:
+    enc = manifest["encoder"]
+    if scene.encoder_name != enc["name"] or int(scene.encoder_dim) != int(enc["dim"]):
+        raise InputError(
+            f"{path}: scene made with encoder {scene.encoder_name} (dim {scene.encoder_dim}) but the index holds "
+            f"{enc['name']} (dim {enc['dim']}); rebuild that scene with --encoder {enc['name']} or make another index"
+        )
+
+
+def append_rows(folder: Path, manifest: dict, rows: SceneRows, scene: str, fingerprint: str) -> None:
+    """Append one scene's rows to the table files and record it in `manifest` (not yet written)."""
+    counts = manifest["rows"]
+    rec = len(manifest["recordings"])
+    obj_meta = rows.object_meta.copy()
+    obj_meta["recording"] = rec
+    seg_meta = rows.segment_meta.copy()
+    seg_meta["recording"] = rec
+    seg_meta["parent_row"] += counts["objects"]
+    entry = {"name": rows.name, "scene": scene, "fingerprint": fingerprint}
+    for table, feats, meta in (
+        ("objects", rows.object_features, obj_meta),
+        ("segments", rows.segment_features, seg_meta),
+    ):
+        n = counts[table]
+        for suffix, data, row_bytes in (
+            (".f16", feats, manifest["encoder"]["dim"] * 2),
+            (".meta", meta, META[table].itemsize),
+        ):
+            with open(folder / f"{table}{suffix}", "ab") as f:
+                f.truncate(n * row_bytes)  # drop what an interrupted add left past the manifest
+                f.seek(n * row_bytes)
+                f.write(np.ascontiguousarray(data).tobytes())
+        entry[table] = [n, n + len(meta)]
+        counts[table] = n + len(meta)
+    manifest["recordings"].append(entry)
+
+
+def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 10) -> None:
+    """Bring every ANN table up to the row counts: train once a table reaches `exact_below`, else append."""
+    index = FleetIndex(folder, manifest)
+    for table, base in ANN_TABLES.items():
+        rows = index.rows(base)
+        entry = manifest["ann"].get(table)
+        if entry is None and rows < max(index.exact_below, MIN_ANN_ROWS):
+            continue
+        get = lambda a, b, t=table: index.augmented(t, a, b)  # noqa: E731
+        if entry is None:
+            nlist = ann.default_nlist(rows)
+            faiss_index = ann.train(rows, index.dim, get, nlist)
+            entry = {"file": f"{table}.ivfpq", "rows": 0, **ann.AnnParams(nlist, nprobe, refine).as_dict()}
+        elif entry["rows"] == rows:
+            continue
+        else:
+            faiss_index = index.ann(table)
+        ann.add(faiss_index, entry["rows"], rows, index.dim, get)
+        tmp = folder / f".{entry['file']}.{os.getpid()}.tmp"
+        try:
+            ann.write(faiss_index, str(tmp))
+            os.replace(tmp, folder / entry["file"])
+        finally:
+            tmp.unlink(missing_ok=True)
+        entry["rows"] = rows
+        manifest["ann"][table] = entry
+        log.info("ANN %s: %d rows, %d lists", table, rows, entry["nlist"])
+
+
+def write_manifest(folder: Path, manifest: dict) -> None:
+    with atomic_output(folder / MANIFEST, "w") as f:
+        json.dump(manifest, f, indent=1)
+
+
+def add_scenes(
+    folder: str | os.PathLike, scenes: Iterable[str], *, _manifest: dict | None = None
+) -> tuple[int, int]:
+    """Append scene files to an index (already there with the same bytes: skipped). Returns (added, skipped)."""
+    folder = Path(folder)
+    manifest = _manifest if _manifest is not None else FleetIndex.open(folder).manifest
+    known = {r["name"]: r for r in manifest["recordings"]}
+    added = skipped = 0
+    for path in scenes:
+        path = str(path)
+        name = recording_name(path)
+        scene = load_scene(path)
+        fingerprint = file_fingerprint(path)
+        if not manifest["encoder"]["name"]:
+            manifest["encoder"] = {"name": scene.encoder_name, "dim": int(scene.encoder_dim)}
+        _check_encoder(manifest, scene, path)
+        if name in known:
+            if known[name]["fingerprint"] == fingerprint:
+                skipped += 1
+                continue
+            raise InputError(
+                f"{path}: recording {name!r} is already in the index with different content; "
+                "rebuild the index with `search3d-rec index build`"
+            )
+        append_rows(folder, manifest, scene_rows(scene, name), os.path.abspath(path), fingerprint)
+        known[name] = manifest["recordings"][-1]
+        added += 1
+    if added:
+        update_ann(folder, manifest)
+        write_manifest(folder, manifest)
+    return added, skipped
+
+
+def build_index(scenes: list[str], out: str | os.PathLike, *, exact_below: int = EXACT_BELOW) -> FleetIndex:
+    """A new index of `scenes` at `out` (built beside it, then moved into place; an old index is replaced)."""
+    if not scenes:
+        raise InputError("no scene files given; pass .s3d files written by `run` or `batch`")
+    out = Path(out)
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputError(f"{out}: folder {parent} does not exist")
+    if out.exists() and not (out / MANIFEST).is_file():
+        raise InputError(f"{out} exists and is not a fleet index; choose another --out")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    try:
+        manifest = _empty_manifest("", 0, exact_below)
+        for table in META:
+            for suffix in (".f16", ".meta"):
+                (tmp / f"{table}{suffix}").touch()
+        add_scenes(tmp, scenes, _manifest=manifest)
+        write_manifest(tmp, manifest)
+        os.chmod(tmp, 0o755)
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=parent))
+            os.replace(out, old / "index")
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return FleetIndex.open(out)
