@@ -12,9 +12,12 @@ hierarchical segment search (mode avg) and the object search; recall@10 is again
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # OpenMP spin-waiting ruins timings on a shared machine
+
 import argparse
 import json
-import os
 import resource
 import shutil
 import subprocess

@@ -153,6 +153,7 @@ def run_on_ray(
                     for ref in done:
                         i, job = running.pop(ref)
                         rows.append(_result(ray, ref, job, memory_gb))
+                        rows[-1]["ray_address"] = ray.get_runtime_context().gcs_address
                         if rows[-1].get("worker_died"):
                             actors[i] = start()
                         display.done(rows[-1])

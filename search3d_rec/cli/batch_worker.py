@@ -185,6 +185,7 @@ class Worker:
         row["seconds"] = time.perf_counter() - started
         row["cpu_seconds"] = time.process_time() - cpu0
         row["peak_rss_mb"] = max(self._peak, peak_rss_mb())
+        row["worker_pid"], row["encoder_id"] = os.getpid(), id(self.encoder)
         self.current, self.stage = "", "idle"
         return row
 

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 SUB_DIM = 8  # dimensions per PQ sub-quantizer (8 bits each)
-TRAIN_ROWS = 65_536  # rows sampled to train the coarse and product quantizers
+TRAIN_ROWS = 32_768  # rows sampled to train the coarse and product quantizers
+KMEANS_ITERATIONS = 10
 CHUNK = 65_536  # rows converted and added at a time (bounds the build's memory)
 SEED = 0
 
@@ -66,12 +67,12 @@ def train(rows: int, dim: int, get: Chunks, nlist: int):
 
     dp = padded_dim(dim)
     rng = np.random.default_rng(SEED)
-    take = np.sort(rng.choice(rows, size=min(rows, max(TRAIN_ROWS, 40 * nlist)), replace=False))
+    take = np.sort(rng.choice(rows, size=min(rows, max(TRAIN_ROWS, 32 * nlist)), replace=False))
     sample = _gather(get, take, dim)
     quantizer = faiss.IndexFlatIP(dp)
     index = faiss.IndexIVFPQ(quantizer, dp, nlist, dp // SUB_DIM, 8, faiss.METRIC_INNER_PRODUCT)
-    index.cp.seed = SEED
-    index.pq.cp.seed = SEED
+    index.cp.seed = index.pq.cp.seed = SEED
+    index.cp.niter = index.pq.cp.niter = KMEANS_ITERATIONS
     index.train(sample)
     return index
 
