@@ -119,11 +119,12 @@ def search_bench(folder: Path, exact: bool) -> dict:
     searcher = FleetSearcher(index, mode="avg")
     out = {}
     for level in ("segment", "object"):
-        times, found = [], []
+        times, cpu, found = [], [], []
         for i in range(len(text)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = searcher.search_embeddings(text[i : i + 1], ["q"], level, 10)[0]
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
             found.append(res)
         meta = index.meta("segments" if level == "segment" else "objects")
         starts = {r["name"]: r["segments" if level == "segment" else "objects"][0] for r in index.recordings}
@@ -134,6 +135,7 @@ def search_bench(folder: Path, exact: bool) -> dict:
         out[level] = {
             "p50_ms": float(np.percentile(warm, 50)),
             "p95_ms": float(np.percentile(warm, 95)),
+            "cpu_p50_ms": float(np.percentile(np.asarray(cpu[5:]) * 1000, 50)),
             "recall10": float(recall),
             "exact": bool(found[0].exact),
             "rows": int(len(meta)),
@@ -181,20 +183,21 @@ def lancedb_bench(folder: Path) -> dict:
     t_ann = time.perf_counter() - t0
     text = np.load(folder / "bench_queries.npy")
     truth = exact_topk(index, text, "segment")
-    times, recalls = [], []
+    times, cpu, recalls = [], [], []
     for i, t in enumerate(text):
         q = np.concatenate([t, [1.0], np.zeros(dp - dim - 1)]).astype(np.float32)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = (
             table.search(q)
             .distance_type("dot")
             .nprobes(32)
-            .refine_factor(10)
+            .refine_factor(40)
             .limit(10)
             .select(["row"])
             .to_arrow()
         )
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         recalls.append(len(set(res["row"].to_pylist()) & set(truth[i].tolist())) / 10)
     size = sum(f.stat().st_size for f in db_dir.rglob("*") if f.is_file())
     warm = np.asarray(times[5:]) * 1000
@@ -204,6 +207,7 @@ def lancedb_bench(folder: Path) -> dict:
         "disk_mb": size / 2**20,
         "p50_ms": float(np.percentile(warm, 50)),
         "p95_ms": float(np.percentile(warm, 95)),
+        "cpu_p50_ms": float(np.percentile(np.asarray(cpu[5:]) * 1000, 50)),
         "recall10": float(np.mean(recalls)),
         "rss_mb": _rss_mb(),
     }
@@ -260,7 +264,8 @@ def main() -> None:
                     mode = "exact" if r["exact"] else "ivfpq"
                     print(
                         f"{r['rows']:>9} {dim:>5} {level:>8} {mode:>7} {built['tables_s'] + built['ann_s']:>8.1f} "
-                        f"{built['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['recall10']:>9.3f} "
+                        f"{built['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['cpu_p50_ms']:>7.2f} "
+                        f"{r['recall10']:>9.3f} "
                         f"{res['rss_mb']:>7.0f}",
                         flush=True,
                     )
@@ -268,7 +273,7 @@ def main() -> None:
                 r = _child(["--_lance", str(folder)])
                 print(
                     f"{rows:>9} {dim:>5} {'segment':>8} {'lancedb':>7} {r['tables_s'] + r['ann_s']:>8.1f} "
-                    f"{r['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['recall10']:>9.3f} "
+                    f"{r['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['cpu_p50_ms']:>7.2f} {r['recall10']:>9.3f} "
                     f"{r['rss_mb']:>7.0f}",
                     flush=True,
                 )

@@ -46,7 +46,9 @@ def test_batch_writes_scenes_and_reports_the_bad_input(batch_dir):
     assert code == 2
     scenes = sorted(p.name for p in out.glob("*.s3d"))
     assert len(scenes) == 3
-    assert len([line for line in err.splitlines() if "broken.mcap" in line]) == 1  # one line for the bad input
+    assert (
+        len([line for line in err.splitlines() if "broken.mcap" in line]) == 1
+    )  # one line for the bad input
     assert "Traceback" not in err
     rows = _summary(out)
     assert rows["broken"]["status"] == "bad input"
@@ -79,8 +81,9 @@ def test_rerun_skips_finished_recordings_and_force_redoes(batch_dir):
 def test_bad_arguments_are_one_line_usage_errors(tmp_path):
     code, _, err = _call(["batch", ROOMS[0], "--no-ray", "--workers", "2", "--out-dir", str(tmp_path)])
     assert code == 2 and "--no-ray" in err
-    code, _, err = _call(["--quiet", "batch", str(tmp_path / "nothing*.mcap"), "--no-ray", "--out-dir", str(tmp_path),
-                          *COMMON])
+    code, _, err = _call(
+        ["--quiet", "batch", str(tmp_path / "nothing*.mcap"), "--no-ray", "--out-dir", str(tmp_path), *COMMON]
+    )
     assert code == 2 and "no such file" in err
 
 
@@ -103,11 +106,16 @@ def test_local_ray_gives_the_same_scenes_and_stops(batch_dir, tmp_path):
         a, b = load_scene(p), load_scene(ray_out / p.name)
         np.testing.assert_array_equal(a.hierarchy.object_ids, b.hierarchy.object_ids)
         np.testing.assert_array_equal(a.hierarchy.segment_ids, b.hierarchy.segment_ids)
-        for fa, fb in ((a.hierarchy.object_features, b.hierarchy.object_features),
-                       (a.hierarchy.segment_features, b.hierarchy.segment_features)):
+        for fa, fb in (
+            (a.hierarchy.object_features, b.hierarchy.object_features),
+            (a.hierarchy.segment_features, b.hierarchy.segment_features),
+        ):
             np.testing.assert_allclose(fa, fb, atol=2e-3)  # float16 rounding
-    left = [p for p in psutil.process_iter(["name"]) if p.pid not in before
-            and p.info["name"] in ("raylet", "gcs_server", "plasma_store")]
+    left = [
+        p
+        for p in psutil.process_iter(["name"])
+        if p.pid not in before and p.info["name"] in ("raylet", "gcs_server", "plasma_store")
+    ]
     assert not left
 
 
@@ -136,8 +144,13 @@ def test_search_ranks_the_per_scene_best_object_first(batch_dir, index_dir):
 
     _, out, _, _ = batch_dir
     enc = get_encoder("demo")
-    best = max(((search_texts(load_scene(p).hierarchy, enc, ["chair"], target="object", top=1)[0].hits[0], p)
-                for p in sorted(out.glob("*.s3d"))), key=lambda hp: hp[0].score)
+    best = max(
+        (
+            (search_texts(load_scene(p).hierarchy, enc, ["chair"], target="object", top=1)[0].hits[0], p)
+            for p in sorted(out.glob("*.s3d"))
+        ),
+        key=lambda hp: hp[0].score,
+    )
     result = _search(index_dir, "chair", "--level", "object")
     top = result["hits"][0]
     assert result["exact"] and top["kind"] == "object"

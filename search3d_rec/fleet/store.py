@@ -194,7 +194,7 @@ def append_rows(folder: Path, manifest: dict, rows: SceneRows, scene: str, finge
     manifest["recordings"].append(entry)
 
 
-def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 10) -> None:
+def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 40) -> None:
     """Bring every ANN table up to the row counts: train once a table reaches `exact_below`, else append."""
     index = FleetIndex(folder, manifest)
     for table, base in ANN_TABLES.items():
