@@ -5,6 +5,7 @@ import json
 import zipfile
 
 import numpy as np
+
 from search3d_rec.fleet import FleetIndex, FleetSearcher, store
 from search3d_rec.fleet.rows import OBJECT_META, SEGMENT_META, SceneRows, boxes
 from search3d_rec.hierarchy import Hierarchy
