@@ -249,7 +249,7 @@ def main() -> None:
     work = Path(args.work)
     print(
         f"{'rows':>9} {'dim':>5} {'level':>8} {'search':>7} {'build s':>8} {'disk MB':>8} {'p50 ms':>7} "
-        f"{'p95 ms':>7} {'recall@10':>9} {'RSS MB':>7}",
+        f"{'p95 ms':>7} {'cpu p50':>7} {'recall@10':>9} {'RSS MB':>7}",
         flush=True,
     )
     for dim in args.dims:

@@ -161,14 +161,13 @@ class FleetSearcher:
     def _hits(self, hits, obj_rows: np.ndarray, seg_rows: np.ndarray | None) -> list[FleetHit]:
         out = []
         recordings = self.index.recordings
+        objects, segments = self.index.meta("objects"), self.index.meta("segments")
         for h in hits:
             if h.kind == "object":
-                row = int(obj_rows[h.id])
-                m = self.index.meta("objects")[row]
+                m = objects[int(obj_rows[h.id])]
                 item = int(m["object"])
             else:
-                row = int(seg_rows[h.id])
-                m = self.index.meta("segments")[row]
+                m = segments[int(seg_rows[h.id])]
                 item = int(m["segment"])
             rec = recordings[int(m["recording"])]
             out.append(

@@ -54,6 +54,7 @@ class FleetIndex:
         self.folder = Path(folder)
         self.manifest = manifest
         self._ann: dict[str, object] = {}
+        self._maps: dict[tuple, np.ndarray] = {}
 
     @classmethod
     def open(cls, folder: str | os.PathLike) -> FleetIndex:
@@ -105,16 +106,23 @@ class FleetIndex:
 
     def features(self, table: str) -> np.ndarray:
         """(rows, D) float16, memory-mapped (empty array for an empty table)."""
-        n = self.rows(table)
-        if not n:
-            return np.zeros((0, self.dim), np.float16)
-        return np.memmap(self.folder / f"{table}.f16", np.float16, "r", shape=(n, self.dim))
+        return self._mapped(table, ".f16")
 
     def meta(self, table: str) -> np.ndarray:
+        """(rows,) metadata records, memory-mapped."""
+        return self._mapped(table, ".meta")
+
+    def _mapped(self, table: str, suffix: str) -> np.ndarray:
         n = self.rows(table)
-        if not n:
-            return np.zeros(0, META[table])
-        return np.memmap(self.folder / f"{table}.meta", META[table], "r", shape=(n,))
+        key = (table, suffix, n)  # a table only grows: the row count names its current extent
+        if key not in self._maps:
+            dtype, shape = (np.float16, (n, self.dim)) if suffix == ".f16" else (META[table], (n,))
+            self._maps[key] = (
+                np.memmap(self.folder / f"{table}{suffix}", dtype, "r", shape=shape)
+                if n
+                else np.zeros(shape, dtype)
+            )
+        return self._maps[key]
 
     def augmented(self, table: str, start: int, stop: int) -> np.ndarray:
         """(n, D+1) float32 rows [v, c] of an ANN table (see ann.py) for rows start..stop."""
