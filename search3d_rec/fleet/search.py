@@ -62,7 +62,7 @@ class FleetSearcher:
         self.index = index
         self.encoder = encoder
         self.mode = mode
-        self._full: SearchIndex | None = None
+        self._full: dict[str, SearchIndex] = {}
 
     def search(self, queries: Sequence[str], level: str = "auto", top: int = 10) -> list[FleetResult]:
         """Encode the texts with the index's encoder, then `search_embeddings`."""
@@ -103,25 +103,26 @@ class FleetSearcher:
         return level
 
     def _one(self, t: np.ndarray, query: str, target: str, top: int) -> FleetResult:
-        if target == "object":
-            tables = ["objects"]
-        else:
-            tables = {"avg": ["segments_avg"], "segment": ["segments"], "max": ["segments", "objects"]}[
-                self.mode
-            ]
-        if any(self.index.ann(table) is None for table in tables):
-            res = self._full_index().search(t, [query], target, self.mode, top)[0]
-            rows_obj, rows_seg = np.arange(self.index.rows("objects")), np.arange(self.index.rows("segments"))
-            return FleetResult(query, target, self._hits(res.hits, rows_obj, rows_seg), True)
+        n_obj, n_seg = self.index.rows("objects"), self.index.rows("segments")
         aug = np.concatenate([t, np.ones((1, 1), np.float32)], axis=1)
         if target == "object":
+            if self.index.ann("objects") is None:  # exact: every object (segments are not loaded)
+                res = self._exact("object").search(t, [query], "object", self.mode, top)[0]
+                return FleetResult(query, target, self._hits(res.hits, np.arange(n_obj), None), True)
             obj_rows = self._candidates("objects", aug, top)
-            sub = self._sub_index(obj_rows, None)
-            res = sub.search(t, [query], "object", self.mode, top)[0]
+            res = self._sub_index(obj_rows, None).search(t, [query], "object", self.mode, top)[0]
             return FleetResult(query, target, self._hits(res.hits, obj_rows, None), False)
-        seg_rows = self._candidates(tables[0], aug, top)
-        if self.mode == "max":
-            best_objects = self._candidates("objects", aug, top)
+        seg_table = "segments_avg" if self.mode == "avg" else "segments"
+        if self.index.ann(seg_table) is None:  # exact: the segment table is small, so is the object table
+            res = self._exact("both").search(t, [query], "segment", self.mode, top)[0]
+            return FleetResult(query, target, self._hits(res.hits, np.arange(n_obj), np.arange(n_seg)), True)
+        seg_rows = self._candidates(seg_table, aug, top)
+        if self.mode == "max":  # + the segments of the best objects (see module doc)
+            if self.index.ann("objects") is not None:
+                best_objects = self._candidates("objects", aug, top)
+            else:
+                best = self._exact("object").search(t, [query], "object", self.mode, top)[0]
+                best_objects = np.asarray([h.id for h in best.hits], np.int64)
             parents = np.asarray(self.index.meta("segments")["parent_row"])
             seg_rows = np.union1d(seg_rows, np.flatnonzero(np.isin(parents, best_objects)))
         parent = np.asarray(self.index.meta("segments")["parent_row"][seg_rows])
@@ -150,13 +151,15 @@ class FleetSearcher:
             np.ascontiguousarray(obj.T), obj_valid, seg, seg_valid, np.asarray(seg_object, np.intp)
         )
 
-    def _full_index(self) -> SearchIndex:
-        if self._full is None:
-            has_seg = self.index.rows("segments") > 0
-            seg_rows = np.arange(self.index.rows("segments")) if has_seg else None
-            parents = np.asarray(self.index.meta("segments")["parent_row"]) if has_seg else None
-            self._full = self._sub_index(np.arange(self.index.rows("objects")), seg_rows, parents)
-        return self._full
+    def _exact(self, tables: str) -> SearchIndex:
+        """Every object ("object") or every object and segment ("both"), prepared once."""
+        if tables not in self._full:
+            seg_rows = parents = None
+            if tables == "both":
+                seg_rows = np.arange(self.index.rows("segments"))
+                parents = np.asarray(self.index.meta("segments")["parent_row"])
+            self._full[tables] = self._sub_index(np.arange(self.index.rows("objects")), seg_rows, parents)
+        return self._full[tables]
 
     def _hits(self, hits, obj_rows: np.ndarray, seg_rows: np.ndarray | None) -> list[FleetHit]:
         out = []
