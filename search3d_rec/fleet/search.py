@@ -15,6 +15,7 @@ Ranking ties go to the lower row (older recording first, then lower id), as in `
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -46,6 +47,14 @@ class FleetResult:
     target: str
     hits: list[FleetHit]
     exact: bool  # every row was scored (no ANN involved)
+
+
+@functools.cache
+def _blas():
+    """The process's thread pools, inspected once (inspecting them costs milliseconds)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 class FleetSearcher:
@@ -92,7 +101,9 @@ class FleetSearcher:
         if not self.index.rows("objects"):
             return [FleetResult(q, "object", [], True) for q in queries]
         text = normalize(text)[0]
-        return [self._one(text[i : i + 1], q, self._target(q, level), top) for i, q in enumerate(queries)]
+        # One query is a matrix-vector product: BLAS threads only add hand-over (20x slower at 10k rows).
+        with _blas().limit(limits=1, user_api="blas"):
+            return [self._one(text[i : i + 1], q, self._target(q, level), top) for i, q in enumerate(queries)]
 
     def _target(self, query: str, level: str) -> str:
         has_segments = self.index.rows("segments") > 0

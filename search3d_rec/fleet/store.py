@@ -43,7 +43,7 @@ VERSION = 1
 MANIFEST = "manifest.json"
 META = {"objects": OBJECT_META, "segments": SEGMENT_META}
 ANN_TABLES = {"objects": "objects", "segments": "segments", "segments_avg": "segments"}  # ANN → row table
-EXACT_BELOW = 50_000  # rows: below this a table is searched exactly (see README: faster there)
+EXACT_BELOW = 20_000  # rows: below this a table is searched exactly (README: the measured crossover)
 MIN_ANN_ROWS = 2_048  # product quantizers need a few hundred training rows per 256 codes
 
 
