@@ -83,26 +83,46 @@ def _package_path() -> str:
     return os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
 
 
+LOOPBACK_ENV = (
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": Ray's single-machine mode, every server on 127.0.0.1
+)
+
+
 @contextmanager
 def ray_session(address: str | None, workers: int | None):
-    """A local Ray for this batch (127.0.0.1, no dashboard; shut down after) or a connection to `address`."""
-    import ray
+    """A local Ray for this batch (loopback only, no dashboard; shut down after) or a connection to `address`.
 
+    Ray turns a node address of 127.0.0.1 into the machine's routable one unless it runs in its
+    single-machine mode, which binds the GCS, raylets and workers to 127.0.0.1; the local cluster uses it
+    (also when Ray was imported before, hence the constant as well as the environment of its processes).
+    """
+    previous = os.environ.get(LOOPBACK_ENV)
     if address is None:
-        ray.init(
-            num_cpus=workers or os.cpu_count(),
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            log_to_driver=False,
-            logging_level="ERROR",
-            runtime_env={"env_vars": {"PYTHONPATH": _package_path()}},
-        )
-    else:
-        ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+        os.environ[LOOPBACK_ENV] = "0"
+    import ray
+    from ray._private import ray_constants
+
+    cluster_mode = ray_constants.ENABLE_RAY_CLUSTER
     try:
+        if address is None:
+            ray_constants.ENABLE_RAY_CLUSTER = False
+            ray.init(
+                num_cpus=workers or os.cpu_count(),
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level="ERROR",
+                runtime_env={"env_vars": {"PYTHONPATH": _package_path()}},
+            )
+        else:
+            ray.init(address=address, log_to_driver=False, logging_level="ERROR")
         yield ray
     finally:
         ray.shutdown()
+        ray_constants.ENABLE_RAY_CLUSTER = cluster_mode
+        if previous is None:
+            os.environ.pop(LOOPBACK_ENV, None)
+        else:
+            os.environ[LOOPBACK_ENV] = previous
 
 
 def run_on_ray(
