@@ -197,3 +197,41 @@ def test_search_of_a_missing_index_is_an_input_error(tmp_path):
         from search3d_rec.fleet import build_index
 
         build_index([], tmp_path / "x.index")
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_finished_scenes_and_leaves_no_partial_file(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "scenes"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "search3d_rec.cli",
+            "--quiet",
+            "batch",
+            *ROOMS,
+            "--out-dir",
+            str(out),
+            "--no-ray",
+            *COMMON,
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 600
+    while time.time() < deadline and not list(out.glob("*.s3d")):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    finished = list(out.glob("*.s3d"))
+    assert 1 <= len(finished) < len(ROOMS)
+    for p in finished:
+        load_scene(p)  # complete files only
+    assert not list(out.glob(".*tmp"))
