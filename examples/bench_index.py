@@ -117,7 +117,7 @@ def search_bench(folder: Path, exact: bool) -> dict:
         index.manifest["ann"] = {}
     text = np.load(folder / "bench_queries.npy")
     searcher = FleetSearcher(index, mode="avg")
-    out = {}
+    runs = {}
     for level in ("segment", "object"):
         times, cpu, found = [], [], []
         for i in range(len(text)):
@@ -126,6 +126,9 @@ def search_bench(folder: Path, exact: bool) -> dict:
             times.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
             found.append(res)
+        runs[level] = (times, cpu, found)
+    out = {"rss_mb": _rss_mb()}  # the search's peak, before the brute-force reference below maps everything
+    for level, (times, cpu, found) in runs.items():
         meta = index.meta("segments" if level == "segment" else "objects")
         starts = {r["name"]: r["segments" if level == "segment" else "objects"][0] for r in index.recordings}
         got = [[starts[h.recording] + h.id for h in r.hits] for r in found]
@@ -140,7 +143,6 @@ def search_bench(folder: Path, exact: bool) -> dict:
             "exact": bool(found[0].exact),
             "rows": int(len(meta)),
         }
-    out["rss_mb"] = _rss_mb()
     return out
 
 
