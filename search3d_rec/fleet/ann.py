@@ -97,9 +97,16 @@ def add(index, start: int, stop: int, dim: int, get: Chunks) -> None:
 
 def candidates(index, query: np.ndarray, k: int, nprobe: int) -> np.ndarray:
     """Row numbers of the (approximately) `k` best rows for one augmented query (1, D+1)."""
+    import faiss
+
     index.nprobe = nprobe
     dim = query.shape[1] - 1
-    _, ids = index.search(pad(query, dim), k)
+    threads = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(1)  # one query: waking a second thread costs more than it saves
+    try:
+        _, ids = index.search(pad(query, dim), k)
+    finally:
+        faiss.omp_set_num_threads(threads)
     ids = ids[0]
     return ids[ids >= 0]
 
