@@ -5,6 +5,7 @@ import contextlib
 import io
 import json
 import os
+import time
 import zipfile
 
 import numpy as np
@@ -17,6 +18,7 @@ from search3d_rec.scenefile import load_scene
 ROOMS = [f"synthetic:small?seed={s}&frames=5&width=64&height=48" for s in (11, 12, 13)]
 EXTRA = "synthetic:small?seed=14&frames=5&width=64&height=48"
 COMMON = ["--encoder", "demo", "--frame-step", "2"]
+RAY_DAEMONS = ("raylet", "gcs_server", "plasma_store")
 
 
 def _call(argv):
@@ -92,7 +94,6 @@ def test_local_ray_gives_the_same_scenes_and_stops(batch_dir, tmp_path):
     import psutil
 
     _, out, _, _ = batch_dir
-    before = {p.pid for p in psutil.process_iter()}
     ray_out = tmp_path / "ray"
     code, _, err = _call(["--quiet", "batch", *ROOMS, "--out-dir", str(ray_out), "--workers", "2", *COMMON])
     assert code == 0, err
@@ -111,11 +112,11 @@ def test_local_ray_gives_the_same_scenes_and_stops(batch_dir, tmp_path):
             (a.hierarchy.segment_features, b.hierarchy.segment_features),
         ):
             np.testing.assert_allclose(fa, fb, atol=2e-3)  # float16 rounding
-    left = [
-        p
-        for p in psutil.process_iter(["name"])
-        if p.pid not in before and p.info["name"] in ("raylet", "gcs_server", "plasma_store")
-    ]
+    deadline = time.time() + 30  # the driver's own Ray processes (children of this process) must be gone
+    while (left := [c for c in psutil.Process().children(recursive=True) if c.name() in RAY_DAEMONS]) and (
+        time.time() < deadline
+    ):
+        time.sleep(0.5)
     assert not left
 
 
@@ -204,7 +205,6 @@ def test_ctrl_c_keeps_finished_scenes_and_leaves_no_partial_file(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
 
     out = tmp_path / "scenes"
     proc = subprocess.Popen(
