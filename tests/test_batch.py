@@ -141,7 +141,7 @@ def _search(index, query, *extra):
 
 def test_search_ranks_the_per_scene_best_object_first(batch_dir, index_dir):
     from search3d_rec.encoders import get_encoder
-    from search3d_rec.search import search_texts
+    from search3d_rec.retrieval import search_texts
 
     _, out, _, _ = batch_dir
     enc = get_encoder("demo")

@@ -9,7 +9,7 @@ import numpy as np
 from search3d_rec.fleet import FleetIndex, FleetSearcher, store
 from search3d_rec.fleet.rows import OBJECT_META, SEGMENT_META, SceneRows, boxes
 from search3d_rec.hierarchy import Hierarchy
-from search3d_rec.search import search as scene_search
+from search3d_rec.retrieval import search as scene_search
 
 DIM = 32
 
@@ -52,7 +52,7 @@ def test_exact_search_matches_the_scene_search(tmp_path):
     parts = [_rows(rng, f"r{i}", 20) for i in range(3)]
     index = _index(tmp_path, parts, exact_below=10**9)
     text = _unit(rng.standard_normal((3, DIM)))
-    # the same rows as one hierarchy: search3d_rec.search is the reference
+    # the same rows as one hierarchy: search3d_rec.retrieval is the reference
     feats_o = np.concatenate([p.object_features for p in parts]).astype(np.float32)
     feats_s = np.concatenate([p.segment_features for p in parts]).astype(np.float32)
     parent = np.concatenate([p.segment_meta["parent_row"] + 20 * i for i, p in enumerate(parts)])

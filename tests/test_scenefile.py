@@ -7,9 +7,9 @@ import pytest
 from search3d_rec import scenefile
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.retrieval import search
 from search3d_rec.scan import Mesh
 from search3d_rec.scenefile import check_encoder, load_scene, save_scene
-from search3d_rec.search import search
 from search3d_rec.segment_features.merging import MergeRecord
 
 
@@ -139,7 +139,8 @@ def test_newer_version_refused(tmp_path):
     mesh, h, _ = _scene()
     save_scene(tmp_path / "s.s3d", mesh, h, "demo", 32, {}, {})
     _rewrite_header(tmp_path / "s.s3d", tmp_path / "new.s3d", version=scenefile.FORMAT_VERSION + 1)
-    with pytest.raises(InputError, match=r"newer search3d-rec \(format v2\); upgrade"):
+    newer = scenefile.FORMAT_VERSION + 1
+    with pytest.raises(InputError, match=rf"newer search3d-rec \(format v{newer}\); upgrade"):
         load_scene(tmp_path / "new.s3d")
 
 

@@ -20,16 +20,8 @@ import sys
 import time
 
 from search3d_rec.cli.batch_worker import Job, Worker, expand_inputs, input_fingerprint, is_done, output_name
+from search3d_rec.cli.common import DEVICES, config_option, loader_options, pipeline_config
 from search3d_rec.errors import InputError
-
-CONFIG_FLAGS = {  # flag → (PipelineConfig field, type)
-    "--encoder": ("encoder", str),
-    "--objects": ("objects", str),
-    "--segments2d": ("segments2d", str),
-    "--frame-step": ("frame_step", int),
-    "--max-frames": ("max_frames", int),
-    "--device": ("device", str),
-}
 
 
 def add_parser(subparsers) -> None:
@@ -51,9 +43,22 @@ def add_parser(subparsers) -> None:
         metavar="GB",
         help="memory bound per worker: Ray schedules by it and a worker above it is stopped",
     )
-    for flag, (field, kind) in CONFIG_FLAGS.items():
-        p.add_argument(flag, dest=field, type=kind, default=None, help=f"as for `run` ({field})")
-    p.add_argument("--no-merge", dest="merge", action="store_const", const=False, default=None)
+    config_option(
+        p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo"
+    )
+    config_option(p, "--objects", "objects", "geometric | masks:PATH | gt")
+    config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
+    config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
+    config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
+    config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+    p.add_argument(
+        "--no-merge",
+        dest="merge",
+        action="store_const",
+        const=False,
+        default=None,
+        help="skip semantic merging (ablation)",
+    )
     p.add_argument("--loader", help="force a loader by name")
     p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="loader option (repeatable)")
     p.add_argument("--poses", choices=["input", "kiss-icp"], default="input")
@@ -62,37 +67,18 @@ def add_parser(subparsers) -> None:
 def _config(args: argparse.Namespace) -> dict:
     import dataclasses
 
-    from search3d_rec.pipeline import PipelineConfig
-
-    given = {f: getattr(args, f) for f, _ in CONFIG_FLAGS.values() if getattr(args, f, None) is not None}
-    if args.merge is not None:
-        given["merge"] = args.merge
-    if given.get("frame_step", 1) < 1 or (given.get("max_frames") or 1) < 1:
+    if (args.frame_step is not None and args.frame_step < 1) or (
+        args.max_frames is not None and args.max_frames < 1
+    ):
         raise InputError("--frame-step and --max-frames must be at least 1")
-    return dataclasses.asdict(PipelineConfig(**given))
-
-
-def _options(items: list[str] | None) -> dict:
-    options = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise InputError(f"--opt expects key=value, got {item!r}")
-        for cast in (int, float):
-            try:
-                value = cast(value)
-                break
-            except ValueError:
-                pass
-        options[key.strip().replace("-", "_")] = value
-    return options
+    return dataclasses.asdict(pipeline_config(args))
 
 
 def plan(args: argparse.Namespace, config: dict, encoder_name: str) -> tuple[list[Job], list[dict]]:
     """The jobs to run and the result rows already known (skipped, or globs that matched nothing)."""
     inputs, missing = expand_inputs(args.inputs)
     out_dir = os.path.abspath(args.out_dir)
-    options = _options(args.opt)
+    options = loader_options(args)
     settings = {
         "config": config,
         "encoder": encoder_name,

@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from search3d_rec.arrays import normalize_rows
+from search3d_rec.errors import InputError
+
 AP_OVERLAPS = np.arange(0.5, 0.95, 0.05)  # 0.50 … 0.90 (9 values)
 ALL_OVERLAPS = np.append(AP_OVERLAPS, 0.25)
 
@@ -69,13 +72,27 @@ class _Pred:
 
 
 def _as_bool_mask(mask: np.ndarray, n: int) -> np.ndarray:
+    """A prediction's (n,) boolean vertex mask from a boolean mask, a 0/1 integer mask of length n, or an
+    array of vertex indices. An integer array of length n holding only 0 and 1 is read as a mask; an
+    integer array of length n with other values is ambiguous (indices or labels?) and refused."""
     mask = np.asarray(mask)
     if mask.dtype == bool:
         if mask.shape != (n,):
-            raise ValueError(f"prediction mask has {mask.shape[0]} entries, ground truth {n}")
+            raise InputError(f"prediction mask has {mask.shape[0]} entries, ground truth {n}")
         return mask
+    if not np.issubdtype(mask.dtype, np.integer):
+        raise InputError(f"prediction mask must be boolean, 0/1 or vertex indices (integers), got {mask.dtype}")
+    if mask.shape == (n,) and n > 0:
+        values = np.unique(mask)
+        if np.isin(values, (0, 1)).all():
+            return mask.astype(bool)
+        raise InputError(f"prediction mask has {n} integer entries (one per vertex) but values other than 0/1; "
+                         "pass a boolean mask, a 0/1 mask or an array of vertex indices of another length")
+    mask = mask.reshape(-1).astype(np.int64)
+    if mask.size and (mask.min() < 0 or mask.max() >= n):
+        raise InputError(f"prediction vertex indices must lie in [0, {n - 1}]")
     out = np.zeros(n, dtype=bool)
-    out[mask.astype(np.int64)] = True
+    out[mask] = True
     return out
 
 
@@ -253,10 +270,8 @@ def assign_labels(mask_features: np.ndarray, text_features: np.ndarray, all_ones
 
     OpenMask3D and Open3DIS give every mask confidence 1.0; both conventions are supported.
     """
-    f = np.asarray(mask_features, dtype=np.float32)
-    t = np.asarray(text_features, dtype=np.float32)
-    f = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12)
-    t = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    f = normalize_rows(mask_features)
+    t = normalize_rows(text_features)
     sims = f @ t.T
     labels = np.argmax(sims, axis=1)
     conf = np.ones(len(labels)) if all_ones else sims[np.arange(len(labels)), labels]

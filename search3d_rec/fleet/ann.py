@@ -3,7 +3,7 @@
 Every score the search uses is an inner product of the query [t, 1] with a stored vector [v, c]:
 
 * object / segment cosine:  v = f (unit), c = 0; an unseen item (zero feature) has v = 0, c = −1, so it
-  scores `ZERO_FEATURE_SCORE` exactly as in `search3d_rec.search`;
+  scores `ZERO_FEATURE_SCORE` exactly as in `search3d_rec.retrieval`;
 * segment "avg" score ½(cos(t, f_obj) + cos(t, f_seg)):  v = ½(f_obj + f_seg), c = 0 — the same rule per
   term (a zero term contributes −½ to c).
 

@@ -1,4 +1,4 @@
-"""Hierarchical search across recordings: the per-scene scoring of `search3d_rec.search`, over an index.
+"""Hierarchical search across recordings: the per-scene scoring of `search3d_rec.retrieval`, over an index.
 
 Scores are exactly those of `query` on one scene (object cosine; segment ½(object + segment cosine),
 max, or the segment's own, by `mode`; unseen items −1), computed by the same `SearchIndex`. What differs
@@ -24,7 +24,7 @@ import numpy as np
 from search3d_rec.errors import InputError
 from search3d_rec.fleet import ann
 from search3d_rec.fleet.store import FleetIndex
-from search3d_rec.search import MODES, TARGETS, SearchIndex, auto_level, normalize
+from search3d_rec.retrieval import MODES, TARGETS, SearchIndex, auto_level, normalize
 
 
 @dataclass

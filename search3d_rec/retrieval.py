@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 
@@ -35,6 +36,8 @@ Classifier = Callable[[str], str]
 
 @dataclass
 class Hit:
+    """One ranked answer: an object or a segment, its owning object and its score."""
+
     rank: int  # 0-based
     kind: str  # "object" | "segment"
     id: int  # object id or segment id
@@ -45,6 +48,8 @@ class Hit:
 
 @dataclass
 class QueryResult:
+    """The answer to one query: ranked hits and the scores of every object and segment."""
+
     query: str
     target: str  # "object" | "segment"
     object_scores: np.ndarray  # (M,) float32 cos(t, f_obj)
@@ -57,10 +62,8 @@ def normalize(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float32)
     if not np.isfinite(x).all():
         raise InputError("features or query embeddings contain NaN/inf; rebuild the scene or check the encoder")
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    valid = norm[..., 0] > 0
-    out = np.divide(x, norm, out=np.zeros_like(x), where=norm > 0)
-    return np.ascontiguousarray(out), valid
+    out = normalize_rows(x)
+    return out, out.any(axis=-1)
 
 
 # Attribute words (materials, finishes, colours): such queries describe parts as much as objects, so
