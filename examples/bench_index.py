@@ -110,11 +110,14 @@ def exact_topk(index: store.FleetIndex, text: np.ndarray, level: str, k: int = 1
     return best
 
 
-def search_bench(folder: Path, exact: bool) -> dict:
+def search_bench(folder: Path, exact: bool, refine: int | None = None, nprobe: int | None = None) -> dict:
     """Latency p50/p95 and recall@10 of the index's search (run in its own process for a clean RSS)."""
     index = store.FleetIndex.open(folder)
     if exact:
         index.manifest["ann"] = {}
+    for entry in index.manifest["ann"].values():  # search-time settings (they are stored at build time)
+        entry["refine"] = refine or entry["refine"]
+        entry["nprobe"] = nprobe or entry["nprobe"]
     text = np.load(folder / "bench_queries.npy")
     searcher = FleetSearcher(index, mode="avg")
     runs = {}
@@ -235,6 +238,9 @@ def main() -> None:
     )
     p.add_argument("--lancedb", action="store_true", help="also measure LanceDB on the same vectors")
     p.add_argument("--keep", action="store_true")
+    p.add_argument("--search-only", metavar="INDEX", help="only time searches of an index --keep left")
+    p.add_argument("--refine", type=int, default=None, help="rerank top x refine candidates (search only)")
+    p.add_argument("--nprobe", type=int, default=None, help="inverted lists probed (search only)")
     p.add_argument("--_build", nargs=3, help=argparse.SUPPRESS)
     p.add_argument("--_search", nargs=2, help=argparse.SUPPRESS)
     p.add_argument("--_lance", nargs=1, help=argparse.SUPPRESS)
@@ -243,7 +249,19 @@ def main() -> None:
         print(json.dumps(make_index(Path(args._build[0]), int(args._build[1]), int(args._build[2]))))
         return
     if args._search:
-        print(json.dumps(search_bench(Path(args._search[0]), args._search[1] == "exact")))
+        res = search_bench(Path(args._search[0]), args._search[1] == "exact", args.refine, args.nprobe)
+        print(json.dumps(res))
+        return
+    if args.search_only:
+        res = search_bench(Path(args.search_only), False, args.refine, args.nprobe)
+        for level in ("segment", "object"):
+            r = res[level]
+            print(
+                f"{r['rows']:>9} {level:>8} refine {args.refine} nprobe {args.nprobe}: p50 {r['p50_ms']:.2f} ms, "
+                f"p95 {r['p95_ms']:.2f} ms, CPU p50 {r['cpu_p50_ms']:.2f} ms, recall@10 {r['recall10']:.3f}, "
+                f"RSS {res['rss_mb']:.0f} MB",
+                flush=True,
+            )
         return
     if args._lance:
         print(json.dumps(lancedb_bench(Path(args._lance[0]))))
