@@ -89,6 +89,18 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _rss_split() -> dict:
+    """Current resident memory: anonymous (heap, PQ codes) and file-backed (memory-mapped table pages the
+    kernel may drop at any time), MB."""
+    fields = {}
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(("RssAnon", "RssFile")):
+                key, value = line.split(":")
+                fields[key.strip().lower() + "_mb"] = int(value.split()[0]) / 1024
+    return fields
+
+
 def exact_topk(index: store.FleetIndex, text: np.ndarray, level: str, k: int = 10) -> np.ndarray:
     """Brute-force top-k rows (Q, k) of the avg segment score or the object cosine, in chunks."""
     obj = index.features("objects")
@@ -130,7 +142,7 @@ def search_bench(folder: Path, exact: bool, refine: int | None = None, nprobe: i
             cpu.append(time.process_time() - c0)
             found.append(res)
         runs[level] = (times, cpu, found)
-    out = {"rss_mb": _rss_mb()}  # the search's peak, before the brute-force reference below maps everything
+    out = {"rss_mb": _rss_mb(), **_rss_split()}  # the search's peak, before the brute-force reference below
     for level, (times, cpu, found) in runs.items():
         meta = index.meta("segments" if level == "segment" else "objects")
         starts = {r["name"]: r["segments" if level == "segment" else "objects"][0] for r in index.recordings}
