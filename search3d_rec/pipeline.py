@@ -65,6 +65,7 @@ class PipelineResult:
     timings: dict[str, float] = field(default_factory=dict)
     counts: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)  # caveats for the summary (honest answers)
+    best_views: Any = None  # best_views.BestViews: the frame showing each object / segment best
 
 
 DEMO_NOTE = (
@@ -347,9 +348,13 @@ def run_pipeline(
                       {"merges": len(merges), "segments": hierarchy.num_segments})
 
     hierarchy.params.update(_method_params(config, encoder))
+    from search3d_rec.best_views import best_views
+
+    with timed(timings, "5c best views"):
+        best = best_views(scan, hierarchy, selection, depth_tol=config.object_depth_tol)
 
     # 6 scene file + search
-    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts, notes)
+    result = PipelineResult(scan, mesh, hierarchy, merges, [], timings, counts, notes, best)
     if scene_out:
         with timed(timings, "6 scene file"):
             write_scene(result, scene_out, encoder)
@@ -371,7 +376,7 @@ def _method_params(config: PipelineConfig, encoder) -> dict:
     return params
 
 
-def write_scene(result: PipelineResult, path: str, encoder) -> None:
+def write_scene(result: PipelineResult, path: str, encoder, extra_provenance: dict | None = None) -> None:
     from search3d_rec import __version__
     from search3d_rec.scenefile import save_scene
 
@@ -384,9 +389,10 @@ def write_scene(result: PipelineResult, path: str, encoder) -> None:
         "pose_source": scan.pose_source,
         "tool_version": __version__,
         "created_unix": int(time.time()),
+        **(extra_provenance or {}),
     }
     save_scene(path, result.mesh, result.hierarchy, encoder.name, encoder.dim,
-               params=result.hierarchy.params, provenance=provenance, merges=result.merges)
+               params=result.hierarchy.params, provenance=provenance, merges=result.merges, views=result.best_views)
 
 
 def answer_queries(hierarchy: Hierarchy, encoder, queries: list[str], *, level: str = "auto",
