@@ -13,7 +13,7 @@ from loaders.mcap.decode import (
     CameraModel,
     decode_image,
 )
-from loaders.mcap.index import LogIndex, MsgRef, TopicInfo, detect, index_for
+from loaders.mcap.index import LogIndex, MsgRef, TopicInfo, detect, index_for, report_damage
 from loaders.mcap.lidar import McapLidar
 from loaders.mcap.messages import MessageReader
 from loaders.mcap.topics import Plan, lidar_topics, make_plan, output_K
@@ -121,6 +121,7 @@ def open_mcap(path: str, **options) -> Scan:
         )
     index = index_for(path)
     plan = make_plan(index, options)
+    report_damage(index)
     if plan.lidar is not None:
         _pose_from_lidar(index, plan, options)
     if plan.skipped:

@@ -20,7 +20,7 @@ from search3d_rec.errors import InputError
 log = logging.getLogger("search3d_rec")
 
 # Command modules, in the order `--help` lists them.
-COMMANDS = ("run", "query", "inspect", "bench", "eval", "calibrate", "train")
+COMMANDS = ("run", "query", "inspect", "bench", "eval", "calibrate", "train", "batch", "index", "search", "view")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,30 +46,34 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse `argv`, run the command, turn every error into one line and an exit code."""
-    argv = sys.argv[1:] if argv is None else argv
-    debug = "--debug" in argv
-    logging.basicConfig(level=logging.INFO if debug else logging.WARNING, format="%(levelname)s: %(message)s")
-    logging.getLogger("search3d_rec").setLevel(logging.WARNING if "--quiet" in argv else logging.INFO)
+    """Parse `argv`, run the command, turn every error into one line and an exit code.
+
+    Global flags may follow the subcommand; SIGTERM cleans up like Ctrl-C (exit 143 / 130)."""
+    from search3d_rec.cli.checks import Terminated, signals_raise
+    from search3d_rec.cli.console import configure_logging, global_flags_first, held_warnings, one_line
+
+    argv = global_flags_first(list(sys.argv[1:] if argv is None else argv))
+    debug, quiet = "--debug" in argv, "--quiet" in argv
+    configure_logging(debug, quiet)
     try:
-        args = build_parser().parse_args(argv)
-        return _command(args.command).run(args)
+        with signals_raise(), held_warnings(quiet and not debug):
+            args = build_parser().parse_args(argv)
+            return _command(args.command).run(args)
     except InputError as err:
-        print(f"search3d-rec: error: {_one_line(str(err))}", file=sys.stderr)
+        print(f"search3d-rec: error: {one_line(str(err))}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("search3d-rec: terminated (SIGTERM); no output was replaced", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print("search3d-rec: interrupted", file=sys.stderr)
+        print("search3d-rec: interrupted; no output was replaced", file=sys.stderr)
         return 130
     except Exception as err:  # noqa: BLE001 - the last line of defence: no tracebacks for users
         if debug:
             raise
         print(
-            f"search3d-rec: internal error: {type(err).__name__}: {_one_line(str(err))} "
+            f"search3d-rec: internal error: {type(err).__name__}: {one_line(str(err), 200)} "
             "(rerun with --debug for the traceback)",
             file=sys.stderr,
         )
         return 1
-
-
-def _one_line(text: str) -> str:
-    return " ".join(text.split())

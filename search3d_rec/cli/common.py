@@ -62,6 +62,9 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
         help="where camera poses come from (kiss-icp: estimate them from depth)",
     )
     p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="any other loader option (repeatable)")
+    from loaders import supported_inputs
+
+    p.epilog = "inputs: " + supported_inputs()
 
 
 def open_input(args: argparse.Namespace):

@@ -23,37 +23,49 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from search3d_rec.cli.checks import check_queries, check_top
     from search3d_rec.encoders import get_encoder
+    from search3d_rec.outputs import OutputPlan
     from search3d_rec.pipeline import answer_queries
     from search3d_rec.scenefile import check_encoder, load_scene
 
+    config = pipeline_config(args, encoder="auto")
+    check_top(config.top)
+    check_queries(args.query)
+    plan = OutputPlan({"--out": args.out}, inputs=[args.scene])
     if not os.path.exists(args.scene):
         raise InputError(
             f"scene file {args.scene} not found; write one with `search3d-rec run INPUT --scene-out {args.scene}`"
         )
-    config = pipeline_config(args, encoder="auto")
     scene = load_scene(args.scene)
     encoder = get_encoder(args.encoder or scene.encoder_name, device=config.device)
     check_encoder(scene, encoder)
     for q in args.query:
         encoder.check_query(q)
     recorder = None
-    if args.out:
-        from recorders.rerun import RerunRecorder
+    with plan:
+        if args.out:
+            from recorders.rerun import RerunRecorder
 
-        recorder = RerunRecorder(args.out)
-        recorder.on_geometry(scene.mesh, "scene file")
-    results = answer_queries(
-        scene.hierarchy,
-        encoder,
-        args.query,
-        level=config.level,
-        mode=config.search_mode,
-        top=config.top,
-        mesh=scene.mesh,
-        recorder=recorder,
-    )
-    if recorder is not None:
-        recorder.close()
+            recorder = RerunRecorder(args.out, partial=plan.partial("--out"))
+        try:
+            if recorder is not None:
+                recorder.on_geometry(scene.mesh, "scene file")
+            results = answer_queries(
+                scene.hierarchy,
+                encoder,
+                args.query,
+                level=config.level,
+                mode=config.search_mode,
+                top=config.top,
+                mesh=scene.mesh,
+                recorder=recorder,
+            )
+        except BaseException:
+            if recorder is not None:
+                recorder.abort()
+            raise
+        if recorder is not None:
+            recorder.close()
     print_results(results, args.json)
     return 0
