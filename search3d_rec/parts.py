@@ -4,7 +4,10 @@ A port of the algorithm described for ScanNet's `segmentator.cpp` (normals as a 
 normals, three directed edges per face, convexity-aware weights, union by rank with the threshold update
 τ = w + k/size, one small-segment merge pass). Search3D runs it per object with k = 0.05 and ≥ 100 vertices
 and then dissolves segments under 30 vertices into the nearest kept segment. All geometry is float32, like
-the C++; the union-find loops are compiled with numba.
+the C++, and vertex normals and edge weights are bit-identical to the tool's (tests/test_parts.py checks
+them against plain scalar versions of its rules). The one deliberate difference is the order of edges of
+equal weight: ours is the edge order (deterministic), the tool's unstable sort leaves it unspecified. The
+kernels are compiled with numba; a radix sort carries the edge endpoints along so the union-find streams.
 """
 
 from __future__ import annotations
@@ -32,12 +35,15 @@ SEARCH3D_CLEANUP_MIN = 30
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Running (unweighted) mean of the unit normals of each vertex's faces, in face order, not re-normalised.
 
+    Blended exactly as the Segmentator does, in float32: t = 1/(count+1), n = t·n_f + (1 − t)·n (a lerp;
+    `n += (n_f − n)/(count+1)` is the same mean but rounds differently at 12–25 % of the vertices).
     A zero-area face has a NaN normal (0/0, as in the C++), which poisons its vertices' normals; the edge
-    weights of such vertices become NaN and are handled in `_edge_weights`.
+    weights of such vertices become NaN and are handled in `_edge_weights_kernel`.
     """
     n = vertices.shape[0]
     normals = np.zeros((n, 3), dtype=np.float32)
     counts = np.zeros(n, dtype=np.int64)
+    one = np.float32(1.0)
     for f in range(faces.shape[0]):
         i1, i2, i3 = faces[f, 0], faces[f, 1], faces[f, 2]
         ax = vertices[i2, 0] - vertices[i1, 0]
@@ -52,10 +58,11 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         norm = np.float32(np.sqrt(cx * cx + cy * cy + cz * cz))
         cx, cy, cz = cx / norm, cy / norm, cz / norm
         for v in (i1, i2, i3):
-            c = np.float32(counts[v] + 1)
-            normals[v, 0] += (cx - normals[v, 0]) / c
-            normals[v, 1] += (cy - normals[v, 1]) / c
-            normals[v, 2] += (cz - normals[v, 2]) / c
+            t = one / np.float32(counts[v] + 1)
+            s = one - t
+            normals[v, 0] = t * cx + s * normals[v, 0]
+            normals[v, 1] = t * cy + s * normals[v, 1]
+            normals[v, 2] = t * cz + s * normals[v, 2]
             counts[v] += 1
     return normals
 
@@ -105,12 +112,13 @@ def _edge_weights_kernel(vertices: np.ndarray, normals: np.ndarray, faces: np.nd
             dy = vertices[b, 1] - vertices[a, 1]
             dz = vertices[b, 2] - vertices[a, 2]
             length = np.float32(np.sqrt(dx * dx + dy * dy + dz * dz))
+            dx, dy, dz = dx / length, dy / length, dz / length  # unit direction first, as the tool does
             dot = (
                 normals[a, 0] * normals[b, 0] + normals[a, 1] * normals[b, 1] + normals[a, 2] * normals[b, 2]
             )
             weight = np.float32(1.0) - dot
             convex = normals[b, 0] * dx + normals[b, 1] * dy + normals[b, 2] * dz
-            if convex / length > 0:
+            if convex > 0:
                 weight = weight * weight
             w[3 * f + j] = np.float32(np.inf) if np.isnan(weight) else weight
     return w
@@ -118,7 +126,8 @@ def _edge_weights_kernel(vertices: np.ndarray, normals: np.ndarray, faces: np.nd
 
 def sort_edges(w: np.ndarray) -> np.ndarray:
     """Edge order by ascending weight, ties by edge index (a stable sort, computed as one sort of unique
-    64-bit keys: the float32 bits made order-preserving, then the index)."""
+    64-bit keys: the float32 bits made order-preserving, then the index). The readable definition of the
+    order `_sorted_edges` produces."""
     bits = np.ascontiguousarray(w, dtype=np.float32).view(np.uint32).astype(np.uint64)
     negative = (bits >> np.uint64(31)) == 1
     bits = np.where(negative, ~bits & np.uint64(0xFFFFFFFF), bits | np.uint64(0x80000000))
@@ -126,56 +135,125 @@ def sort_edges(w: np.ndarray) -> np.ndarray:
     return (np.sort(keys) & np.uint64(0xFFFFFFFF)).astype(np.int64)
 
 
+# Union-find state, one row per vertex so that a root's fields share a cache line.
+_PARENT, _RANK, _SIZE, _TAU = 0, 1, 2, 3
+
+
 @numba.njit(cache=True)
-def _find(parent: np.ndarray, x: int) -> int:
-    """Root of x; compresses only the queried node (as the Segmentator does)."""
-    y = x
-    while parent[y] != y:
-        y = parent[y]
-    parent[x] = y
+def _find(state: np.ndarray, x: int) -> int:
+    """Root of x, halving the path on the way (every node then points to its grandparent).
+
+    The Segmentator compresses only the queried node; roots depend only on the joins (union by rank),
+    never on how paths are compressed, so the partition and its root ids are the same, with shorter walks.
+    """
+    while state[x, _PARENT] != x:
+        state[x, _PARENT] = state[state[x, _PARENT], _PARENT]
+        x = state[x, _PARENT]
+    return x
+
+
+@numba.njit(cache=True)
+def _join(state: np.ndarray, x: int, y: int) -> int:
+    """Union by rank of two roots: y becomes the parent unless x has the higher rank; returns the new root."""
+    if state[x, _RANK] > state[y, _RANK]:
+        state[y, _PARENT] = x
+        state[x, _SIZE] += state[y, _SIZE]
+        return x
+    state[x, _PARENT] = y
+    state[y, _SIZE] += state[x, _SIZE]
+    if state[x, _RANK] == state[y, _RANK]:
+        state[y, _RANK] += 1
     return y
 
 
 @numba.njit(cache=True)
-def _join(parent: np.ndarray, rank: np.ndarray, size: np.ndarray, x: int, y: int) -> None:
-    """Union by rank of two roots: y becomes the parent unless x has the higher rank."""
-    if rank[x] > rank[y]:
-        parent[y] = x
-        size[x] += size[y]
-    else:
-        parent[x] = y
-        size[y] += size[x]
-        if rank[x] == rank[y]:
-            rank[y] += 1
+def _float_keys(w: np.ndarray) -> np.ndarray:
+    """uint32 keys whose unsigned order is the float32 order of `w` (sign bit flipped for w ≥ 0, all bits
+    for w < 0)."""
+    bits = w.view(np.uint32)
+    keys = np.empty(bits.shape[0], dtype=np.uint32)
+    for i in range(bits.shape[0]):
+        b = bits[i]
+        keys[i] = ~b if b >> np.uint32(31) else b | np.uint32(0x80000000)
+    return keys
+
+
+_RADIX_BITS = 8  # 4 passes of 256 buckets over (key, packed endpoints)
+
+
+@numba.njit(cache=True)
+def _sorted_edges(faces: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, b, w) of all face edges sorted by w, ties in edge order 3·f + j — the order of `sort_edges`.
+
+    An LSD radix sort (stable, so ties keep edge order) that carries both endpoints along packed in one
+    int64, so the union-find passes stream through contiguous arrays instead of jumping to
+    `faces[e // 3]` and `w[e]` in sorted order (a cache miss per edge on large meshes).
+    """
+    m = 3 * faces.shape[0]
+    keys = _float_keys(w)
+    ends = np.empty(m, dtype=np.int64)
+    for f in range(faces.shape[0]):
+        for j in range(3):
+            ends[3 * f + j] = (np.int64(faces[f, _EDGE_FROM[j]]) << 32) | np.int64(faces[f, _EDGE_TO[j]])
+    keys2 = np.empty_like(keys)
+    ends2 = np.empty_like(ends)
+    buckets = 1 << _RADIX_BITS
+    mask = np.uint32(buckets - 1)
+    for p in range(32 // _RADIX_BITS):
+        shift = np.uint32(p * _RADIX_BITS)
+        start = np.zeros(buckets + 1, dtype=np.int64)
+        for i in range(m):
+            start[((keys[i] >> shift) & mask) + 1] += 1
+        if start.max() == m:  # every key has the same digit here: the pass would not move anything
+            continue
+        for d in range(buckets):
+            start[d + 1] += start[d]
+        for i in range(m):
+            d = (keys[i] >> shift) & mask
+            t = start[d]
+            start[d] = t + 1
+            keys2[t] = keys[i]
+            ends2[t] = ends[i]
+        keys, keys2 = keys2, keys
+        ends, ends2 = ends2, ends
+    ea = np.empty(m, dtype=np.int32)
+    eb = np.empty(m, dtype=np.int32)
+    ws = np.empty(m, dtype=np.uint32)
+    for i in range(m):
+        ea[i] = ends[i] >> 32
+        eb[i] = ends[i] & 0xFFFFFFFF
+        k = keys[i]
+        ws[i] = k & np.uint32(0x7FFFFFFF) if k >> np.uint32(31) else ~k
+    return ea, eb, ws.view(np.float32)
 
 
 @numba.njit(cache=True)
 def _felzenszwalb(
-    num_vertices: int, faces: np.ndarray, order: np.ndarray, w: np.ndarray, k: float, min_vertices: int
+    num_vertices: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_vertices: int
 ) -> np.ndarray:
-    """Main pass with τ = w + k/size, then the small-segment pass, over the face edges in `order`."""
-    parent = np.arange(num_vertices)
-    rank = np.zeros(num_vertices, dtype=np.int64)
-    size = np.ones(num_vertices, dtype=np.int64)
+    """Main pass with τ = w + k/size, then the small-segment pass, over edges (ea, eb, w) sorted by w."""
+    state = np.empty((num_vertices, 4), dtype=np.int32)  # parent, rank, size, τ (float32 bits)
+    tau = state.view(np.float32)[:, _TAU]
     kf = np.float32(k)
-    tau = np.full(num_vertices, kf, dtype=np.float32)
-    for e in order:
-        f, j = e // 3, e % 3
-        ra = _find(parent, faces[f, _EDGE_FROM[j]])
-        rb = _find(parent, faces[f, _EDGE_TO[j]])
-        if ra != rb and w[e] <= tau[ra] and w[e] <= tau[rb]:
-            _join(parent, rank, size, ra, rb)
-            r = _find(parent, ra)
-            tau[r] = w[e] + kf / np.float32(size[r])
-    for e in order:
-        f, j = e // 3, e % 3
-        ra = _find(parent, faces[f, _EDGE_FROM[j]])
-        rb = _find(parent, faces[f, _EDGE_TO[j]])
-        if ra != rb and (size[ra] < min_vertices or size[rb] < min_vertices):
-            _join(parent, rank, size, ra, rb)
+    for v in range(num_vertices):
+        state[v, _PARENT] = v
+        state[v, _RANK] = 0
+        state[v, _SIZE] = 1
+        tau[v] = kf
+    for i in range(ea.shape[0]):
+        ra = _find(state, ea[i])
+        rb = _find(state, eb[i])
+        if ra != rb and w[i] <= tau[ra] and w[i] <= tau[rb]:
+            r = _join(state, ra, rb)
+            tau[r] = w[i] + kf / np.float32(state[r, _SIZE])
+    for i in range(ea.shape[0]):
+        ra = _find(state, ea[i])
+        rb = _find(state, eb[i])
+        if ra != rb and (state[ra, _SIZE] < min_vertices or state[rb, _SIZE] < min_vertices):
+            _join(state, ra, rb)
     roots = np.empty(num_vertices, dtype=np.int64)
     for v in range(num_vertices):
-        roots[v] = _find(parent, v)
+        roots[v] = _find(state, v)
     return roots
 
 
@@ -193,8 +271,10 @@ def segment_mesh(
 ) -> np.ndarray:
     """Felzenszwalb segmentation of a triangle mesh → (N,) int32 labels 0..S-1 (Segmentator semantics).
 
-    Edges are sorted with a stable sort so that labels are deterministic (the C++ sort is unstable, so
-    results match it in statistics, not label for label). Vertices in no face stay singleton segments.
+    Normals and edge weights are bit-identical to the Segmentator's. Edges of equal weight (coplanar faces
+    give w = 0 exactly, so ties are common) are taken in edge order 3·f + j: a deterministic tie rule,
+    where the C++ `std::sort` is unstable and its order among ties is unspecified, so the two partitions can
+    differ where ties meet a threshold. Vertices in no face stay singleton segments.
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float32)
     faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
@@ -207,7 +287,8 @@ def segment_mesh(
         raise InputError(f"segmentation threshold k must be > 0 (got {k}); pass e.g. k=0.05")
     normals = _vertex_normals(vertices, faces)
     w = _edge_weights_kernel(vertices, normals, faces)
-    roots = _felzenszwalb(n, faces, sort_edges(w), w, float(k), int(min_vertices))
+    ea, eb, ws = _sorted_edges(faces, w)
+    roots = _felzenszwalb(n, ea, eb, ws, float(k), int(min_vertices))
     return relabel_by_first_vertex(roots)
 
 

@@ -200,3 +200,166 @@ def test_compiled_weights_and_sort_match_the_reference():
     assert np.allclose(ref[np.isfinite(ref)], fast[np.isfinite(fast)], atol=1e-6)
     w = np.array([0.5, 0.0, -1e-7, 0.0, np.inf, 0.25], np.float32)
     assert sort_edges(w).tolist() == np.argsort(w, kind="stable").tolist()
+
+
+# --------------------------------------------------------------------------- parity with the Segmentator
+# Plain float32 scalar implementations of the tool's documented rules (no vectorisation, no reordering):
+# the compiled kernels must agree with them bit for bit.
+
+F32 = np.float32
+
+
+def tool_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Unit face normals blended per vertex with lerp: t = 1/(count+1), n = t·n_f + (1 − t)·n."""
+    normals = np.zeros((len(v), 3), np.float32)
+    counts = np.zeros(len(v), np.int64)
+    for i1, i2, i3 in f.tolist():
+        a = [F32(v[i2, c]) - F32(v[i1, c]) for c in range(3)]
+        b = [F32(v[i3, c]) - F32(v[i1, c]) for c in range(3)]
+        n = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        n = [x / length for x in n]
+        for vi in (i1, i2, i3):
+            t = F32(1.0) / F32(counts[vi] + 1)
+            u = F32(1.0) - t
+            for c in range(3):
+                normals[vi, c] = t * n[c] + u * normals[vi, c]
+            counts[vi] += 1
+    return normals
+
+
+def tool_edges(v: np.ndarray, n: np.ndarray, f: np.ndarray, normalise_first: bool = True):
+    """(weights, convex flags, unsquared weights 1 − n_a·n_b) of the 3·F directed edges; the direction is
+    made unit *before* the dot product (the tool's rule) unless `normalise_first` is False."""
+    w, convex, plain = [], [], []
+    for i1, i2, i3 in f.tolist():
+        for a, b in ((i1, i2), (i1, i3), (i3, i2)):
+            d = [F32(v[b, c]) - F32(v[a, c]) for c in range(3)]
+            length = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            dot = n[a, 0] * n[b, 0] + n[a, 1] * n[b, 1] + n[a, 2] * n[b, 2]
+            weight = F32(1.0) - dot
+            if normalise_first:
+                d = [x / length for x in d]
+                is_convex = n[b, 0] * d[0] + n[b, 1] * d[1] + n[b, 2] * d[2] > 0
+            else:
+                is_convex = (n[b, 0] * d[0] + n[b, 1] * d[1] + n[b, 2] * d[2]) / length > 0
+            w.append(weight * weight if is_convex else weight)
+            convex.append(bool(is_convex))
+            plain.append(weight)
+    return np.array(w, np.float32), np.array(convex), np.array(plain, np.float32)
+
+
+def parity_meshes() -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Meshes where rounding matters: a tilted flat sheet (n·d ≈ 0 on every edge), a noisy fold, a box."""
+    rng = np.random.default_rng(7)
+    sheet, sf = grid(30, 30, 1.3, 0.9)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    sheet = (sheet.astype(np.float64) @ q.T + [0.3, -1.2, 2.1]).astype(np.float32)
+    fold, ff, _ = bent_plane(35)
+    fold = fold + rng.normal(0, 0.003, fold.shape).astype(np.float32)
+    bv, bf = box((0.1, 0.2, 0.3), (0.9, 0.7, 1.1), 9)
+    return [("tilted sheet", sheet, sf), ("noisy fold", fold, ff), ("box", bv, bf)]
+
+
+@pytest.mark.parametrize("name,v,f", parity_meshes(), ids=lambda x: x if isinstance(x, str) else "")
+def test_vertex_normals_are_bit_identical_to_the_tools(name, v, f):
+    from search3d_rec.parts import _vertex_normals
+
+    ref = tool_normals(v, f)
+    ours = _vertex_normals(v, f.astype(np.int64))
+    assert np.array_equal(ours.view(np.uint32), ref.view(np.uint32)), name
+    # the running-mean form n += (n_f − n)/count is the same mean but must round differently here,
+    # or this test could not tell the two rules apart
+    mean = np.zeros_like(ref)
+    counts = np.zeros(len(v))
+    for face in f:
+        a, b, c = v[face[0]], v[face[1]], v[face[2]]
+        nf = np.cross(b - a, c - a).astype(np.float32)
+        nf = nf / np.float32(np.sqrt(np.float32((nf * nf).sum())))
+        for vi in face:
+            counts[vi] += 1
+            mean[vi] += (nf - mean[vi]) / np.float32(counts[vi])
+    if name != "box":  # the box's faces are axis-aligned: both rules are exact there
+        assert not np.array_equal(mean.view(np.uint32), ref.view(np.uint32))
+
+
+@pytest.mark.parametrize("name,v,f", parity_meshes(), ids=lambda x: x if isinstance(x, str) else "")
+def test_convexity_decisions_and_weights_are_the_tools(name, v, f):
+    from search3d_rec.parts import _edge_weights_kernel, _vertex_normals
+
+    n = _vertex_normals(v, f.astype(np.int64))
+    ref_w, ref_convex, plain = tool_edges(v, n, f)
+    ours = _edge_weights_kernel(v, n, f.astype(np.int64))
+    assert np.array_equal(ours.view(np.uint32), ref_w.view(np.uint32)), name
+    # the same decisions: wherever squaring changes the weight, ours is squared exactly when the tool's
+    # edge is convex
+    telling = plain * plain != plain
+    assert telling.sum() > len(plain) // 3
+    assert np.array_equal((ours == plain * plain)[telling], ref_convex[telling])
+    if name == "tilted sheet":  # n·d ≈ 0 everywhere: dividing after the dot flips some decisions
+        late = tool_edges(v, n, f, normalise_first=False)[1]
+        assert (late != ref_convex)[telling].sum() > 0
+
+
+def plain_segmentation(v: np.ndarray, f: np.ndarray, k: float, min_vertices: int) -> np.ndarray:
+    """The whole algorithm in plain Python (stable sort, union by rank, find compressing the query)."""
+    n = tool_normals(v, f)
+    w = tool_edges(v, n, f)[0]
+    a, b = face_edges(f)
+    parent, rank, size = list(range(len(v))), [0] * len(v), [1] * len(v)
+    tau = [np.float32(k)] * len(v)
+
+    def find(x):
+        y = x
+        while parent[y] != y:
+            y = parent[y]
+        parent[x] = y
+        return y
+
+    def join(x, y):
+        if rank[x] > rank[y]:
+            parent[y] = x
+            size[x] += size[y]
+        else:
+            parent[x] = y
+            size[y] += size[x]
+            rank[y] += rank[x] == rank[y]
+
+    order = np.argsort(w, kind="stable")
+    for e in order:
+        ra, rb = find(a[e]), find(b[e])
+        if ra != rb and w[e] <= tau[ra] and w[e] <= tau[rb]:
+            join(ra, rb)
+            r = find(ra)
+            tau[r] = w[e] + np.float32(k) / np.float32(size[r])
+    for e in order:
+        ra, rb = find(a[e]), find(b[e])
+        if ra != rb and (size[ra] < min_vertices or size[rb] < min_vertices):
+            join(ra, rb)
+    return np.array([find(x) for x in range(len(v))])
+
+
+@pytest.mark.parametrize("name,v,f", parity_meshes(), ids=lambda x: x if isinstance(x, str) else "")
+def test_segmentation_equals_the_plain_reference(name, v, f):
+    from search3d_rec.parts import relabel_by_first_vertex
+
+    for k, min_vertices in ((0.01, 20), (0.05, 100)):
+        expected = relabel_by_first_vertex(plain_segmentation(v, f, k, min_vertices))
+        got = segment_mesh(v, f, k, min_vertices)
+        assert np.array_equal(got, expected), (name, k)
+        if name != "tilted sheet" and k == 0.01:  # not trivially one segment
+            assert expected.max() > 0
+
+
+def test_radix_sorted_edges_follow_sort_edges():
+    from search3d_rec.parts import _sorted_edges, sort_edges
+
+    rng = np.random.default_rng(3)
+    faces = rng.integers(0, 50, size=(400, 3)).astype(np.int64)
+    w = rng.choice(np.float32([0.0, -0.0, -1e-7, 1e-8, 0.25, 2.0, np.inf]), size=1200)
+    w[::7] = rng.random(w[::7].shape).astype(np.float32)
+    ea, eb, ws = _sorted_edges(faces, w.astype(np.float32))
+    order = sort_edges(w)
+    a, b = face_edges(faces)
+    assert np.array_equal(ea, a[order]) and np.array_equal(eb, b[order])
+    assert np.array_equal(ws.view(np.uint32), w[order].view(np.uint32))
