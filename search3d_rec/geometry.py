@@ -1,7 +1,9 @@
 """Scene geometry (paper step 1): TSDF fusion of posed RGB-D frames into a coloured triangle mesh.
 
-Uses Open3D's tensor `VoxelBlockGrid` (a sparse, growing voxel hash), streaming one frame at a time so
-memory stays bounded by the reconstructed surface, not by the recording. The legacy
+Uses Open3D's tensor `VoxelBlockGrid` (a sparse voxel hash), streaming one frame at a time so memory
+stays bounded by the reconstructed surface, not by the recording. The hash starts at a size estimated from
+the first frame's frustum (`initial_block_count`) and grows by rehashing when the surface outgrows it, so a
+small scene no longer pays for a fixed 20,000 blocks (16³ voxels × 5 float32 each, ≈ 1.6 GB). The legacy
 `ScalableTSDFVolume` of open3d 0.20 integrates nothing (see tests/test_reconstruct.py), so it is not used.
 """
 
@@ -40,10 +42,22 @@ def _make_grid(voxel_size: float, block_count: int, device):
         attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
         attr_channels=((1), (1), (3)),
         voxel_size=voxel_size,
-        block_resolution=16,
+        block_resolution=BLOCK_RESOLUTION,
         block_count=block_count,
         device=device,
     )
+
+
+BLOCK_RESOLUTION = 16
+MIN_BLOCKS = 1024  # 80 MB of voxels at 16³ × 5 float32; the hash grows beyond it when needed
+FIRST_FRAME_FACTOR = 4  # a room seen from all sides needs a few first frames' worth of surface
+
+
+def initial_block_count(first_frame_blocks: int, cap: int | None = None) -> int:
+    """Initial hash capacity: a few first frames' worth of surface blocks, at least `MIN_BLOCKS`, and at
+    most `cap` when one is given (the hash still grows past it by itself)."""
+    n = max(MIN_BLOCKS, FIRST_FRAME_FACTOR * int(first_frame_blocks))
+    return n if cap is None else max(1, min(n, int(cap)))
 
 
 def _grid_to_mesh(vbg, weight_threshold: float) -> Mesh:
@@ -90,9 +104,10 @@ def fuse_tsdf_with_stats(
     weight_threshold: float | None = None,
     device: str = "CPU:0",
     progress: Progress | None = None,
-    block_count: int = 20000,
+    block_count: int | None = None,
 ) -> tuple[Mesh, FusionStats]:
-    """`fuse_tsdf`, also returning `FusionStats`."""
+    """`fuse_tsdf`, also returning `FusionStats`. `block_count` caps the initial hash size (default: sized
+    from the first frame, see `initial_block_count`); the grid grows past it when the surface needs more."""
     import open3d as o3d
     import open3d.core as o3c
 
@@ -104,7 +119,7 @@ def fuse_tsdf_with_stats(
     sdf_trunc = 4 * voxel_size if sdf_trunc is None else sdf_trunc
     trunc_mult = float(sdf_trunc / voxel_size)
     dev = o3c.Device(device)
-    vbg = _make_grid(voxel_size, block_count, dev)
+    vbg = None
     stats = FusionStats()
 
     positions = list(range(0, len(scan), frame_step))
@@ -122,6 +137,13 @@ def fuse_tsdf_with_stats(
         color_img = o3d.t.geometry.Image(o3c.Tensor(frame.color.astype(np.float32) / 255.0)).to(dev)
         K = o3c.Tensor(np.asarray(frame.K, dtype=np.float64))
         extrinsic = o3c.Tensor(np.linalg.inv(np.asarray(frame.cam_to_world, dtype=np.float64)))
+        if vbg is None:  # a probe grid only to count the first frame's blocks
+            probe = _make_grid(voxel_size, 1, dev)
+            first = probe.compute_unique_block_coordinates(
+                depth_img, K, extrinsic, 1.0, depth_max, trunc_mult
+            )
+            vbg = _make_grid(voxel_size, initial_block_count(first.shape[0], block_count), dev)
+            del probe, first
         coords = vbg.compute_unique_block_coordinates(depth_img, K, extrinsic, 1.0, depth_max, trunc_mult)
         vbg.integrate(coords, depth_img, color_img, K, K, extrinsic, 1.0, depth_max, trunc_mult)
         stats.integrated += 1

@@ -7,7 +7,8 @@ and then dissolves segments under 30 vertices into the nearest kept segment. All
 the C++, and vertex normals and edge weights are bit-identical to the tool's (tests/test_parts.py checks
 them against plain scalar versions of its rules). The one deliberate difference is the order of edges of
 equal weight: ours is the edge order (deterministic), the tool's unstable sort leaves it unspecified. The
-kernels are compiled with numba; a radix sort carries the edge endpoints along so the union-find streams.
+kernels are compiled with numba; a radix sort (`search3d_rec.radix`) carries the edge endpoints along so
+the union-find streams.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from search3d_rec.errors import InputError
+from search3d_rec.radix import sort_edges_by_weight
 from search3d_rec.scan import Mesh
 
 SCANNET_K = 0.01
@@ -167,64 +169,18 @@ def _join(state: np.ndarray, x: int, y: int) -> int:
 
 
 @numba.njit(cache=True)
-def _float_keys(w: np.ndarray) -> np.ndarray:
-    """uint32 keys whose unsigned order is the float32 order of `w` (sign bit flipped for w ≥ 0, all bits
-    for w < 0)."""
-    bits = w.view(np.uint32)
-    keys = np.empty(bits.shape[0], dtype=np.uint32)
-    for i in range(bits.shape[0]):
-        b = bits[i]
-        keys[i] = ~b if b >> np.uint32(31) else b | np.uint32(0x80000000)
-    return keys
-
-
-_RADIX_BITS = 8  # 4 passes of 256 buckets over (key, packed endpoints)
-
-
-@numba.njit(cache=True)
 def _sorted_edges(faces: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(a, b, w) of all face edges sorted by w, ties in edge order 3·f + j — the order of `sort_edges`.
-
-    An LSD radix sort (stable, so ties keep edge order) that carries both endpoints along packed in one
-    int64, so the union-find passes stream through contiguous arrays instead of jumping to
-    `faces[e // 3]` and `w[e]` in sorted order (a cache miss per edge on large meshes).
-    """
+    """(a, b, w) of all face edges sorted by w, ties in edge order 3·f + j — the order of `sort_edges` —
+    as contiguous arrays, so the union-find passes stream instead of jumping to `faces[e // 3]` and `w[e]`
+    in sorted order (a cache miss per edge on large meshes)."""
     m = 3 * faces.shape[0]
-    keys = _float_keys(w)
-    ends = np.empty(m, dtype=np.int64)
-    for f in range(faces.shape[0]):
-        for j in range(3):
-            ends[3 * f + j] = (np.int64(faces[f, _EDGE_FROM[j]]) << 32) | np.int64(faces[f, _EDGE_TO[j]])
-    keys2 = np.empty_like(keys)
-    ends2 = np.empty_like(ends)
-    buckets = 1 << _RADIX_BITS
-    mask = np.uint32(buckets - 1)
-    for p in range(32 // _RADIX_BITS):
-        shift = np.uint32(p * _RADIX_BITS)
-        start = np.zeros(buckets + 1, dtype=np.int64)
-        for i in range(m):
-            start[((keys[i] >> shift) & mask) + 1] += 1
-        if start.max() == m:  # every key has the same digit here: the pass would not move anything
-            continue
-        for d in range(buckets):
-            start[d + 1] += start[d]
-        for i in range(m):
-            d = (keys[i] >> shift) & mask
-            t = start[d]
-            start[d] = t + 1
-            keys2[t] = keys[i]
-            ends2[t] = ends[i]
-        keys, keys2 = keys2, keys
-        ends, ends2 = ends2, ends
     ea = np.empty(m, dtype=np.int32)
     eb = np.empty(m, dtype=np.int32)
-    ws = np.empty(m, dtype=np.uint32)
-    for i in range(m):
-        ea[i] = ends[i] >> 32
-        eb[i] = ends[i] & 0xFFFFFFFF
-        k = keys[i]
-        ws[i] = k & np.uint32(0x7FFFFFFF) if k >> np.uint32(31) else ~k
-    return ea, eb, ws.view(np.float32)
+    for f in range(faces.shape[0]):
+        for j in range(3):
+            ea[3 * f + j] = faces[f, _EDGE_FROM[j]]
+            eb[3 * f + j] = faces[f, _EDGE_TO[j]]
+    return sort_edges_by_weight(w, ea, eb)
 
 
 @numba.njit(cache=True)

@@ -13,8 +13,15 @@ import torch
 from search3d_rec.encoders import get_encoder
 from search3d_rec.errors import InputError
 
-CORPUS = ["a wooden chair", "the seat of the chair", "door of the cabinet", "a red fabric sofa",
-          "metal legs of the table", "black leather", "the lid of the trash can"]
+CORPUS = [
+    "a wooden chair",
+    "the seat of the chair",
+    "door of the cabinet",
+    "a red fabric sofa",
+    "metal legs of the table",
+    "black leather",
+    "the lid of the trash can",
+]
 
 
 # -- a tiny SigLIP built offline ---------------------------------------------------------------------------
@@ -28,14 +35,27 @@ def tiny_siglip(tmp_path_factory) -> str:
     d = tmp_path_factory.mktemp("tiny_siglip")
     (d / "corpus.txt").write_text("\n".join(CORPUS * 5))
     spm.SentencePieceTrainer.train(
-        input=str(d / "corpus.txt"), model_prefix=str(d / "sp"), vocab_size=40, hard_vocab_limit=False,
-        pad_id=0, eos_id=1, unk_id=2, bos_id=-1, minloglevel=2,
+        input=str(d / "corpus.txt"),
+        model_prefix=str(d / "sp"),
+        vocab_size=40,
+        hard_vocab_limit=False,
+        pad_id=0,
+        eos_id=1,
+        unk_id=2,
+        bos_id=-1,
+        minloglevel=2,
     )
     tok = SiglipTokenizer(vocab_file=str(d / "sp.model"), model_max_length=16)
     layers = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2)
     cfg = SiglipConfig(
-        text_config=dict(vocab_size=tok.vocab_size, max_position_embeddings=16, pad_token_id=1, bos_token_id=None,
-                         eos_token_id=1, **layers),
+        text_config=dict(
+            vocab_size=tok.vocab_size,
+            max_position_embeddings=16,
+            pad_token_id=1,
+            bos_token_id=None,
+            eos_token_id=1,
+            **layers,
+        ),
         vision_config=dict(image_size=28, patch_size=14, **layers),
     )
     torch.manual_seed(0)
@@ -53,16 +73,23 @@ def _reference(model_dir: str, texts: list[str], images: list[np.ndarray]) -> tu
     tok = AutoTokenizer.from_pretrained(model_dir)
     proc = AutoImageProcessor.from_pretrained(model_dir)
     with torch.no_grad():
-        ids = tok(texts, padding="max_length", max_length=16, truncation=True, return_tensors="pt")["input_ids"]
+        ids = tok(texts, padding="max_length", max_length=16, truncation=True, return_tensors="pt")[
+            "input_ids"
+        ]
         t = model.get_text_features(input_ids=ids).pooler_output
         i = model.get_image_features(**proc(images=images, return_tensors="pt")).pooler_output
-    return (torch.nn.functional.normalize(t, dim=-1).numpy(), torch.nn.functional.normalize(i, dim=-1).numpy())
+    return (
+        torch.nn.functional.normalize(t, dim=-1).numpy(),
+        torch.nn.functional.normalize(i, dim=-1).numpy(),
+    )
 
 
 def _images(n: int, seed: int = 0) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (int(rng.integers(20, 60)), int(rng.integers(20, 60)), 3), dtype=np.uint8)
-            for _ in range(n)]
+    return [
+        rng.integers(0, 256, (int(rng.integers(20, 60)), int(rng.integers(20, 60)), 3), dtype=np.uint8)
+        for _ in range(n)
+    ]
 
 
 def test_siglip_matches_transformers(tiny_siglip: str) -> None:
@@ -90,7 +117,9 @@ def test_siglip_pads_to_max_length(tiny_siglip: str) -> None:
     assert ids.shape == (1, 16) and int(ids[0, -1]) == enc.tokenizer.pad_token_id
     with torch.no_grad():
         short = enc.tokenizer(["seat"], return_tensors="pt")["input_ids"]
-        dyn = torch.nn.functional.normalize(enc.model.get_text_features(input_ids=short).pooler_output, dim=-1)
+        dyn = torch.nn.functional.normalize(
+            enc.model.get_text_features(input_ids=short).pooler_output, dim=-1
+        )
     assert np.abs(enc.encode_texts(["seat"]) - dyn.numpy()).max() > 1e-4
 
 
@@ -186,7 +215,9 @@ def test_demo_vectors_are_unit_and_deterministic(demo, held_out_crops) -> None:
     assert get_encoder(demo.name, device="cpu").name == demo.name == "demo"
     a = demo.encode_images(crops)
     assert a.shape == (40, demo.dim) and a.dtype == np.float32
-    assert np.array_equal(a, demo.encode_images(crops)) and np.array_equal(a, DemoEncoder(device="cpu").encode_images(crops))
+    assert np.array_equal(a, demo.encode_images(crops)) and np.array_equal(
+        a, DemoEncoder(device="cpu").encode_images(crops)
+    )
     np.testing.assert_allclose(a, again.encode_images(crops), atol=1e-6)  # other batching, same result
     np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-5)
     t = demo.encode_texts(["seat of the chair", "Wooden chairs!", "grey"])
@@ -255,11 +286,17 @@ def test_captions_and_targets() -> None:
     world = World.load()
     vocab = build_vocabulary(world)
     rng = np.random.default_rng(0)
-    chair, seat, wood, metal, red = (world.objects.index("chair"), world.parts.index("seat"),
-                                     world.materials.index("wood"), world.materials.index("metal"),
-                                     world.colors.index("red"))
+    chair, seat, wood, metal, red = (
+        world.objects.index("chair"),
+        world.parts.index("seat"),
+        world.materials.index("wood"),
+        world.materials.index("metal"),
+        world.colors.index("red"),
+    )
     for _ in range(300):
-        text, _ = caption(rng, world, int(rng.integers(2)), chair, seat, int(rng.integers(9)), int(rng.integers(13)))
+        text, _ = caption(
+            rng, world, int(rng.integers(2)), chair, seat, int(rng.integers(9)), int(rng.integers(13))
+        )
         vocab.check(text)
     labels = torch.tensor([[KIND_OBJECT, chair, -1, wood, red], [KIND_PART, chair, seat, metal, red]])
     attrs = torch.tensor([[-1, -1, wood, -1], [chair, -1, -1, -1], [chair, seat, -1, -1]])
@@ -297,7 +334,11 @@ def test_crop_labels_follow_the_visible_pixels(tmp_path) -> None:
     rgb = np.zeros((H, W, 3), np.uint8)
     crops = frame_crops(rgb, labels, objects, parts, world, np.random.default_rng(0), 7)
     is_obj = crops.labels[:, 0] == KIND_OBJECT
-    assert is_obj.sum() == 3 and (crops.labels[is_obj, 3] == metal).all() and (crops.labels[is_obj, 4] == silver).all()
+    assert (
+        is_obj.sum() == 3
+        and (crops.labels[is_obj, 3] == metal).all()
+        and (crops.labels[is_obj, 4] == silver).all()
+    )
     assert crops.coverage[is_obj][0] == pytest.approx(1.0)  # level 0 is the tight box ...
     assert crops.images[np.flatnonzero(is_obj)[0]].shape == (80, 120, 3)  # ... cut at the camera's resolution
     assert (np.diff(crops.coverage[is_obj]) < 0).all()  # wider levels hold more background
@@ -339,8 +380,14 @@ def test_training_is_reproducible() -> None:
     vocab = build_vocabulary(world)
     data = render_crops([1000], frames=3, width=160, height=120)
     tcfg = TrainConfig(epochs=1, batch_size=16)
-    mcfg = TowerConfig(image_size=32, channels=(8, 8, 16, 16), word_dim=16, embed_dim=16, patch_size=16,
-                       patch_channels=(8, 8))
+    mcfg = TowerConfig(
+        image_size=32,
+        channels=(8, 8, 16, 16),
+        word_dim=16,
+        embed_dim=16,
+        patch_size=16,
+        patch_channels=(8, 8),
+    )
     a, b = (train(data, world, vocab, tcfg, mcfg).state_dict() for _ in range(2))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     torch.manual_seed(tcfg.seed)
@@ -363,7 +410,35 @@ def test_demo_inputs_keep_native_texture_and_shape() -> None:
     assert prep.image.shape == (3, 32, 32, 3) and prep.patch.shape == (3, 16, 16, 3)
     np.testing.assert_allclose(prep.aspect, [np.log(5), np.log(2), -MAX_LOG_ASPECT])
     inputs = prep.inputs([0, 2])
-    assert inputs.image.shape == (2, 3, 32, 32) and float(inputs.patch.min()) >= -1 and float(inputs.image.max()) <= 1
-    old = TowerConfig.from_json({"image_size": 64, "channels": [24, 48, 96, 192], "word_dim": 128, "embed_dim": 256})
+    assert (
+        inputs.image.shape == (2, 3, 32, 32)
+        and float(inputs.patch.min()) >= -1
+        and float(inputs.image.max()) <= 1
+    )
+    old = TowerConfig.from_json(
+        {"image_size": 64, "channels": [24, 48, 96, 192], "word_dim": 128, "embed_dim": 256}
+    )
     assert old.patch_size == 0 and not old.aspect and prepare([wide], old).patch is None
     assert TowerConfig.from_json(cfg.to_json()) == cfg
+
+
+def test_demo_inference_tower_matches_the_trained_form():
+    """The folded, channels-last tower gives the trained network's embeddings (to float rounding)."""
+    import torch
+
+    from search3d_rec.encoders.demo import DemoEncoder, prepare
+
+    enc = DemoEncoder(device="cpu")
+    rng = np.random.default_rng(0)
+    crops = [
+        rng.integers(0, 255, (int(h), int(w), 3), dtype=np.uint8) for h, w in rng.integers(12, 200, (40, 2))
+    ]
+    inputs = prepare(crops, enc.model.cfg).inputs()
+    with torch.inference_mode():
+        trained = enc.model.image(inputs)
+        fast = enc._image_tower(inputs)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in enc._image_tower.modules())
+    assert torch.allclose(fast, trained, atol=1e-4, rtol=1e-4)
+    emb = enc.encode_images(crops)
+    ref = torch.nn.functional.normalize(trained, dim=-1).numpy()
+    assert np.abs(emb - ref).max() < 1e-5

@@ -17,7 +17,9 @@ W, H = 96, 72
 K = np.array([[60.0, 0, 48.0], [0, 60.0, 36.0], [0, 0, 1]])
 # six vertical stripes on a wall at z = 2 m; stripe s has colour COLOURS[s]
 EDGES = np.linspace(-2, 2, 7)
-COLOURS = np.array([[200, 40, 40], [40, 180, 40], [40, 40, 200], [200, 200, 40], [40, 200, 200], [200, 40, 200]])
+COLOURS = np.array(
+    [[200, 40, 40], [40, 180, 40], [40, 40, 200], [200, 200, 40], [40, 200, 200], [200, 40, 200]]
+)
 
 
 class HistogramEncoder:
@@ -64,7 +66,9 @@ def test_object_features_match_object_colour():
     reads.clear()
     enc = HistogramEncoder()
     got = {}
-    feats = object_features(scan, views, enc, on_crops=lambda o, crops, rows: got.setdefault(o, (crops, rows)))
+    feats = object_features(
+        scan, views, enc, on_crops=lambda o, crops, rows: got.setdefault(o, (crops, rows))
+    )
     assert feats.shape == (4, 64) and feats.dtype == np.float32
     assert np.allclose(np.linalg.norm(feats[:3], axis=1), 1, atol=1e-5)
     assert not feats[3].any() and 3 not in got
@@ -134,8 +138,15 @@ def test_segment_features_colour_parts_and_views():
     hier = stripe_hierarchy(stripe)
     enc = HistogramEncoder()
     seen = []
-    feats = segment_features(scan, scan.mesh, hier, [0, 1, 2], enc, StripeSegmenter(),
-                             on_label_map=lambda fr, lab: seen.append((fr.index, lab.max())))
+    feats = segment_features(
+        scan,
+        scan.mesh,
+        hier,
+        [0, 1, 2],
+        enc,
+        StripeSegmenter(),
+        on_label_map=lambda fr, lab: seen.append((fr.index, lab.max())),
+    )
     assert feats.shape == (7, 64) and [s[0] for s in seen] == [0, 1, 2]
     assert np.allclose(np.linalg.norm(feats[:6], axis=1), 1, atol=1e-5) and not feats[6].any()
     # the same segment from two frames agrees more than two different-coloured segments do
@@ -218,7 +229,9 @@ def test_segment_features_synthetic_parts(room, encoder):
     hier, first = gt_hierarchy(scan.gt)
     seg = get_segmenter("default")
     maps = []
-    fa = segment_features(scan, scan.mesh, hier, np.arange(0, 6), encoder, seg, on_label_map=lambda f, m: maps.append(m))
+    fa = segment_features(
+        scan, scan.mesh, hier, np.arange(0, 6), encoder, seg, on_label_map=lambda f, m: maps.append(m)
+    )
     fb = segment_features(scan, scan.mesh, hier, np.arange(6, 12), encoder, seg)
     for m in maps:  # non-overlapping label maps, no region under 75 px
         ids, counts = np.unique(m, return_counts=True)
@@ -227,8 +240,9 @@ def test_segment_features_synthetic_parts(room, encoder):
     assert len(both) >= 4
     colour, material = scan.gt.color_name[first], scan.gt.material[first]
     same = np.mean([fa[s] @ fb[s] for s in both])
-    diff = np.mean([fa[a] @ fb[b] for a in both for b in both
-                    if colour[a] != colour[b] or material[a] != material[b]])
+    diff = np.mean(
+        [fa[a] @ fb[b] for a in both for b in both if colour[a] != colour[b] or material[a] != material[b]]
+    )
     # the same part seen in other frames agrees more than parts of other colour/material
     assert same > diff + 0.05
 
@@ -248,3 +262,42 @@ def test_object_features_synthetic(room, encoder):
         text = encoder.encode_texts([n.replace("_", " ") for n in names])
         sims = feats @ text.T
         assert np.mean(np.diag(sims)) > np.mean(sims[~np.eye(M, dtype=bool)])
+
+
+class CountingEncoder(HistogramEncoder):
+    """HistogramEncoder that records how many crops it was given, per call."""
+
+    batch_size = 64
+
+    def __init__(self):
+        super().__init__()
+        self.sizes = []
+
+    def encode_images(self, images):
+        self.sizes.append(len(images))
+        return super().encode_images(images)
+
+
+def test_segment_features_pool_crops_across_frames_with_the_same_result():
+    scan, stripe, _ = stripe_scan([-0.6, -0.3, 0.0, 0.3, 0.6])
+    hier = stripe_hierarchy(stripe)
+    per_frame, pooled = CountingEncoder(), CountingEncoder()
+    one = segment_features(scan, scan.mesh, hier, range(5), per_frame, StripeSegmenter(), batch_size=1)
+    many = segment_features(scan, scan.mesh, hier, range(5), pooled, StripeSegmenter())
+    assert np.allclose(one, many, atol=1e-6)
+    assert max(per_frame.sizes) == 1 and len(pooled.sizes) == 1  # all frames' regions in one batch
+    assert pooled.sizes[0] == sum(per_frame.sizes)
+
+
+def test_identical_crops_are_encoded_once():
+    from search3d_rec.object_features.encode import encode_crops
+
+    rng = np.random.default_rng(0)
+    crops = [rng.integers(0, 255, (8 + i, 9, 3), dtype=np.uint8) for i in range(4)]
+    enc = CountingEncoder()
+    keys = ["a", "b", "a", "c"]
+    out = encode_crops(enc, [crops[0], crops[1], crops[0], crops[3]], keys=keys)
+    assert enc.sizes == [3]
+    assert np.array_equal(out[0], out[2]) and np.allclose(
+        out, encode_crops(enc, [crops[0], crops[1], crops[0], crops[3]])
+    )

@@ -142,7 +142,9 @@ def test_segmenter_specs_and_sam_errors(tmp_path):
             get_segmenter(f"sam:{ckpt2}")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("segment_anything") is None, reason="segment-anything not installed")
+@pytest.mark.skipif(
+    importlib.util.find_spec("segment_anything") is None, reason="segment-anything not installed"
+)
 def test_sam_real_checkpoint():
     import os
 
@@ -182,3 +184,43 @@ def test_graph_segmenter_purity_on_synthetic_room(room):
         weighted.append(region_purity(labels, key)[1])
         assert 5 <= labels.max() <= 400
     assert np.mean(weighted) > 0.9
+
+
+def test_compiled_depth_normals_equal_the_array_formula():
+    """`depth_normals` (one compiled pass) is bit-identical to central differences written with arrays."""
+    from search3d_rec.segment_features.segments2d import depth_normals
+
+    rng = np.random.default_rng(0)
+    H, W = 60, 80
+    K = np.array([[70.0, 0, 39.5], [0, 70.0, 29.5], [0, 0, 1]])
+    ys, xs = np.mgrid[0:H, 0:W]
+    depth = (2.0 + 0.01 * xs + 0.3 * np.sin(ys / 7.0) + rng.normal(0, 1e-3, (H, W))).astype(np.float32)
+    depth[10:20, 30:45] = 0  # a hole
+    depth[40:, 50:] += 0.5  # a depth step
+    u = (np.arange(W, dtype=np.float32) - K[0, 2]) / K[0, 0]
+    v = (np.arange(H, dtype=np.float32) - K[1, 2]) / K[1, 1]
+    P = np.stack([u[None, :] * depth, v[:, None] * depth, depth], axis=-1)
+    pad = np.pad(P, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    dpad = np.pad(depth, 1, mode="edge")
+    n = np.cross(pad[1:-1, 2:] - pad[1:-1, :-2], pad[2:, 1:-1] - pad[:-2, 1:-1])
+    norm = np.linalg.norm(n, axis=-1)
+    ok = (depth > 0) & (norm > 0)
+    for nb in (dpad[1:-1, 2:], dpad[1:-1, :-2], dpad[2:, 1:-1], dpad[:-2, 1:-1]):
+        ok &= (nb > 0) & (np.abs(nb - depth) <= 0.05 * depth)
+    n = n / np.where(norm > 0, norm, 1.0)[..., None]
+    n[~ok] = 0
+    got, got_ok = depth_normals(depth, K, 0.05)
+    assert np.array_equal(got_ok, ok) and 0 < ok.mean() < 1
+    assert np.array_equal(got.view(np.uint32), n.astype(np.float32).view(np.uint32))
+
+
+def test_radix_edge_sort_is_a_stable_sort():
+    from search3d_rec.radix import sort_edges_by_weight
+
+    rng = np.random.default_rng(1)
+    w = rng.choice(np.float32([0, 0.5, 1.5, 3.0, np.inf]), 5000).astype(np.float32)
+    w[::3] = rng.random(w[::3].shape).astype(np.float32) * 100
+    ea, eb = np.arange(5000, dtype=np.int32), rng.integers(0, 5000, 5000).astype(np.int32)
+    sa, sb, sw = sort_edges_by_weight(w, ea, eb)
+    order = np.argsort(w, kind="stable")
+    assert np.array_equal(sa, ea[order]) and np.array_equal(sb, eb[order]) and np.array_equal(sw, w[order])

@@ -21,26 +21,31 @@ SPEC_FORMS = ("auto", "siglip", "siglip:MODEL_ID_OR_DIR", "openclip:MODEL[:PRETR
 __all__ = ["Encoder", "SPEC_FORMS", "get_encoder"]
 
 
-def get_encoder(spec: str = "auto", device: str = "auto", *, batch_size: int = 32, **options) -> Encoder:
-    """Build the encoder a spec names; `encoder.reason` says why it was chosen (logged for "auto")."""
+def get_encoder(
+    spec: str = "auto", device: str = "auto", *, batch_size: int | None = None, **options
+) -> Encoder:
+    """Build the encoder a spec names; `encoder.reason` says why it was chosen (logged for "auto").
+    `batch_size` None keeps each encoder's own default (the small demo network runs best in large batches)."""
+    if batch_size is not None:
+        options["batch_size"] = batch_size
     kind, _, arg = (spec or "").strip().partition(":")
     kind = kind.lower()
     if kind == "auto" and not arg:
-        return _auto(device, batch_size)
+        return _auto(device, options.get("batch_size"))
     if kind == "demo" and not arg:
         from search3d_rec.encoders.demo import DemoEncoder
 
-        return _chosen(DemoEncoder(device=device, batch_size=batch_size, **options), "requested")
+        return _chosen(DemoEncoder(device=device, **options), "requested")
     if kind == "siglip":
         from search3d_rec.encoders.siglip import DEFAULT_MODEL, SiglipEncoder
 
-        enc = SiglipEncoder(arg or DEFAULT_MODEL, device=device, batch_size=batch_size, **options)
+        enc = SiglipEncoder(arg or DEFAULT_MODEL, device=device, **options)
         return _chosen(enc, "requested")
     if kind == "openclip" and arg:
         from search3d_rec.encoders.openclip import DEFAULT_PRETRAINED, OpenClipEncoder
 
         model, pretrained = _split_openclip(arg, DEFAULT_PRETRAINED)
-        enc = OpenClipEncoder(model, pretrained, device=device, batch_size=batch_size, **options)
+        enc = OpenClipEncoder(model, pretrained, device=device, **options)
         return _chosen(enc, "requested")
     raise InputError(f"unknown encoder {spec!r}; use one of: {', '.join(SPEC_FORMS)}")
 
@@ -53,20 +58,22 @@ def _split_openclip(arg: str, default_pretrained: str) -> tuple[str, str | None]
     return model, pretrained or default_pretrained
 
 
-def _auto(device: str, batch_size: int) -> Encoder:
+def _auto(device: str, batch_size: int | None) -> Encoder:
     """SigLIP when its default checkpoint is resolvable locally, otherwise the offline demo encoder."""
     from search3d_rec.encoders.demo import DemoEncoder
     from search3d_rec.encoders.siglip import DEFAULT_MODEL, SiglipEncoder, is_available_locally
 
     if is_available_locally(DEFAULT_MODEL):
         try:
-            enc = SiglipEncoder(DEFAULT_MODEL, device=device, batch_size=batch_size, allow_download=False)
+            enc = SiglipEncoder(
+                DEFAULT_MODEL, device=device, batch_size=batch_size or 32, allow_download=False
+            )
             return _logged(enc, f"SigLIP weights for {DEFAULT_MODEL} found locally")
         except InputError as err:
             why = f"SigLIP weights for {DEFAULT_MODEL} are cached but failed to load ({err})"
     else:
         why = f"SigLIP weights for {DEFAULT_MODEL} not found locally"
-    enc = DemoEncoder(device=device, batch_size=batch_size)
+    enc = DemoEncoder(device=device, batch_size=batch_size or 128)
     return _logged(enc, f"{why}; using the offline demo encoder (closed vocabulary of the synthetic rooms)")
 
 

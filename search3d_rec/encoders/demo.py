@@ -11,6 +11,7 @@ Inference is deterministic: eval mode, crops resized to the input size with cv2.
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 from dataclasses import dataclass, field
@@ -26,7 +27,9 @@ from search3d_rec.errors import InputError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "demo_encoder.pt"
-RETRAIN_HINT = "python examples/train_demo_encoder.py --seed 0 --out search3d_rec/encoders/weights/demo_encoder.pt"
+RETRAIN_HINT = (
+    "python examples/train_demo_encoder.py --seed 0 --out search3d_rec/encoders/weights/demo_encoder.pt"
+)
 _PUNCT = re.compile(r"[^a-z0-9]+")
 
 
@@ -90,18 +93,33 @@ class TowerConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> TowerConfig:
-        return cls(d["image_size"], tuple(d["channels"]), d["word_dim"], d["embed_dim"], d.get("patch_size", 0),
-                   tuple(d.get("patch_channels", cls.patch_channels)), d.get("aspect", False))
+        return cls(
+            d["image_size"],
+            tuple(d["channels"]),
+            d["word_dim"],
+            d["embed_dim"],
+            d.get("patch_size", 0),
+            tuple(d.get("patch_channels", cls.patch_channels)),
+            d.get("aspect", False),
+        )
 
     def to_json(self) -> dict:
-        return {"image_size": self.image_size, "channels": list(self.channels), "word_dim": self.word_dim,
-                "embed_dim": self.embed_dim, "patch_size": self.patch_size,
-                "patch_channels": list(self.patch_channels), "aspect": self.aspect}
+        return {
+            "image_size": self.image_size,
+            "channels": list(self.channels),
+            "word_dim": self.word_dim,
+            "embed_dim": self.embed_dim,
+            "patch_size": self.patch_size,
+            "patch_channels": list(self.patch_channels),
+            "aspect": self.aspect,
+        }
 
 
 def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+        nn.Conv2d(c_in, c_out, 3, padding=1, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
         nn.MaxPool2d(2),
     )
 
@@ -114,7 +132,9 @@ class ImageTower(nn.Module):
         super().__init__()
         self.cfg = cfg
         chans = (3, *cfg.channels)
-        self.features = nn.Sequential(*[_conv_block(a, b) for a, b in zip(chans[:-1], chans[1:], strict=True)])
+        self.features = nn.Sequential(
+            *[_conv_block(a, b) for a, b in zip(chans[:-1], chans[1:], strict=True)]
+        )
         self.pool = nn.AdaptiveAvgPool2d(2)
         width = 4 * chans[-1] + int(cfg.aspect)
         self.texture = None
@@ -124,7 +144,9 @@ class ImageTower(nn.Module):
             self.texture = nn.Sequential(*blocks, nn.AdaptiveAvgPool2d(1), nn.Flatten())
             width += tex[-1]
         self.head = nn.Sequential(
-            nn.Flatten(), nn.Linear(width, 2 * cfg.embed_dim), nn.ReLU(inplace=True),
+            nn.Flatten(),
+            nn.Linear(width, 2 * cfg.embed_dim),
+            nn.ReLU(inplace=True),
             nn.Linear(2 * cfg.embed_dim, cfg.embed_dim),
         )
 
@@ -147,7 +169,9 @@ class TextTower(nn.Module):
         self.salience = nn.Embedding(vocab_size, 1)
         nn.init.zeros_(self.salience.weight)
         self.mlp = nn.Sequential(
-            nn.Linear(cfg.word_dim, 2 * cfg.word_dim), nn.ReLU(inplace=True), nn.Linear(2 * cfg.word_dim, cfg.word_dim)
+            nn.Linear(cfg.word_dim, 2 * cfg.word_dim),
+            nn.ReLU(inplace=True),
+            nn.Linear(2 * cfg.word_dim, cfg.word_dim),
         )
         self.proj = nn.Linear(cfg.word_dim, cfg.embed_dim)
 
@@ -181,8 +205,11 @@ class ImageInputs:
     aspect: torch.Tensor
 
     def to(self, device) -> ImageInputs:
-        return ImageInputs(self.image.to(device), None if self.patch is None else self.patch.to(device),
-                           self.aspect.to(device))
+        return ImageInputs(
+            self.image.to(device),
+            None if self.patch is None else self.patch.to(device),
+            self.aspect.to(device),
+        )
 
 
 @dataclass
@@ -200,7 +227,8 @@ class PreparedCrops:
 
 
 def _scaled(batch: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+    """(n, 3, H, W) float in [-1, 1], channels-last in memory (the NHWC array seen through a permute)."""
+    return torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
 
 
 def texture_patch(img: np.ndarray, size: int) -> np.ndarray:
@@ -209,7 +237,9 @@ def texture_patch(img: np.ndarray, size: int) -> np.ndarray:
     h, w = img.shape[:2]
     if min(h, w) < size:
         s = size / min(h, w)
-        img = cv2.resize(img, (max(size, round(w * s)), max(size, round(h * s))), interpolation=cv2.INTER_LINEAR)
+        img = cv2.resize(
+            img, (max(size, round(w * s)), max(size, round(h * s))), interpolation=cv2.INTER_LINEAR
+        )
         h, w = img.shape[:2]
     y, x = (h - size) // 2, (w - size) // 2
     return np.ascontiguousarray(img[y : y + size, x : x + size])
@@ -217,10 +247,39 @@ def texture_patch(img: np.ndarray, size: int) -> np.ndarray:
 
 def prepare(images: list[np.ndarray], cfg: TowerConfig) -> PreparedCrops:
     """Deterministic network inputs of raw RGB crops: square INTER_AREA resize, texture patch, aspect."""
-    resized = np.stack([cv2.resize(img, (cfg.image_size,) * 2, interpolation=cv2.INTER_AREA) for img in images])
+    resized = np.stack(
+        [cv2.resize(img, (cfg.image_size,) * 2, interpolation=cv2.INTER_AREA) for img in images]
+    )
     patch = np.stack([texture_patch(img, cfg.patch_size) for img in images]) if cfg.patch_size else None
     aspect = np.array([np.log(img.shape[1] / img.shape[0]) for img in images], np.float32)
     return PreparedCrops(resized, patch, aspect.clip(-MAX_LOG_ASPECT, MAX_LOG_ASPECT))
+
+
+def _fold_block(block: nn.Sequential) -> nn.Sequential:
+    """Conv → BatchNorm (eval statistics) → ReLU → MaxPool as one biased conv → MaxPool → ReLU.
+
+    Folding the normalisation into the conv weights removes a pass over the largest activations, and
+    ReLU after the pool runs on a quarter of the values (max and ReLU commute, so that step is exact)."""
+    conv, bn, _, pool = block
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    fused = nn.Conv2d(
+        conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding, bias=True
+    )
+    fused.weight.data = (conv.weight * scale[:, None, None, None]).detach().clone()
+    fused.bias.data = (bn.bias - bn.running_mean * scale).detach().clone()
+    return nn.Sequential(fused, pool, nn.ReLU(inplace=True))
+
+
+def inference_tower(tower: ImageTower) -> ImageTower:
+    """A copy of the image tower for inference only: every conv block folded (`_fold_block`), weights
+    channels-last (the layout `_scaled` produces). Embeddings equal the training form's to ~1e-6."""
+    fast = copy.deepcopy(tower).eval()
+    fast.features = nn.Sequential(*[_fold_block(b) for b in tower.features])
+    if tower.texture is not None:
+        blocks = [m for m in tower.texture if isinstance(m, nn.Sequential)]
+        rest = [m for m in tower.texture if not isinstance(m, nn.Sequential)]
+        fast.texture = nn.Sequential(*[_fold_block(b) for b in blocks], *rest)
+    return fast.to(memory_format=torch.channels_last).requires_grad_(False)
 
 
 def pad_ids(rows: list[list[int]]) -> torch.Tensor:
@@ -235,7 +294,9 @@ def load_checkpoint(path: Path) -> tuple[DemoModel, Vocabulary, dict]:
     """(model in eval mode, vocabulary, metadata) from `<name>.pt` + `<name>.json`."""
     meta_path = path.with_suffix(".json")
     if not path.is_file() or not meta_path.is_file():
-        raise InputError(f"demo encoder weights not found at {path} (+ .json); rebuild them with `{RETRAIN_HINT}`")
+        raise InputError(
+            f"demo encoder weights not found at {path} (+ .json); rebuild them with `{RETRAIN_HINT}`"
+        )
     meta = json.loads(meta_path.read_text())
     vocab = Vocabulary(meta["vocabulary"]["words"], meta["vocabulary"]["aliases"])
     model = DemoModel(len(vocab), TowerConfig.from_json(meta["config"]))
@@ -247,14 +308,23 @@ def load_checkpoint(path: Path) -> tuple[DemoModel, Vocabulary, dict]:
 class DemoEncoder(Encoder):
     """The shipped offline encoder (256-d), closed vocabulary; see the module docstring."""
 
-    def __init__(self, weights: str | Path | None = None, *, device: str = "auto", batch_size: int = 32) -> None:
+    def __init__(
+        self, weights: str | Path | None = None, *, device: str = "auto", batch_size: int = 128
+    ) -> None:
         super().__init__(device=device, batch_size=batch_size)
         self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
         self._setup(*load_checkpoint(self.weights))
 
     @classmethod
-    def from_model(cls, model: DemoModel, vocab: Vocabulary, meta: dict | None = None, *, device: str = "cpu",
-                   batch_size: int = 256) -> DemoEncoder:
+    def from_model(
+        cls,
+        model: DemoModel,
+        vocab: Vocabulary,
+        meta: dict | None = None,
+        *,
+        device: str = "cpu",
+        batch_size: int = 256,
+    ) -> DemoEncoder:
         """Wrap an in-memory model (training, benchmarks) without a checkpoint on disk."""
         enc = cls.__new__(cls)
         Encoder.__init__(enc, device=device, batch_size=batch_size)
@@ -264,6 +334,7 @@ class DemoEncoder(Encoder):
 
     def _setup(self, model: DemoModel, vocab: Vocabulary, meta: dict) -> None:
         self.model, self.vocab, self.meta = model.to(self.device), vocab, meta
+        self._image_tower = inference_tower(self.model.image)
         self.dim = model.cfg.embed_dim
         self.name = "demo"
         # Calibrated on fused segment features of held-out rooms when the weights were trained
@@ -275,7 +346,7 @@ class DemoEncoder(Encoder):
         self.vocab.check(text)
 
     def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:
-        return self.model.image(prepare(images, self.model.cfg).inputs().to(self.device))
+        return self._image_tower(prepare(images, self.model.cfg).inputs().to(self.device))
 
     def _embed_texts(self, texts: list[str]) -> torch.Tensor:
         return self.model.text(pad_ids([self.vocab.ids(t) for t in texts]).to(self.device))

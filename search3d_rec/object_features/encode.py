@@ -24,8 +24,27 @@ log = logging.getLogger("search3d_rec")
 OnCrops = Callable[[int, list[np.ndarray], np.ndarray], None]
 
 
-def encode_crops(encoder, crops: Sequence[np.ndarray], batch_size: int = 32) -> np.ndarray:
-    """Unit image embeddings (n, D) float32 of the crops, encoded in batches."""
+def batch_of(encoder, batch_size: int | None = None) -> int:
+    """The batch size to use: the one asked for, else the encoder's own (32 for encoders without one)."""
+    return int(batch_size or getattr(encoder, "batch_size", 32))
+
+
+def encode_crops(
+    encoder, crops: Sequence[np.ndarray], batch_size: int | None = None, keys: Sequence | None = None
+) -> np.ndarray:
+    """Unit image embeddings (n, D) float32 of the crops, encoded in batches (default: the encoder's own
+    batch size). Crops with equal `keys` (e.g. (frame, box)) are the same pixels and are encoded once."""
+    if keys is not None:
+        unique: dict = {}
+        first, inverse = [], np.empty(len(crops), dtype=np.int64)
+        for i, key in enumerate(keys):
+            if key not in unique:
+                unique[key] = len(first)
+                first.append(i)
+            inverse[i] = unique[key]
+        if len(first) < len(crops):
+            return encode_crops(encoder, [crops[i] for i in first], batch_size)[inverse]
+    batch_size = batch_of(encoder, batch_size)
     out = np.zeros((len(crops), int(encoder.dim)), dtype=np.float32)
     for s in range(0, len(crops), batch_size):
         emb = np.asarray(encoder.encode_images(list(crops[s : s + batch_size])), dtype=np.float32)
@@ -44,11 +63,12 @@ def object_features(
     levels: int = 3,
     ratio: float = 0.1,
     on_crops: OnCrops | None = None,
-    batch_size: int = 32,
+    batch_size: int | None = None,
 ) -> np.ndarray:
     """(M, D) float32: L2-normalised mean of the unit crop embeddings over each object's top views.
 
-    Only the top views' frames are read, each once. Crops of many objects share encoder batches.
+    Only the top views' frames are read, each once. Crops of many objects and frames share encoder batches
+    (default size: the encoder's); a crop level clipped to the same box as another is encoded once.
     `on_crops(object_id, crops, boxes)` gets, once per seen object, its crops and rows
     (frame_index, level, x1, y1, x2, y2).
     """
@@ -61,14 +81,18 @@ def object_features(
     sums = np.zeros((M, D), dtype=np.float64)
     pending_crops: list[np.ndarray] = []
     pending_obj: list[int] = []
+    pending_keys: list[tuple[int, ...]] = []
+    batch_size = batch_of(encoder, batch_size)
     kept_crops: dict[int, list[np.ndarray]] = defaultdict(list)  # only for on_crops
     kept_rows: dict[int, list[tuple[int, ...]]] = defaultdict(list)
 
     def flush() -> None:
         if pending_crops:
-            np.add.at(sums, np.asarray(pending_obj), encode_crops(encoder, pending_crops, batch_size))
+            emb = encode_crops(encoder, pending_crops, batch_size, keys=pending_keys)
+            np.add.at(sums, np.asarray(pending_obj), emb)
             pending_crops.clear()
             pending_obj.clear()
+            pending_keys.clear()
 
     for pos, frame in read_posed_frames(scan, np.array(sorted(jobs), dtype=np.int64)):
         H, W = frame.color.shape[:2]
@@ -78,6 +102,7 @@ def object_features(
                 crop = cut(frame.color, box)
                 pending_crops.append(crop)
                 pending_obj.append(o)
+                pending_keys.append((pos, *(int(b) for b in box)))
                 if on_crops is not None:
                     kept_crops[o].append(crop)
                     kept_rows[o].append((frame.index, level, *(int(b) for b in box)))

@@ -18,7 +18,7 @@ from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.object_features.crops import crop_boxes, cut
-from search3d_rec.object_features.encode import encode_crops
+from search3d_rec.object_features.encode import batch_of, encode_crops
 from search3d_rec.object_features.views import project, read_posed_frames, segment_visible
 from search3d_rec.scan import Frame, Mesh, Scan
 
@@ -40,12 +40,18 @@ def region_boxes(labels: np.ndarray, expand: float = 0.1) -> np.ndarray:
     return np.asarray(boxes, dtype=np.int32).reshape(-1, 4)
 
 
+def region_crops(color: np.ndarray, labels: np.ndarray, expand: float = 0.1) -> tuple[list[np.ndarray], list]:
+    """The expanded crops of regions 1..R and their boxes as keys (regions with the same box share a crop)."""
+    boxes = region_boxes(labels, expand)
+    return [cut(color, b) for b in boxes], [tuple(int(x) for x in b) for b in boxes]
+
+
 def region_features(
-    color: np.ndarray, labels: np.ndarray, encoder, expand: float = 0.1, batch_size: int = 32
+    color: np.ndarray, labels: np.ndarray, encoder, expand: float = 0.1, batch_size: int | None = None
 ) -> np.ndarray:
     """(R, D) unit embeddings of the expanded crops of regions 1..R (row r-1 is region r)."""
-    boxes = region_boxes(labels, expand)
-    return encode_crops(encoder, [cut(color, b) for b in boxes], batch_size)
+    crops, keys = region_crops(color, labels, expand)
+    return encode_crops(encoder, crops, batch_size, keys=keys)
 
 
 def fuse_frame(
@@ -62,15 +68,28 @@ def fuse_frame(
 
     Computed as (segments × regions hit counts) @ region features, so no per-pixel feature map exists.
     """
+    counts = frame_hits(frame, labels, vertices, vertex_segment, num_segments, rel_tol, border)
+    return counts @ feats.astype(np.float64)
+
+
+def frame_hits(
+    frame: Frame,
+    labels: np.ndarray,
+    vertices: np.ndarray,
+    vertex_segment: np.ndarray,
+    num_segments: int,
+    rel_tol: float = 0.25,
+    border: int = 10,
+) -> sp.csr_matrix:
+    """(S, R) sparse counts of this frame's visible vertices of segment s whose pixel lies in region r."""
     u, v, z = project(vertices, frame.K, frame.world_to_cam)
     idx, lin = segment_visible(u, v, z, frame.depth, rel_tol, border)
     region = labels.reshape(-1)[lin]
     hit = region > 0
-    counts = sp.coo_matrix(
+    return sp.coo_matrix(
         (np.ones(int(hit.sum())), (vertex_segment[idx[hit]], region[hit] - 1)),
-        shape=(num_segments, feats.shape[0]),
+        shape=(num_segments, int(labels.max())),
     ).tocsr()
-    return counts @ feats.astype(np.float64)
 
 
 def segment_features(
@@ -84,7 +103,7 @@ def segment_features(
     border: int = 10,
     expand: float = 0.1,
     on_label_map: OnLabelMap | None = None,
-    batch_size: int = 32,
+    batch_size: int | None = None,
 ) -> np.ndarray:
     """(S, D) float32 L2-normalised segment features fused over the sampled frames (§5.2–5.4)."""
     seg = np.asarray(hierarchy.segment_ids)
@@ -127,13 +146,37 @@ def fused_sums(
     border: int = 10,
     expand: float = 0.1,
     on_label_map: OnLabelMap | None = None,
-    batch_size: int = 32,
+    batch_size: int | None = None,
+    max_pending_pixels: int = 8_000_000,
 ) -> np.ndarray:
     """(n_groups, D) float64 unnormalised sums of the 2D-region features that reach each vertex group
     (`group[i]` of vertex `verts[i]`) over the sampled frames — the fusion loop of `segment_features`;
-    sums of groups add up, so one pass can serve several segmentations of a mesh."""
+    sums of groups add up, so one pass can serve several segmentations of a mesh.
+
+    Region crops of consecutive frames are pooled into full encoder batches (default: the encoder's batch
+    size; held crops are capped at `max_pending_pixels`); each frame keeps only its sparse
+    (groups × regions) hit counts until its regions are encoded."""
     acc = np.zeros((n_groups, int(encoder.dim)), dtype=np.float64)
     positions = np.asarray(positions, dtype=np.int64).reshape(-1)
+    batch_size = batch_of(encoder, batch_size)
+    crops: list[np.ndarray] = []
+    keys: list[tuple] = []
+    hits: list[sp.csr_matrix] = []  # one per pending frame, its regions in order in `crops`
+    pixels = 0
+
+    def flush() -> None:
+        nonlocal pixels
+        if crops:
+            feats = encode_crops(encoder, crops, batch_size, keys=keys).astype(np.float64)
+            start = 0
+            for counts in hits:
+                acc[:] += counts @ feats[start : start + counts.shape[1]]
+                start += counts.shape[1]
+        crops.clear()
+        keys.clear()
+        hits.clear()
+        pixels = 0
+
     for _, frame in read_posed_frames(scan, positions):
         labels = np.asarray(segmenter(frame.color, frame.depth, frame.K), dtype=np.int32)
         if labels.shape != frame.depth.shape:
@@ -145,6 +188,12 @@ def fused_sums(
         if labels.max() <= 0:
             log.info("frame %s: no 2D region, skipped in segment fusion", frame.name or frame.index)
             continue
-        feats = region_features(frame.color, labels, encoder, expand, batch_size)
-        acc += fuse_frame(frame, labels, feats, verts, group, n_groups, rel_tol, border)
+        frame_crops, boxes = region_crops(frame.color, labels, expand)
+        hits.append(frame_hits(frame, labels, verts, group, n_groups, rel_tol, border))
+        crops.extend(frame_crops)
+        keys.extend((frame.index, *b) for b in boxes)
+        pixels += sum(c.shape[0] * c.shape[1] for c in frame_crops)
+        if len(crops) >= batch_size or pixels >= max_pending_pixels:
+            flush()
+    flush()
     return acc

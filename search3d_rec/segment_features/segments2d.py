@@ -16,6 +16,7 @@ region becomes one whole-image region and is logged (the release's fallback neve
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ import numba
 import numpy as np
 
 from search3d_rec.errors import InputError
+from search3d_rec.radix import sort_edges_by_weight
 
 log = logging.getLogger("search3d_rec")
 
@@ -36,7 +38,9 @@ MIN_REGION = 75  # px, §5.1
 class Segmenter(Protocol):
     name: str
 
-    def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+    def __call__(
+        self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None
+    ) -> np.ndarray:
         """(H, W) int32 label map, 0 = none, 1..R regions."""
         ...
 
@@ -63,7 +67,9 @@ def finalize_labels(labels: np.ndarray, min_area: int = MIN_REGION) -> np.ndarra
     return out
 
 
-def paint_masks(masks: Sequence[np.ndarray], shape: tuple[int, int], min_area: int = MIN_REGION) -> np.ndarray:
+def paint_masks(
+    masks: Sequence[np.ndarray], shape: tuple[int, int], min_area: int = MIN_REGION
+) -> np.ndarray:
     """Boolean masks → non-overlapping label map: largest painted first, so smaller masks overwrite larger."""
     labels = np.zeros(shape, dtype=np.int32)
     areas = np.array([int(np.count_nonzero(m)) for m in masks], dtype=np.int64)
@@ -96,48 +102,53 @@ def region_purity(labels: np.ndarray, gt: np.ndarray, ignore: int = -1) -> tuple
 
 
 @numba.njit(cache=True)
-def _find(parent: np.ndarray, x: int) -> int:
-    root = x
-    while parent[root] != root:
-        root = parent[root]
-    while parent[x] != root:  # path compression
-        nxt = parent[x]
-        parent[x] = root
-        x = nxt
-    return root
+def _find(state: np.ndarray, x: int) -> int:
+    """Root of x with path halving (roots depend only on the joins, not on how paths are compressed)."""
+    while state[x, 0] != x:
+        state[x, 0] = state[state[x, 0], 0]
+        x = state[x, 0]
+    return x
 
 
 @numba.njit(cache=True)
-def _felzenszwalb(n: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_size: int) -> np.ndarray:
-    """Union-find over edges already sorted by weight; returns the root of every node."""
-    parent = np.arange(n)
-    rank = np.zeros(n, dtype=np.int32)
-    size = np.ones(n, dtype=np.int64)
+def _join(state: np.ndarray, a: int, b: int) -> int:
+    """Union by rank of roots a and b (b wins ties); returns the new root."""
+    if state[a, 1] > state[b, 1]:
+        a, b = b, a
+    state[a, 0] = b
+    state[b, 2] += state[a, 2]
+    if state[a, 1] == state[b, 1]:
+        state[b, 1] += 1
+    return b
+
+
+@numba.njit(cache=True)
+def _felzenszwalb(
+    n: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_size: int
+) -> np.ndarray:
+    """Union-find over edges already sorted by weight; returns the root of every node.
+
+    State is one int32 row (parent, rank, size) per pixel so that a root's fields share a cache line."""
+    state = np.empty((n, 3), dtype=np.int32)
+    for i in range(n):
+        state[i, 0] = i
+        state[i, 1] = 0
+        state[i, 2] = 1
     thr = np.full(n, k, dtype=np.float64)
     for e in range(ea.shape[0]):
-        a = _find(parent, ea[e])
-        b = _find(parent, eb[e])
+        a = _find(state, ea[e])
+        b = _find(state, eb[e])
         if a != b and w[e] <= thr[a] and w[e] <= thr[b]:
-            if rank[a] > rank[b]:
-                a, b = b, a
-            parent[a] = b
-            size[b] += size[a]
-            if rank[a] == rank[b]:
-                rank[b] += 1
-            thr[b] = w[e] + k / size[b]
+            r = _join(state, a, b)
+            thr[r] = w[e] + k / state[r, 2]
     for e in range(ea.shape[0]):  # merge components below min_size along the cheapest edges
-        a = _find(parent, ea[e])
-        b = _find(parent, eb[e])
-        if a != b and (size[a] < min_size or size[b] < min_size):
-            if rank[a] > rank[b]:
-                a, b = b, a
-            parent[a] = b
-            size[b] += size[a]
-            if rank[a] == rank[b]:
-                rank[b] += 1
+        a = _find(state, ea[e])
+        b = _find(state, eb[e])
+        if a != b and (state[a, 2] < min_size or state[b, 2] < min_size):
+            _join(state, a, b)
     out = np.empty(n, dtype=np.int64)
     for i in range(n):
-        out[i] = _find(parent, i)
+        out[i] = _find(state, i)
     return out
 
 
@@ -145,31 +156,69 @@ def depth_normals(depth: np.ndarray, K: np.ndarray, max_jump: float = 0.05) -> t
     """Unit normals (H, W, 3) from depth by central differences of back-projected points, and a validity mask.
 
     A normal is invalid where a 4-neighbour has no depth or differs by more than `max_jump`·d (the
-    difference would straddle a depth step and give a meaningless normal).
+    difference would straddle a depth step and give a meaningless normal). At the image border the
+    difference is one-sided (the edge pixel stands in for the missing neighbour). Computed in float64 by one
+    compiled pass (tests/test_segments2d.py checks it against the array formulation).
     """
+    depth = np.ascontiguousarray(depth, dtype=np.float32)
     H, W = depth.shape
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    u = (np.arange(W, dtype=np.float32) - cx) / fx
-    v = (np.arange(H, dtype=np.float32) - cy) / fy
-    P = np.stack([u[None, :] * depth, v[:, None] * depth, depth], axis=-1)
-    pad = np.pad(P, ((1, 1), (1, 1), (0, 0)), mode="edge")
-    dpad = np.pad(depth, 1, mode="edge")  # one-sided differences at the image border
-    du = pad[1:-1, 2:] - pad[1:-1, :-2]
-    dv = pad[2:, 1:-1] - pad[:-2, 1:-1]
-    n = np.cross(du, dv)
-    norm = np.linalg.norm(n, axis=-1)
-    ok = (depth > 0) & (norm > 0)
-    for nb in (dpad[1:-1, 2:], dpad[1:-1, :-2], dpad[2:, 1:-1], dpad[:-2, 1:-1]):
-        ok &= (nb > 0) & (np.abs(nb - depth) <= max_jump * depth)
-    n = n / np.where(norm > 0, norm, 1.0)[..., None]
-    n[~ok] = 0
-    return n.astype(np.float32), ok
+    K = np.asarray(K, dtype=np.float64)
+    u = (np.arange(W, dtype=np.float32) - K[0, 2]) / K[0, 0]  # float64, as are the points
+    v = (np.arange(H, dtype=np.float32) - K[1, 2]) / K[1, 1]
+    return _depth_normals(depth, u, v, np.float32(max_jump))
+
+
+@numba.njit(cache=True)
+def _depth_normals(
+    depth: np.ndarray, u: np.ndarray, v: np.ndarray, max_jump: np.float32
+) -> tuple[np.ndarray, np.ndarray]:
+    H, W = depth.shape
+    n = np.zeros((H, W, 3), dtype=np.float32)
+    ok = np.zeros((H, W), dtype=np.bool_)
+    for y in range(H):
+        y0, y1 = max(y - 1, 0), min(y + 1, H - 1)
+        for x in range(W):
+            d = depth[y, x]
+            if not d > 0:
+                continue
+            x0, x1 = max(x - 1, 0), min(x + 1, W - 1)
+            valid = True
+            for nb in (depth[y, x1], depth[y, x0], depth[y1, x], depth[y0, x]):
+                if not (nb > 0 and abs(nb - d) <= max_jump * d):
+                    valid = False
+            if not valid:
+                continue
+            dr, dl, dd, du_ = depth[y, x1], depth[y, x0], depth[y1, x], depth[y0, x]
+            ax = u[x1] * np.float64(dr) - u[x0] * np.float64(dl)  # P(y, x+1) − P(y, x−1)
+            ay = v[y] * np.float64(dr) - v[y] * np.float64(dl)
+            az = np.float64(dr) - np.float64(dl)
+            bx = u[x] * np.float64(dd) - u[x] * np.float64(du_)  # P(y+1, x) − P(y−1, x)
+            by = v[y1] * np.float64(dd) - v[y0] * np.float64(du_)
+            bz = np.float64(dd) - np.float64(du_)
+            cx = ay * bz - az * by
+            cy = az * bx - ax * bz
+            cz = ax * by - ay * bx
+            norm = np.sqrt(cx * cx + cy * cy + cz * cz)
+            if norm > 0:
+                n[y, x, 0] = cx / norm
+                n[y, x, 1] = cy / norm
+                n[y, x, 2] = cz / norm
+                ok[y, x] = True
+    return n, ok
 
 
 @numba.njit(cache=True)
 def _edge_weights(
-    lab: np.ndarray, d: np.ndarray, n: np.ndarray, ok: np.ndarray, ea: np.ndarray, eb: np.ndarray,
-    use_geometry: bool, depth_weight: float, depth_jump: float, normal_weight: float,
+    lab: np.ndarray,
+    d: np.ndarray,
+    n: np.ndarray,
+    ok: np.ndarray,
+    ea: np.ndarray,
+    eb: np.ndarray,
+    use_geometry: bool,
+    depth_weight: float,
+    depth_jump: float,
+    normal_weight: float,
 ) -> np.ndarray:
     """|ΔLab| + depth_weight·max(0, |Δd|/min(d) − depth_jump) + normal_weight·(1 − n_a·n_b) per edge."""
     w = np.empty(ea.shape[0], dtype=np.float32)
@@ -186,8 +235,9 @@ def _edge_weights(
     return w
 
 
+@functools.lru_cache(maxsize=4)
 def _grid_edges(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
-    """8-connected grid edges (each once) as flat pixel index pairs."""
+    """8-connected grid edges (each once) as flat pixel index pairs (cached per image size, read-only)."""
     idx = np.arange(H * W, dtype=np.int64).reshape(H, W)
     pairs = [
         (idx[:, :-1], idx[:, 1:]),  # right
@@ -195,7 +245,10 @@ def _grid_edges(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
         (idx[:-1, :-1], idx[1:, 1:]),  # down-right
         (idx[:-1, 1:], idx[1:, :-1]),  # down-left
     ]
-    return np.concatenate([a.ravel() for a, _ in pairs]), np.concatenate([b.ravel() for _, b in pairs])
+    ea = np.concatenate([a.ravel() for a, _ in pairs]).astype(np.int32)
+    eb = np.concatenate([b.ravel() for _, b in pairs]).astype(np.int32)
+    ea.flags.writeable = eb.flags.writeable = False
+    return ea, eb
 
 
 @dataclass
@@ -222,36 +275,55 @@ class GraphSegmenter:
     name: str = "default"
 
     def edge_weights(
-        self, color: np.ndarray, depth: np.ndarray | None, K: np.ndarray | None, ea: np.ndarray, eb: np.ndarray
+        self,
+        color: np.ndarray,
+        depth: np.ndarray | None,
+        K: np.ndarray | None,
+        ea: np.ndarray,
+        eb: np.ndarray,
     ) -> np.ndarray:
         """(E,) float32 weight of every grid edge (ea[e], eb[e])."""
         img = color.astype(np.float32) / 255.0
         if self.sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.sigma)
         lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab).reshape(-1, 3)
-        use_geometry = depth is not None and K is not None and (self.depth_weight > 0 or self.normal_weight > 0)
+        use_geometry = (
+            depth is not None and K is not None and (self.depth_weight > 0 or self.normal_weight > 0)
+        )
         if use_geometry:
             normals, ok = depth_normals(depth, K, self.normal_max_jump)
             d = depth.reshape(-1)
         else:
             normals, ok, d = np.zeros((1, 3), np.float32), np.zeros(1, bool), np.zeros(1, np.float32)
         return _edge_weights(
-            lab, d, normals.reshape(-1, 3), ok.reshape(-1), ea, eb, use_geometry,
-            float(self.depth_weight), float(self.depth_jump), float(self.normal_weight),
+            lab,
+            d,
+            normals.reshape(-1, 3),
+            ok.reshape(-1),
+            ea,
+            eb,
+            use_geometry,
+            float(self.depth_weight),
+            float(self.depth_jump),
+            float(self.normal_weight),
         )
 
-    def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+    def __call__(
+        self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None
+    ) -> np.ndarray:
         if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
-            raise InputError(f"2D segmentation needs an (H, W, 3) uint8 image, got {color.shape} {color.dtype}")
+            raise InputError(
+                f"2D segmentation needs an (H, W, 3) uint8 image, got {color.shape} {color.dtype}"
+            )
         H, W = color.shape[:2]
         if depth is not None and depth.shape != (H, W):
             raise InputError(f"depth {depth.shape} does not match the colour image {(H, W)}")
         ea, eb = _grid_edges(H, W)
         w = self.edge_weights(color, depth, K, ea, eb)
-        order = np.argsort(w, kind="stable")
         scale = H * W / (640 * 480) if self.scale_with_area else 1.0
         k, min_size = float(self.k) * scale, max(1, round(self.min_size * scale))
-        roots = _felzenszwalb(H * W, ea[order], eb[order], w[order], k, min_size)
+        # edges by weight, ties in edge order (a stable sort), endpoints carried along by the radix sort
+        roots = _felzenszwalb(H * W, *sort_edges_by_weight(w, ea, eb), k, min_size)
         return finalize_labels(roots.reshape(H, W) + 1, self.min_area)
 
 
@@ -281,7 +353,9 @@ class SamSegmenter:
     min_area: int = MIN_REGION
     name: str = "sam"
 
-    def __call__(self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+    def __call__(
+        self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None
+    ) -> np.ndarray:
         masks = [m["segmentation"] for m in self.generator.generate(color)]
         return paint_masks(masks, color.shape[:2], self.min_area)
 
@@ -303,7 +377,9 @@ def _sam_generator(ckpt: Path) -> object:
             raise InputError(f"sam:{ckpt} needs the sam2 package (pip install sam2)") from err
         size = next((v for k, v in _SAM2_CONFIGS.items() if k in stem), None)
         if size is None:
-            raise InputError(f"cannot tell the sam2 model size from {ckpt.name} (expected tiny/small/base_plus/large)")
+            raise InputError(
+                f"cannot tell the sam2 model size from {ckpt.name} (expected tiny/small/base_plus/large)"
+            )
         version = "sam2.1" if stem.startswith("sam2.1") else "sam2"
         config = f"configs/{version}/{version}_hiera_{size}.yaml"
         model = _load(lambda: build_sam2(config, str(ckpt), device=_device()), ckpt)
@@ -311,7 +387,9 @@ def _sam_generator(ckpt: Path) -> object:
     try:
         from segment_anything import SamAutomaticMaskGenerator, sam_model_registry
     except ImportError as err:
-        raise InputError(f"sam:{ckpt} needs the segment-anything package (pip install segment-anything)") from err
+        raise InputError(
+            f"sam:{ckpt} needs the segment-anything package (pip install segment-anything)"
+        ) from err
     kind = next((k for k in ("vit_h", "vit_l", "vit_b") if k in stem), "vit_h")
     model = _load(lambda: sam_model_registry[kind](checkpoint=str(ckpt)).to(_device()), ckpt)
     return SamAutomaticMaskGenerator(model, **SAM_SETTINGS)
