@@ -50,7 +50,7 @@ def fuse_case(recording: str, frames: int, voxel: float) -> dict:
 
 def export_repeated(recording: str, frames: int, out: Path) -> Path:
     """Write the repeated recording as a scan folder the CLI reads (color/, depth/, pose/, intrinsic)."""
-    from loaders.export import export_scan_folder
+    from loaders.export.scan_folder import export_scan_folder
     from loaders.registry import open_scan
 
     export_scan_folder(repeated(open_scan(recording), frames), out)

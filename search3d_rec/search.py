@@ -82,6 +82,23 @@ def auto_level(query: str) -> str:
     return "segment" if "of" in words or words & ATTRIBUTE_WORDS else "object"
 
 
+# Products up to this many multiply-adds (a query against 10k × 1152 features is 11.5M) run on one BLAS
+# thread: a second thread has nothing to gain there, and on a busy machine waiting for it to be scheduled
+# turned a 0.2 ms product into ~30 ms (examples/bench_search_overhead.py).
+SMALL_PRODUCT = 1 << 25
+_blas_controller = None
+
+
+def single_blas_thread():
+    """Context manager limiting BLAS to one thread (threadpoolctl; the controller is built once)."""
+    global _blas_controller
+    if _blas_controller is None:
+        from threadpoolctl import ThreadpoolController
+
+        _blas_controller = ThreadpoolController()
+    return _blas_controller.limit(limits=1, user_api="blas")
+
+
 def top_indices(scores: np.ndarray, top: int) -> np.ndarray:
     """Indices of the `top` highest scores, best first; equal scores by ascending index."""
     n = scores.shape[0]
@@ -137,8 +154,14 @@ class SearchIndex:
         return int(self.object_matrix.shape[0])
 
     def cosines(self, text: np.ndarray, matrix: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """(Q, K) cosines against a (D, K) matrix; columns of zero features get ZERO_FEATURE_SCORE."""
-        scores = text @ matrix
+        """(Q, K) cosines against a (D, K) matrix; columns of zero features get ZERO_FEATURE_SCORE.
+
+        A product of a few queries runs on one BLAS thread (`single_blas_thread`)."""
+        if text.shape[0] * matrix.size <= SMALL_PRODUCT:
+            with single_blas_thread():
+                scores = text @ matrix
+        else:
+            scores = text @ matrix
         if not valid.all():
             scores[:, ~valid] = ZERO_FEATURE_SCORE
         return scores

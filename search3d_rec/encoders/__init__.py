@@ -73,7 +73,7 @@ def _auto(device: str, batch_size: int | None) -> Encoder:
             why = f"SigLIP weights for {DEFAULT_MODEL} are cached but failed to load ({err})"
     else:
         why = f"SigLIP weights for {DEFAULT_MODEL} not found locally"
-    enc = DemoEncoder(device=device, batch_size=batch_size or 128)
+    enc = DemoEncoder(device=device, batch_size=batch_size or 64)
     return _logged(enc, f"{why}; using the offline demo encoder (closed vocabulary of the synthetic rooms)")
 
 

@@ -309,7 +309,7 @@ class DemoEncoder(Encoder):
     """The shipped offline encoder (256-d), closed vocabulary; see the module docstring."""
 
     def __init__(
-        self, weights: str | Path | None = None, *, device: str = "auto", batch_size: int = 128
+        self, weights: str | Path | None = None, *, device: str = "auto", batch_size: int = 64
     ) -> None:
         super().__init__(device=device, batch_size=batch_size)
         self.weights = Path(weights) if weights else DEFAULT_WEIGHTS

@@ -86,6 +86,22 @@ class SiglipEncoder(Encoder):
         self.dim = int(getattr(text_cfg, "projection_size", None) or text_cfg.hidden_size)
         self.name = f"siglip:{model_id}"
 
+    @classmethod
+    def from_model(
+        cls, model, tokenizer, processor, *, name: str, device: str = "cpu", batch_size: int = 32
+    ) -> SiglipEncoder:
+        """Wrap an in-memory SigLIP model (benchmarks and tests, e.g. an architecture built from its config
+        with random weights to measure speed); never used to pick an encoder for a run."""
+        enc = cls.__new__(cls)
+        Encoder.__init__(enc, device=device, batch_size=batch_size)
+        enc.model_id = name
+        enc.model, enc.tokenizer, enc.processor = model.to(enc.device).eval(), tokenizer, processor
+        text_cfg = model.config.text_config
+        enc.max_length = int(text_cfg.max_position_embeddings)
+        enc.dim = int(getattr(text_cfg, "projection_size", None) or text_cfg.hidden_size)
+        enc.name = f"siglip:{name}"
+        return enc
+
     def check_query(self, text: str) -> None:
         """Refuse empty queries and queries longer than the text tower (they would be truncated)."""
         super().check_query(text)
