@@ -14,11 +14,10 @@ import argparse
 import time
 
 import numpy as np
+from bench_search import random_hierarchy, unit_rows
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from search3d_rec.search import SearchIndex, top_indices
-
-from bench_search import random_hierarchy, unit_rows
 
 
 def percentiles(fn, repeats: int) -> tuple[float, float]:
@@ -46,7 +45,9 @@ def cases(index: SearchIndex, t: np.ndarray) -> dict:
 
     return {
         "bare matvec + top-10": bare,
-        "SearchIndex.search (segment query)": lambda: index.search(t, ["seat of the chair"], target="segment"),
+        "SearchIndex.search (segment query)": lambda: index.search(
+            t, ["seat of the chair"], target="segment"
+        ),
         "  object cosines": lambda: index.cosines(t, index.object_matrix, index.object_valid),
         "  segment cosines": lambda: index.cosines(t, seg_t, index.segment_valid),
         "  mean with parent object": lambda: (obj[:, index.segment_object] + seg) * np.float32(0.5),
@@ -65,7 +66,9 @@ def main() -> None:
     index = SearchIndex.from_hierarchy(random_hierarchy(rng, args.segments, args.dim))
     t = unit_rows(rng, 1, args.dim)
     default = max(i["num_threads"] for i in threadpool_info()) if threadpool_info() else 1
-    print(f"{args.segments} segments, dim {args.dim}, {args.repeats} repeats; BLAS default threads = {default}")
+    print(
+        f"{args.segments} segments, dim {args.dim}, {args.repeats} repeats; BLAS default threads = {default}"
+    )
     print(f"{'':38s} {'1 thread p50':>12} {'p95':>7} {'default p50':>12} {'p95':>7}  (ms)")
     rows = {}
     for threads in (1, default):

@@ -24,16 +24,40 @@ import torch
 # Published architectures (config.json of google/siglip-so400m-patch14-224 and siglip-base-patch16-224).
 ARCH = {
     "so400m": dict(
-        vision=dict(hidden_size=1152, intermediate_size=4304, num_hidden_layers=27, num_attention_heads=16,
-                    image_size=224, patch_size=14),
-        text=dict(hidden_size=1152, intermediate_size=4304, num_hidden_layers=27, num_attention_heads=16,
-                  vocab_size=32000, max_position_embeddings=16),
+        vision=dict(
+            hidden_size=1152,
+            intermediate_size=4304,
+            num_hidden_layers=27,
+            num_attention_heads=16,
+            image_size=224,
+            patch_size=14,
+        ),
+        text=dict(
+            hidden_size=1152,
+            intermediate_size=4304,
+            num_hidden_layers=27,
+            num_attention_heads=16,
+            vocab_size=32000,
+            max_position_embeddings=16,
+        ),
     ),
     "base": dict(
-        vision=dict(hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12,
-                    image_size=224, patch_size=16),
-        text=dict(hidden_size=768, intermediate_size=3072, num_hidden_layers=12, num_attention_heads=12,
-                  vocab_size=32000, max_position_embeddings=64),
+        vision=dict(
+            hidden_size=768,
+            intermediate_size=3072,
+            num_hidden_layers=12,
+            num_attention_heads=12,
+            image_size=224,
+            patch_size=16,
+        ),
+        text=dict(
+            hidden_size=768,
+            intermediate_size=3072,
+            num_hidden_layers=12,
+            num_attention_heads=12,
+            vocab_size=32000,
+            max_position_embeddings=64,
+        ),
     ),
 }
 
@@ -45,10 +69,30 @@ def tokenizer(workdir: Path):
     from transformers import SiglipTokenizer
 
     corpus = workdir / "corpus.txt"
-    corpus.write_text("\n".join(["a wooden chair", "the seat of the chair", "door of the cabinet",
-                                 "a red fabric sofa", "metal legs of the table", "black leather"] * 20))
-    spm.SentencePieceTrainer.train(input=str(corpus), model_prefix=str(workdir / "sp"), vocab_size=60,
-                                   hard_vocab_limit=False, pad_id=0, eos_id=1, unk_id=2, bos_id=-1, minloglevel=2)
+    corpus.write_text(
+        "\n".join(
+            [
+                "a wooden chair",
+                "the seat of the chair",
+                "door of the cabinet",
+                "a red fabric sofa",
+                "metal legs of the table",
+                "black leather",
+            ]
+            * 20
+        )
+    )
+    spm.SentencePieceTrainer.train(
+        input=str(corpus),
+        model_prefix=str(workdir / "sp"),
+        vocab_size=60,
+        hard_vocab_limit=False,
+        pad_id=0,
+        eos_id=1,
+        unk_id=2,
+        bos_id=-1,
+        minloglevel=2,
+    )
     return SiglipTokenizer(vocab_file=str(workdir / "sp.model"))
 
 
@@ -73,7 +117,9 @@ def build(kind: str, workdir: Path, dtype: torch.dtype, batch_size: int):
     model = model.to(dtype)
     size = ARCH[kind]["vision"]["image_size"]
     processor = SiglipImageProcessor(size={"height": size, "width": size})
-    enc = SiglipEncoder.from_model(model, tokenizer(workdir), processor, name=f"random-{kind}", batch_size=batch_size)
+    enc = SiglipEncoder.from_model(
+        model, tokenizer(workdir), processor, name=f"random-{kind}", batch_size=batch_size
+    )
     if dtype != torch.float32:  # the processor makes float32 pixels
         orig = enc._embed_images
         enc._embed_images = lambda images: _cast_pixels(enc, images, dtype, orig)
@@ -87,8 +133,10 @@ def _cast_pixels(enc, images, dtype, orig):
 
 def crops(n: int, seed: int = 0) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (int(rng.integers(60, 400)), int(rng.integers(60, 400)), 3), dtype=np.uint8)
-            for _ in range(n)]
+    return [
+        rng.integers(0, 256, (int(rng.integers(60, 400)), int(rng.integers(60, 400)), 3), dtype=np.uint8)
+        for _ in range(n)
+    ]
 
 
 def main() -> None:
@@ -100,8 +148,10 @@ def main() -> None:
     ap.add_argument("--pipeline", choices=sorted(ARCH), help="also run the pipeline on the default room")
     ap.add_argument("--max-frames", type=int, default=None, help="pipeline: use the first N frames only")
     args = ap.parse_args()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU capability "
-          f"{torch.backends.cpu.get_cpu_capability()}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU capability "
+        f"{torch.backends.cpu.get_cpu_capability()}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for kind in args.models:
             for dname in args.dtypes:
@@ -118,7 +168,9 @@ def main() -> None:
                 last = 0.0
                 for b in sorted(args.batches):
                     if last > args.budget:
-                        print(f"{kind} {dname} batch {b}: skipped (batch before took {last:.0f} s)", flush=True)
+                        print(
+                            f"{kind} {dname} batch {b}: skipped (batch before took {last:.0f} s)", flush=True
+                        )
                         continue
                     enc.batch_size = b
                     images = crops(b)

@@ -442,3 +442,17 @@ def test_demo_inference_tower_matches_the_trained_form():
     emb = enc.encode_images(crops)
     ref = torch.nn.functional.normalize(trained, dim=-1).numpy()
     assert np.abs(emb - ref).max() < 1e-5
+
+
+def test_siglip_from_model_equals_the_loaded_checkpoint(tiny_siglip: str) -> None:
+    """An in-memory model wrapped by `from_model` (the benchmark path) encodes like the checkpoint does."""
+    from search3d_rec.encoders.siglip import SiglipEncoder
+
+    loaded = SiglipEncoder(tiny_siglip, device="cpu")
+    wrapped = SiglipEncoder.from_model(
+        loaded.model, loaded.tokenizer, loaded.processor, name="tiny", device="cpu", batch_size=3
+    )
+    images = _images(5)
+    assert wrapped.dim == loaded.dim and wrapped.max_length == loaded.max_length
+    assert np.allclose(wrapped.encode_images(images), loaded.encode_images(images), atol=1e-6)
+    assert np.allclose(wrapped.encode_texts(["seat"]), loaded.encode_texts(["seat"]), atol=1e-6)

@@ -151,5 +151,7 @@ def _load(model_id: str, *, local_files_only: bool) -> tuple:
     finally:
         hf_logging.set_verbosity(verbosity)
     if not hasattr(model, "get_text_features") or not hasattr(getattr(model, "config", None), "text_config"):
-        raise InputError(f"{model_id} is not a SigLIP-style dual encoder; pass a SigLIP or SigLIP2 checkpoint")
+        raise InputError(
+            f"{model_id} is not a SigLIP-style dual encoder; pass a SigLIP or SigLIP2 checkpoint"
+        )
     return model, tokenizer, processor
