@@ -14,10 +14,10 @@ import argparse
 import time
 
 import numpy as np
-from bench_search import random_hierarchy, unit_rows
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from search3d_rec.search import SearchIndex, top_indices
+from search3d_rec.eval.bench_fixtures import random_hierarchy, unit_rows
+from search3d_rec.retrieval import SearchIndex, top_indices
 
 
 def percentiles(fn, repeats: int) -> tuple[float, float]:
