@@ -194,3 +194,16 @@ def test_fuse_rejects_bad_options(redwood_dir):
 
 def test_mesh_type():
     assert Mesh(np.zeros((0, 3)), np.zeros((0, 3))).num_vertices == 0
+
+
+def test_voxel_hash_grows_past_a_small_initial_size(redwood_dir):
+    """A hash started far too small grows by itself and gives the same mesh as the scene-sized one."""
+    from search3d_rec.geometry import MIN_BLOCKS, initial_block_count
+
+    assert initial_block_count(10) == MIN_BLOCKS and initial_block_count(5000) == 20000
+    assert initial_block_count(5000, cap=8) == 8
+    scan = redwood_scan(redwood_dir)
+    small, _ = fuse_tsdf_with_stats(scan, voxel_size=0.03, block_count=8)
+    sized, _ = fuse_tsdf_with_stats(scan, voxel_size=0.03)
+    assert small.num_vertices > 1000
+    assert np.array_equal(small.vertices, sized.vertices) and np.array_equal(small.faces, sized.faces)
