@@ -139,7 +139,8 @@ def test_newer_version_refused(tmp_path):
     mesh, h, _ = _scene()
     save_scene(tmp_path / "s.s3d", mesh, h, "demo", 32, {}, {})
     _rewrite_header(tmp_path / "s.s3d", tmp_path / "new.s3d", version=scenefile.FORMAT_VERSION + 1)
-    with pytest.raises(InputError, match=r"newer search3d-rec \(format v2\); upgrade"):
+    newer = scenefile.FORMAT_VERSION + 1
+    with pytest.raises(InputError, match=rf"newer search3d-rec \(format v{newer}\); upgrade"):
         load_scene(tmp_path / "new.s3d")
 
 

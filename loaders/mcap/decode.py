@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from loaders.codec import imdecode
 from loaders.tf_tree import clean_frame, make_transform
 from search3d_rec.errors import InputError
 from search3d_rec.scan import scale_intrinsics
@@ -144,9 +145,10 @@ def decode_compressed(fmt: str, data: bytes):
         return "depth", decode_compressed_depth(enc, codec, data)
     if codec not in ("jpeg", "png", "webp", "tiff", ""):
         raise unsupported(fmt)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    img, said = imdecode(bytes(data), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ValueError(f"could not decode {fmt!r} image data ({len(data)} bytes)")
+        why = f": {said[:100]}" if said else ""
+        raise ValueError(f"could not decode {fmt!r} image data ({len(data)} bytes){why}")
     if img.dtype == np.uint16 and img.ndim == 2:
         return "depth", to_depth_m(img, "16UC1")
     if img.dtype == np.float32 and img.ndim == 2:
@@ -169,7 +171,7 @@ def decode_compressed_depth(encoding: str, codec: str, data: bytes) -> np.ndarra
     _, a, b = COMPRESSED_DEPTH_HEADER.unpack_from(data)
     payload = data[COMPRESSED_DEPTH_HEADER.size :]
     if codec == "png":
-        q = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
+        q, _ = imdecode(bytes(payload), cv2.IMREAD_UNCHANGED)
         if q is None or q.dtype != np.uint16 or q.ndim != 2:
             raise ValueError("compressedDepth PNG payload is not a 16-bit single-channel image")
     elif codec == "rvl":

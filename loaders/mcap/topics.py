@@ -65,10 +65,17 @@ def _topic_list(index: LogIndex, kinds: tuple[str, ...] | None = None) -> str:
 
 def _pick_image(index: LogIndex, topic: str | None, role: str, color: TopicInfo | None = None) -> TopicInfo:
     images = [t for t in index.topics.values() if t.kind in IMAGE_KINDS and t.refs]
+    if not images and index.damage.summary():
+        messages = sum(t.count for t in index.topics.values())
+        raise InputError(
+            f"{index.name} is damaged and no image could be read from it ({messages} readable messages): "
+            f"{index.damage.summary()}; re-copy or re-record the log"
+        )
     if not images:
         raise InputError(
-            f"{index.name} has no image topics (sensor_msgs/Image, sensor_msgs/CompressedImage, "
-            f"foxglove.RawImage/CompressedImage); topics present: {_topic_list(index)}"
+            f"{index.name} has no image topics (sensor_msgs Image/CompressedImage, foxglove "
+            f"RawImage/CompressedImage), so there is nothing to segment; topics present: "
+            f"{', '.join(sorted(index.topics)) or 'none'}"
         )
     if topic:
         chosen = index.topics.get(topic)
@@ -88,7 +95,10 @@ def _pick_image(index: LogIndex, topic: str | None, role: str, color: TopicInfo 
         score = _color_score if role == "color" else (lambda t: _depth_score(t, color))
         chosen = max(candidates, key=score)
     if chosen.problem:
-        raise InputError(f"{chosen.topic}: {chosen.problem}")
+        raise InputError(
+            f"{chosen.topic}: none of its first {chosen.probes} image(s) decodes ({chosen.problem}); "
+            "check the topic's encoding or name another topic"
+        )
     return chosen
 
 

@@ -31,11 +31,18 @@ class Sinks:
         spawn: bool = False,
         port: int = 9876,
         blueprint: rrb.Blueprint | None = None,
+        partial: str | os.PathLike | None = None,
     ) -> None:
+        """`partial`: write to this temporary file and leave renaming it to the caller (who commits all of
+        a command's outputs together); by default `finish()` renames it."""
         if out is None and not serve and not spawn:
             raise ValueError("RerunRecorder needs an output file, serve=True or spawn=True")
         self.out = Path(out) if out is not None else None
-        self.partial = partial_path(self.out) if self.out is not None else None
+        self.rename = partial is None
+        if partial is not None:
+            self.partial: Path | None = Path(partial)
+        else:
+            self.partial = partial_path(self.out) if self.out is not None else None
         self.viewer: subprocess.Popen | None = None
         self.server: rr.GrpcServerSink | None = None
         sinks: list[Any] = []
@@ -58,9 +65,14 @@ class Sinks:
         return self.server.uri if self.server is not None else None
 
     def finish(self) -> None:
-        """Rename the finished file into place (call after flush + disconnect)."""
-        if self.partial is not None and self.partial.exists():
+        """Rename the finished file into place (call after flush + disconnect), unless the caller does."""
+        if self.rename and self.partial is not None and self.partial.exists():
             os.replace(self.partial, self.out)
+
+    def discard(self) -> None:
+        """Remove the temporary file of a recording that failed (call after disconnect)."""
+        if self.partial is not None:
+            self.partial.unlink(missing_ok=True)
 
 
 def partial_path(out: Path) -> Path:

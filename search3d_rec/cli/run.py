@@ -13,12 +13,12 @@ from search3d_rec.cli.common import (
     add_input_arguments,
     config_option,
     dumps,
+    loader_options,
     open_input,
     pipeline_config,
     print_results,
     result_json,
 )
-from search3d_rec.errors import InputError
 
 
 def add_parser(subparsers) -> None:
@@ -60,34 +60,50 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from search3d_rec.cli.checks import check_against_input, check_loader_options, check_run_options
+    from search3d_rec.outputs import OutputPlan
     from search3d_rec.pipeline import prepare_encoder, run_pipeline
     from search3d_rec.progress import Progress
     from search3d_rec.recorder import NullRecorder
 
-    if args.frame_step is not None and args.frame_step < 1:
-        raise InputError("--frame-step must be at least 1")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise InputError("--max-frames must be at least 1")
+    # parse → validate options and outputs → open inputs → run; the outputs are committed together at the end
     config = pipeline_config(args)
+    extra_inputs = check_run_options(args, config)
+    plan = OutputPlan({"--out": args.out, "--scene-out": args.scene_out}, inputs=[args.input, *extra_inputs])
+    check_loader_options(args.input, args.loader, loader_options(args))
     started = time.perf_counter()
     encoder = prepare_encoder(config, args.query)  # fail fast on an unusable encoder or query
-    scan = open_input(args)
-    recorder = NullRecorder()
-    if args.out or args.spawn or args.serve:
-        from recorders.rerun import RerunRecorder
+    recorder = None
+    with plan:
+        scan = open_input(args)
+        check_against_input(config, scan)
+        if args.out or args.spawn or args.serve:
+            from recorders.rerun import RerunRecorder
 
-        recorder = RerunRecorder(args.out or None, serve=args.serve, spawn=args.spawn, port=args.port)
-    with Progress(enabled=not args.quiet) as progress:
-        result = run_pipeline(
-            scan,
-            config,
-            recorder=recorder,
-            progress=progress,
-            queries=args.query,
-            encoder=encoder,
-            scene_out=args.scene_out or None,
-        )
-    recorder.close()
+            recorder = RerunRecorder(
+                args.out or None,
+                serve=args.serve,
+                spawn=args.spawn,
+                port=args.port,
+                partial=plan.partial("--out"),
+            )
+        try:
+            with Progress(enabled=not args.quiet) as progress:
+                result = run_pipeline(
+                    scan,
+                    config,
+                    recorder=recorder or NullRecorder(),
+                    progress=progress,
+                    queries=args.query,
+                    encoder=encoder,
+                    scene_out=plan.partial("--scene-out"),
+                )
+        except BaseException:
+            if recorder is not None:
+                recorder.abort()
+            raise
+        if recorder is not None:
+            recorder.close()
     if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
         summary = {**result.counts, "timings": result.timings}
         print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
@@ -112,6 +128,7 @@ def format_summary(result, args: argparse.Namespace, seconds: float) -> str:
         lines.append(f"  {name:<28} {value:7.2f} s")
     for name, value in result.counts.items():
         lines.append(f"  {name:<28} {value}")
+    lines += [f"note: {note}" for note in getattr(result, "notes", [])]
     if args.out:
         lines.append(f"recording: {args.out}")
     if args.scene_out:
