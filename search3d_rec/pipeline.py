@@ -175,7 +175,7 @@ def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig):
     """② Class-agnostic object proposals (at least one, else InputError)."""
     from search3d_rec import objects
 
-    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt)
+    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan)
     if not proposals.masks:
         raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
     return proposals
