@@ -20,7 +20,7 @@ import sys
 import time
 
 from search3d_rec.cli.batch_worker import Job, Worker, expand_inputs, input_fingerprint, is_done, output_name
-from search3d_rec.cli.common import DEVICES, config_option, loader_options, pipeline_config
+from search3d_rec.cli.common import add_method_options, loader_options, pipeline_config
 from search3d_rec.errors import InputError
 
 
@@ -43,14 +43,7 @@ def add_parser(subparsers) -> None:
         metavar="GB",
         help="memory bound per worker: Ray schedules by it and a worker above it is stopped",
     )
-    config_option(
-        p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo"
-    )
-    config_option(p, "--objects", "objects", "geometric | masks:PATH | gt")
-    config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
-    config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
-    config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
-    config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+    add_method_options(p)
     p.add_argument(
         "--no-merge",
         dest="merge",

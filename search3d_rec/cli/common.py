@@ -144,6 +144,18 @@ def config_option(p: argparse.ArgumentParser, flag: str, field: str, help: str, 
     p.add_argument(flag, dest=field, default=None, help=f"{help} (default: {default})", **kw)
 
 
+def add_method_options(p: argparse.ArgumentParser) -> None:
+    """The options that choose how a recording becomes a hierarchy (shared by `run` and `batch`)."""
+    config_option(
+        p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo"
+    )
+    config_option(p, "--objects", "objects", "geometric | views | masks:PATH | gt")
+    config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
+    config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
+    config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
+    config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+
+
 def pipeline_config(args: argparse.Namespace, **fixed):
     """`PipelineConfig` with every config option given on the command line (and `fixed`) applied."""
     import dataclasses

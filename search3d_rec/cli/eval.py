@@ -73,16 +73,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
         getattr(args, "poses", "input"),
     ) != ("given", "clean", "input"):
         return run_fused(args, encoder)
-    from loaders.synthetic import TRAIN_SEED_START
-
-    bad = [s for s in args.seeds if not 0 <= s < TRAIN_SEED_START]
-    if bad:
-        raise InputError(
-            f"seeds must lie in [0, {TRAIN_SEED_START}) (seeds from {TRAIN_SEED_START} on are the "
-            f"demo encoder's training rooms); got {bad}"
-        )
-    if args.frames is not None and args.frames < 1:
-        raise InputError("--frames must be at least 1")
+    _check_rooms(args)
     config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
     vocabulary = synthetic_vocabulary()
     if encoder is None:
@@ -239,7 +230,8 @@ def add_fused_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", default=None, help="folder that keeps fused meshes between runs")
 
 
-def _check(args: argparse.Namespace) -> None:
+def _check_rooms(args: argparse.Namespace) -> None:
+    """Seeds outside the demo encoder's training rooms, at least one frame."""
     from loaders.synthetic import TRAIN_SEED_START
 
     bad = [s for s in args.seeds if not 0 <= s < TRAIN_SEED_START]
@@ -250,6 +242,10 @@ def _check(args: argparse.Namespace) -> None:
         )
     if args.frames is not None and args.frames < 1:
         raise InputError("--frames must be at least 1")
+
+
+def _check(args: argparse.Namespace) -> None:
+    _check_rooms(args)
     if not 0.005 <= args.voxel <= 0.2:
         raise InputError(f"--voxel must be between 0.005 and 0.2 m, got {args.voxel}")
 

@@ -7,10 +7,10 @@ import sys
 import time
 
 from search3d_rec.cli.common import (
-    DEVICES,
     LEVELS,
     MODES,
     add_input_arguments,
+    add_method_options,
     config_option,
     dumps,
     loader_options,
@@ -31,14 +31,7 @@ def add_parser(subparsers) -> None:
     view.add_argument("--spawn", action="store_true", help="open the Rerun viewer")
     view.add_argument("--serve", action="store_true", help="serve the recording on 127.0.0.1 for a viewer")
     p.add_argument("--port", type=int, default=9876, help="port for --serve")
-    config_option(
-        p, "--encoder", "encoder", "auto | siglip[:MODEL_OR_DIR] | openclip:MODEL[:PRETRAINED] | demo"
-    )
-    config_option(p, "--objects", "objects", "geometric | masks:PATH | gt")
-    config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
-    config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
-    config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
-    config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+    add_method_options(p)
     config_option(p, "--level", "level", "query level", choices=LEVELS)
     config_option(
         p,
