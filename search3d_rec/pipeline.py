@@ -171,11 +171,13 @@ def step_geometry(scan: Scan, config: PipelineConfig, progress: Progress | None 
     return mesh, source
 
 
-def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig):
-    """② Class-agnostic object proposals (at least one, else InputError)."""
+def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig, up: np.ndarray | None = None):
+    """② Class-agnostic object proposals (at least one, else InputError). `up` (the estimated gravity
+    direction, input frame) tells the geometric backend where the floor is; default +Z."""
     from search3d_rec import objects
 
-    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan)
+    params = {"up": tuple(float(v) for v in up)} if up is not None and config.objects == "geometric" else {}
+    proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan, **params)
     if not proposals.masks:
         raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
     return proposals
@@ -288,14 +290,14 @@ def run_pipeline(
         mesh, source = step_geometry(scan, config, progress)
     counts["vertices"] = mesh.num_vertices
     scan = scan.with_mesh(mesh)
-    with timed(timings, "1 gravity"):  # the display's up; the method stays in the input frame
+    with timed(timings, "1 gravity"):  # the display's up and the object step's floor; frames stay as input
         gravity = estimate_up(mesh, [info.cam_to_world for info in scan.infos])
     counts["up"], counts["up_source"] = gravity.as_dict()["up"], gravity.source
     recorder.on_geometry(mesh, source, gravity=gravity)
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
     with timed(timings, "2 objects"):
-        proposals = step_objects(scan, mesh, config)
+        proposals = step_objects(scan, mesh, config, up=gravity.up)
     counts["objects"] = len(proposals.masks)
 
     with timed(timings, "3 segments"):
