@@ -35,6 +35,20 @@ class PipelineConfig:
     max_frames: int | None = None
     device: str = "auto"
     tsdf_voxel: float = 0.02  # only when the input has no mesh
+    tsdf_sdf_trunc: float | None = None  # metres; None: 4 voxels
+    tsdf_depth_max: float = 5.0  # metres; farther depth is not fused
+    # The geometric object backend (objects/geometric.py; `up` comes from the gravity estimate).
+    geometric_plane_distance: float = 0.03  # metres from a structure plane that count as structure
+    geometric_min_plane_extent: float = 1.0  # metres: smaller planes are furniture, not structure
+    geometric_hidden_fraction: float = 0.2
+    geometric_radius: float = 0.03  # metres: points closer than this join one component
+    geometric_min_vertices: int = 200
+    geometric_min_extent: float = 0.1  # metres
+    geometric_max_gap: float = 0.3  # metres a floating piece may be from what it joins
+    geometric_thin_width: float = 0.1  # metres: thinner pieces rejoin their furniture
+    geometric_split_on_top: bool = True
+    geometric_samples: int = 20000  # surface samples for the plane search
+    geometric_seed: int = 0
     segment_k: float = 0.05  # Felzenszwalb threshold per object
     segment_min_vertices: int = 100
     cleanup_min_vertices: int = 30
@@ -47,6 +61,7 @@ class PipelineConfig:
     segment_crop_expand: float = 0.1  # a 2D region's crop grows by this fraction of its box per side
     merge: bool = True
     merge_distance: float = 0.07  # metres
+    merge_feature_rule: str = "member_mean"  # how a merged segment's feature is formed (merging.py)
     merge_threshold: float | None = None  # None: the encoder's calibrated value (0.13 for SigLIP)
     search_mode: str = "avg"  # avg | max (ablation) | segment (segment cosine alone)
     level: str = "auto"  # auto | object | segment
@@ -165,7 +180,10 @@ def step_geometry(scan: Scan, config: PipelineConfig, progress: Progress | None 
         mesh, source = scan.mesh, "given"
     else:
         cb = (progress or Progress(enabled=False)).callback("1 TSDF fusion", len(scan))
-        mesh, source = geometry.fuse_tsdf(scan, voxel_size=config.tsdf_voxel, progress=cb), "tsdf"
+        mesh, source = geometry.fuse_tsdf(
+            scan, voxel_size=config.tsdf_voxel, sdf_trunc=config.tsdf_sdf_trunc, depth_max=config.tsdf_depth_max,
+            progress=cb,
+        ), "tsdf"
     if mesh.num_vertices == 0:
         raise InputError(f"{scan.source}: the scene mesh is empty; check the depth and poses (`search3d-rec inspect`)")
     return mesh, source
@@ -176,11 +194,22 @@ def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig, up: np.ndarray 
     direction, input frame) tells the geometric backend where the floor is; default +Z."""
     from search3d_rec import objects
 
-    params = {"up": tuple(float(v) for v in up)} if up is not None and config.objects == "geometric" else {}
+    params = {}
+    if config.objects == "geometric":
+        params = geometric_params(config)
+        if up is not None:
+            params["up"] = tuple(float(v) for v in up)
     proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan, **params)
     if not proposals.masks:
         raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
     return proposals
+
+
+def geometric_params(config: PipelineConfig) -> dict[str, Any]:
+    """The geometric backend's keyword arguments from the config's `geometric_*` fields."""
+    prefix = "geometric_"
+    return {f.name[len(prefix):]: getattr(config, f.name) for f in dataclasses.fields(config)
+            if f.name.startswith(prefix)}
 
 
 def step_segments(mesh: Mesh, proposals, config: PipelineConfig) -> Hierarchy:
@@ -246,7 +275,8 @@ def step_merging(mesh: Mesh, hierarchy: Hierarchy, encoder, config: PipelineConf
     from search3d_rec.segment_features import merging
 
     return merging.merge_segments(mesh, hierarchy, threshold=merge_threshold(config, encoder),
-                                  max_distance=config.merge_distance, on_merge=on_merge)
+                                  max_distance=config.merge_distance, feature_rule=config.merge_feature_rule,
+                                  on_merge=on_merge)
 
 
 # --------------------------------------------------------------------------------------- the sequence
