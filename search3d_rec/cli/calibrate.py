@@ -18,11 +18,11 @@ from search3d_rec.errors import InputError
 
 
 def add_parser(subparsers) -> None:
-    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS
-
     p = subparsers.add_parser("calibrate", help="calibrate an encoder's merge threshold on held-out rooms")
     p.add_argument("--encoder", default="demo")
-    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="demo encoder weights (.pt)")
+    p.add_argument(
+        "--weights", type=Path, default=None, help="demo encoder weights (.pt; default: the shipped ones)"
+    )
     p.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS))
     p.add_argument("--kind", default="living_room")
     p.add_argument("--write", action="store_true", help="store the result in the demo weights' JSON")
@@ -31,8 +31,9 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from search3d_rec.cli.training.train_demo import write_meta
     from search3d_rec.encoders import get_encoder
-    from search3d_rec.encoders.demo import DemoEncoder
+    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, DemoEncoder
 
+    args.weights = DEFAULT_WEIGHTS if args.weights is None else args.weights
     if any(s >= 1000 or s < 10 for s in args.seeds):
         raise InputError("use held-out seeds between 10 and 999 (--seeds)")
     if args.write and args.encoder != "demo":

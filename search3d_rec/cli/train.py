@@ -13,11 +13,12 @@ from pathlib import Path
 
 
 def add_parser(subparsers) -> None:
-    from search3d_rec.cli.training.train_demo import TrainConfig
-    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, TowerConfig
+    from search3d_rec.cli.training.config import TrainConfig
 
     p = subparsers.add_parser("train", help="train the offline demo encoder on procedural rooms")
-    p.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS, help="weights file to write (.pt)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="weights file to write (.pt; default: the shipped weights)"
+    )
     p.add_argument("--cache", type=Path, default=None, help="npz of rendered crops (reused when present)")
     p.add_argument("--render-only", action="store_true", help="only render (and cache) the training crops")
     for f in fields(TrainConfig):
@@ -26,15 +27,31 @@ def add_parser(subparsers) -> None:
             p.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default)
         else:
             p.add_argument(flag, dest=f.name, type=type(f.default), default=f.default)
-    p.add_argument("--image-size", type=int, default=TowerConfig.image_size)
-    p.add_argument("--patch-size", type=int, default=TowerConfig.patch_size, help="texture patch (0: none)")
+    p.add_argument(
+        "--image-size",
+        type=int,
+        default=None,
+        help="crop size of the image tower (default: the shipped towers')",
+    )
+    p.add_argument(
+        "--patch-size",
+        type=int,
+        default=None,
+        help="texture patch size (0: none; default: the shipped towers')",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    from search3d_rec.cli.training.config import TrainConfig
     from search3d_rec.cli.training.synthetic_crops import CropSet
-    from search3d_rec.cli.training.train_demo import TrainConfig, build, training_crops
-    from search3d_rec.encoders.demo import TowerConfig
+    from search3d_rec.cli.training.train_demo import build, training_crops
+    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, TowerConfig
     from search3d_rec.outputs import OutputPlan
+
+    args.out = DEFAULT_WEIGHTS if args.out is None else args.out
+    towers = TowerConfig()
+    args.image_size = towers.image_size if args.image_size is None else args.image_size
+    args.patch_size = towers.patch_size if args.patch_size is None else args.patch_size
 
     if not args.render_only:  # an impossible --out fails now, not after the training (written atomically)
         OutputPlan({"--out": args.out}, inputs=[args.cache] if args.cache else []).prepare().discard()
