@@ -271,7 +271,7 @@ def main() -> None:
             print(
                 f"{r['rows']:>9} {level:>8} refine {args.refine} nprobe {args.nprobe}: p50 {r['p50_ms']:.2f} ms, "
                 f"p95 {r['p95_ms']:.2f} ms, CPU p50 {r['cpu_p50_ms']:.2f} ms, recall@10 {r['recall10']:.3f}, "
-                f"RSS {res['rss_mb']:.0f} MB",
+                f"RSS {res['rss_mb']:.0f} MB (anon {res['rssanon_mb']:.0f}, file {res['rssfile_mb']:.0f})",
                 flush=True,
             )
         return
@@ -281,7 +281,7 @@ def main() -> None:
     work = Path(args.work)
     print(
         f"{'rows':>9} {'dim':>5} {'level':>8} {'search':>7} {'build s':>8} {'disk MB':>8} {'p50 ms':>7} "
-        f"{'p95 ms':>7} {'cpu p50':>7} {'recall@10':>9} {'RSS MB':>7}",
+        f"{'p95 ms':>7} {'cpu p50':>7} {'recall@10':>9} {'RSS MB':>7} {'anon':>5} {'file':>5}",
         flush=True,
     )
     for dim in args.dims:
@@ -298,7 +298,7 @@ def main() -> None:
                         f"{r['rows']:>9} {dim:>5} {level:>8} {mode:>7} {built['tables_s'] + built['ann_s']:>8.1f} "
                         f"{built['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['cpu_p50_ms']:>7.2f} "
                         f"{r['recall10']:>9.3f} "
-                        f"{res['rss_mb']:>7.0f}",
+                        f"{res['rss_mb']:>7.0f} {res['rssanon_mb']:>5.0f} {res['rssfile_mb']:>5.0f}",
                         flush=True,
                     )
             if args.lancedb:

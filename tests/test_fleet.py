@@ -152,3 +152,34 @@ def test_version1_scene_files_index_without_views(tmp_path):
     index = build_index([str(tmp_path / "old.s3d")], tmp_path / "i.index")
     assert (np.asarray(index.meta("objects")["view_frame"]) == -1).all()
     np.testing.assert_allclose(index.meta("objects")["box"][0], [*verts[:10].min(0), *verts[:10].max(0)])
+
+
+def test_positioned_reads_equal_the_table_and_search_maps_nothing(tmp_path, monkeypatch):
+    rng = np.random.default_rng(2)
+    centres = _unit(rng.standard_normal((8, DIM)))
+    parts = [_rows(rng, f"r{i}", 400, centres=centres) for i in range(4)]
+    index = _index(tmp_path, parts, exact_below=0)
+    feats, meta = np.asarray(index.features("segments")), np.asarray(index.meta("segments"))
+    # unsorted, repeated, adjacent (one read) and far apart (separate reads) rows, first and last included
+    rows = np.array([6399, 3, 4, 3, 0, 5000, 2, 6399, 1234])
+    monkeypatch.setattr(store, "READ_GAP", 0)
+    np.testing.assert_array_equal(index.feature_rows("segments", rows), feats[rows])
+    monkeypatch.setattr(store, "READ_GAP", 10**9)
+    np.testing.assert_array_equal(index.feature_rows("segments", rows), feats[rows])
+    assert index.meta_rows("segments", rows).tobytes() == meta[rows].tobytes()
+    assert index.feature_rows("segments", []).shape == (0, DIM)
+    np.testing.assert_array_equal(index.parent_rows(), meta["parent_row"])
+    with np.testing.assert_raises(IndexError):
+        index.feature_rows("segments", [6400])
+    # a search (ANN and exact, every mode and level) reads rows, it never maps a whole table
+    text = _unit(centres[:3] + 0.5 * rng.standard_normal((3, DIM)))
+    for folder_index in (
+        FleetIndex.open(index.folder),
+        FleetIndex(index.folder, {**index.manifest, "ann": {}}),
+    ):
+        monkeypatch.setattr(np, "memmap", None)  # any memory map would fail
+        for mode in ("avg", "max", "segment"):
+            for level in ("object", "segment"):
+                res = FleetSearcher(folder_index, mode=mode).search_embeddings(text, list("abc"), level, 10)
+                assert all(len(r.hits) == 10 for r in res)
+        monkeypatch.undo()

@@ -134,9 +134,9 @@ class FleetSearcher:
             else:
                 best = self._exact("object").search(t, [query], "object", self.mode, top)[0]
                 best_objects = np.asarray([h.id for h in best.hits], np.int64)
-            parents = np.asarray(self.index.meta("segments")["parent_row"])
+            parents = self.index.parent_rows()
             seg_rows = np.union1d(seg_rows, np.flatnonzero(np.isin(parents, best_objects)))
-        parent = np.asarray(self.index.meta("segments")["parent_row"][seg_rows])
+        parent = self.index.meta_rows("segments", seg_rows)["parent_row"].astype(np.int64)
         obj_rows = np.unique(parent)
         sub = self._sub_index(obj_rows, seg_rows, np.searchsorted(obj_rows, parent))
         res = sub.search(t, [query], "segment", self.mode, top)[0]
@@ -151,10 +151,11 @@ class FleetSearcher:
         return np.union1d(found, tail).astype(np.int64)
 
     def _sub_index(self, obj_rows: np.ndarray, seg_rows: np.ndarray | None, seg_object=None) -> SearchIndex:
-        obj, obj_valid = normalize(np.asarray(self.index.features("objects")[obj_rows], np.float32))
+        """A `SearchIndex` over the given rows, read from disk with positioned reads (only those rows)."""
+        obj, obj_valid = normalize(self._features("objects", obj_rows))
         seg = seg_valid = None
         if seg_rows is not None:
-            seg, seg_valid = normalize(np.asarray(self.index.features("segments")[seg_rows], np.float32))
+            seg, seg_valid = normalize(self._features("segments", seg_rows))
             seg = np.ascontiguousarray(seg.T)
         else:
             seg_object = np.zeros(0, np.intp)
@@ -162,27 +163,37 @@ class FleetSearcher:
             np.ascontiguousarray(obj.T), obj_valid, seg, seg_valid, np.asarray(seg_object, np.intp)
         )
 
+    def _features(self, table: str, rows: np.ndarray) -> np.ndarray:
+        """float32 features of sorted `rows`; all of a table is read as ranges (no row gather)."""
+        n = self.index.rows(table)
+        if len(rows) == n and (n == 0 or (rows[0] == 0 and rows[-1] == n - 1)):
+            parts = [self.index.read_range(table, ".f16", a, a + 65_536) for a in range(0, n, 65_536)]
+            return np.concatenate(
+                [np.zeros((0, self.index.dim), np.float32)] + [np.asarray(p, np.float32) for p in parts]
+            )
+        return np.asarray(self.index.feature_rows(table, rows), np.float32)
+
     def _exact(self, tables: str) -> SearchIndex:
         """Every object ("object") or every object and segment ("both"), prepared once."""
         if tables not in self._full:
             seg_rows = parents = None
             if tables == "both":
                 seg_rows = np.arange(self.index.rows("segments"))
-                parents = np.asarray(self.index.meta("segments")["parent_row"])
+                parents = self.index.parent_rows()
             self._full[tables] = self._sub_index(np.arange(self.index.rows("objects")), seg_rows, parents)
         return self._full[tables]
 
     def _hits(self, hits, obj_rows: np.ndarray, seg_rows: np.ndarray | None) -> list[FleetHit]:
         out = []
         recordings = self.index.recordings
-        objects, segments = self.index.meta("objects"), self.index.meta("segments")
-        for h in hits:
-            if h.kind == "object":
-                m = objects[int(obj_rows[h.id])]
-                item = int(m["object"])
-            else:
-                m = segments[int(seg_rows[h.id])]
-                item = int(m["segment"])
+        is_object = [h.kind == "object" for h in hits]
+        objects = iter(self.index.meta_rows("objects", [obj_rows[h.id] for h in hits if h.kind == "object"]))
+        segments = iter(
+            self.index.meta_rows("segments", [seg_rows[h.id] for h in hits if h.kind != "object"])
+        )
+        for h, obj in zip(hits, is_object, strict=True):
+            m = next(objects) if obj else next(segments)
+            item = int(m["object"] if h.kind == "object" else m["segment"])
             rec = recordings[int(m["recording"])]
             out.append(
                 FleetHit(

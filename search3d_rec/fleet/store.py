@@ -7,8 +7,10 @@
     <table>.ivfpq      FAISS IVF-PQ over the augmented rows of a table, once it has `exact_below` rows
 
 The manifest is the truth: it is replaced atomically last, and rows past its counts (left by an
-interrupted `add`) are cut off by the next `add`. Tables are memory-mapped when searched, so an index far
-larger than memory can be searched; only the PQ codes are read into memory.
+interrupted `add`) are cut off by the next `add`. A search reads only the rows it scores, with positioned
+reads (sorted, nearby rows in one read), never a whole table and never through a memory map, so its memory
+is the PQ codes plus the candidates however large the tables grow; the pages it reads stay in the kernel's
+page cache, not in the process. `features`/`meta` still map whole tables for offline use (benchmarks).
 """
 
 from __future__ import annotations
@@ -45,16 +47,20 @@ META = {"objects": OBJECT_META, "segments": SEGMENT_META}
 ANN_TABLES = {"objects": "objects", "segments": "segments", "segments_avg": "segments"}  # ANN → row table
 EXACT_BELOW = 20_000  # rows: below this a table is searched exactly (README: the measured crossover)
 MIN_ANN_ROWS = 2_048  # product quantizers need a few hundred training rows per 256 codes
+READ_GAP = 32 * 1024  # bytes: rows nearer than this in a file are fetched with one read
+RANGE_ROWS = 65_536  # rows per read when a search or the build reads a table range
 
 
 class FleetIndex:
-    """An opened index: memory-mapped tables, lazily loaded ANN indexes."""
+    """An opened index: tables read row by row on demand, lazily loaded ANN indexes."""
 
     def __init__(self, folder: str | os.PathLike, manifest: dict) -> None:
         self.folder = Path(folder)
         self.manifest = manifest
         self._ann: dict[str, object] = {}
         self._maps: dict[tuple, np.ndarray] = {}
+        self._files: dict[str, object] = {}
+        self._parents: np.ndarray | None = None
 
     @classmethod
     def open(cls, folder: str | os.PathLike) -> FleetIndex:
@@ -124,14 +130,85 @@ class FleetIndex:
             )
         return self._maps[key]
 
+    def _row_layout(self, table: str, suffix: str) -> tuple[np.dtype, tuple[int, ...]]:
+        return (np.dtype(np.float16), (self.dim,)) if suffix == ".f16" else (META[table], ())
+
+    def _fd(self, table: str, suffix: str) -> int:
+        name = f"{table}{suffix}"
+        if name not in self._files:
+            self._files[name] = open(self.folder / name, "rb", buffering=0)  # noqa: SIM115 (kept open)
+        return self._files[name].fileno()
+
+    def read_range(self, table: str, suffix: str, start: int, stop: int) -> np.ndarray:
+        """Rows start..stop of a table file (".f16" features or ".meta" records), read into memory."""
+        dtype, shape = self._row_layout(table, suffix)
+        start, stop = max(int(start), 0), min(int(stop), self.rows(table))
+        n = max(stop - start, 0)
+        if not n:
+            return np.zeros((0, *shape), dtype)
+        row_bytes = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+        out = np.empty((n, *shape), dtype)
+        flat = out.reshape(-1).view(np.uint8)
+        fd, done = self._fd(table, suffix), 0
+        while done < flat.size:  # a positioned read may return less than asked
+            got = os.preadv(fd, [flat[done:]], start * row_bytes + done)
+            if got <= 0:
+                raise InputError(f"{self.folder}: {table}{suffix} is shorter than the manifest says")
+            done += got
+        return out
+
+    def read_rows(self, table: str, suffix: str, rows: np.ndarray) -> np.ndarray:
+        """The given rows (any order, repeats allowed) of a table file, in that order: the rows are sorted,
+        rows less than READ_GAP bytes apart are fetched with one positioned read, nothing else is read."""
+        dtype, shape = self._row_layout(table, suffix)
+        rows = np.asarray(rows, np.int64).reshape(-1)
+        out = np.empty((len(rows), *shape), dtype)
+        if not len(rows):
+            return out
+        if rows.min() < 0 or rows.max() >= self.rows(table):
+            raise IndexError(f"{table}: row out of range 0..{self.rows(table) - 1}")
+        row_bytes = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+        order = np.argsort(rows, kind="stable")
+        ordered = rows[order]
+        breaks = np.flatnonzero(np.diff(ordered) * row_bytes > READ_GAP + row_bytes) + 1
+        flat = out.reshape(len(rows), -1).view(np.uint8)
+        for a, b in zip(np.r_[0, breaks], np.r_[breaks, len(rows)], strict=True):
+            first, last = int(ordered[a]), int(ordered[b - 1])
+            block = (
+                self.read_range(table, suffix, first, last + 1).reshape(last + 1 - first, -1).view(np.uint8)
+            )
+            flat[order[a:b]] = block[ordered[a:b] - first]
+        return out
+
+    def feature_rows(self, table: str, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), D) float16 features of the given rows (positioned reads, see `read_rows`)."""
+        return self.read_rows(table, ".f16", rows)
+
+    def meta_rows(self, table: str, rows: np.ndarray) -> np.ndarray:
+        """(len(rows),) metadata records of the given rows."""
+        return self.read_rows(table, ".meta", rows)
+
+    def parent_rows(self) -> np.ndarray:
+        """(segments,) int64 parent object row of every segment: one small column, read once in chunks."""
+        n = self.rows("segments")
+        if self._parents is None or len(self._parents) != n:
+            self._parents = np.concatenate(
+                [np.zeros(0, np.int64)]
+                + [
+                    self.read_range("segments", ".meta", a, a + RANGE_ROWS)["parent_row"].astype(np.int64)
+                    for a in range(0, n, RANGE_ROWS)
+                ]
+            )
+        return self._parents
+
     def augmented(self, table: str, start: int, stop: int) -> np.ndarray:
         """(n, D+1) float32 rows [v, c] of an ANN table (see ann.py) for rows start..stop."""
         if table == "segments_avg":
-            seg = _with_offset(self.features("segments")[start:stop])
-            parent = np.asarray(self.meta("segments")["parent_row"][start:stop])
-            obj = _with_offset(self.features("objects")[parent])
+            seg = _with_offset(self.read_range("segments", ".f16", start, stop))
+            parent = self.read_range("segments", ".meta", start, stop)["parent_row"]
+            obj = _with_offset(self.feature_rows("objects", parent))
             return (seg + obj) * np.float32(0.5)
-        return _with_offset(self.features(ANN_TABLES[table])[start:stop])
+        return _with_offset(self.read_range(ANN_TABLES[table], ".f16", start, stop))
 
     def ann(self, table: str):
         """The FAISS index of an ANN table, or None while the table is searched exactly."""
