@@ -136,7 +136,7 @@ class FleetSearcher:
                 best_objects = np.asarray([h.id for h in best.hits], np.int64)
             parents = self.index.parent_rows()
             seg_rows = np.union1d(seg_rows, np.flatnonzero(np.isin(parents, best_objects)))
-        parent = self.index.meta_rows("segments", seg_rows)["parent_row"].astype(np.int64)
+        parent = self.index.parent_rows()[seg_rows]  # a small column kept in memory: no read per row
         obj_rows = np.unique(parent)
         sub = self._sub_index(obj_rows, seg_rows, np.searchsorted(obj_rows, parent))
         res = sub.search(t, [query], "segment", self.mode, top)[0]

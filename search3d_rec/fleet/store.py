@@ -139,46 +139,55 @@ class FleetIndex:
             self._files[name] = open(self.folder / name, "rb", buffering=0)  # noqa: SIM115 (kept open)
         return self._files[name].fileno()
 
+    def _pread_into(self, fd: int, buf: np.ndarray, offset: int, name: str) -> None:
+        view, done = memoryview(buf).cast("B"), 0
+        while done < len(view):  # a positioned read may return less than asked
+            got = os.preadv(fd, [view[done:]], offset + done)
+            if got <= 0:
+                raise InputError(
+                    f"{self.folder}: {name} is shorter than the manifest says; rebuild the index"
+                )
+            done += got
+
+    def _row_bytes(self, table: str, suffix: str) -> int:
+        dtype, shape = self._row_layout(table, suffix)
+        return dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+
     def read_range(self, table: str, suffix: str, start: int, stop: int) -> np.ndarray:
         """Rows start..stop of a table file (".f16" features or ".meta" records), read into memory."""
         dtype, shape = self._row_layout(table, suffix)
         start, stop = max(int(start), 0), min(int(stop), self.rows(table))
-        n = max(stop - start, 0)
-        if not n:
-            return np.zeros((0, *shape), dtype)
-        row_bytes = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
-        out = np.empty((n, *shape), dtype)
-        flat = out.reshape(-1).view(np.uint8)
-        fd, done = self._fd(table, suffix), 0
-        while done < flat.size:  # a positioned read may return less than asked
-            got = os.preadv(fd, [flat[done:]], start * row_bytes + done)
-            if got <= 0:
-                raise InputError(f"{self.folder}: {table}{suffix} is shorter than the manifest says")
-            done += got
+        out = np.empty((max(stop - start, 0), *shape), dtype)
+        if len(out):
+            row_bytes = self._row_bytes(table, suffix)
+            self._pread_into(self._fd(table, suffix), out, start * row_bytes, f"{table}{suffix}")
         return out
 
     def read_rows(self, table: str, suffix: str, rows: np.ndarray) -> np.ndarray:
-        """The given rows (any order, repeats allowed) of a table file, in that order: the rows are sorted,
-        rows less than READ_GAP bytes apart are fetched with one positioned read, nothing else is read."""
+        """The given rows (any order, repeats allowed) of a table file, in that order. Distinct rows are read
+        in file order; consecutive rows with one positioned read straight into place, rows less than
+        READ_GAP bytes apart with one read of the span between them; nothing else is read."""
         dtype, shape = self._row_layout(table, suffix)
         rows = np.asarray(rows, np.int64).reshape(-1)
-        out = np.empty((len(rows), *shape), dtype)
         if not len(rows):
-            return out
+            return np.empty((0, *shape), dtype)
         if rows.min() < 0 or rows.max() >= self.rows(table):
             raise IndexError(f"{table}: row out of range 0..{self.rows(table) - 1}")
-        row_bytes = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
-        order = np.argsort(rows, kind="stable")
-        ordered = rows[order]
-        breaks = np.flatnonzero(np.diff(ordered) * row_bytes > READ_GAP + row_bytes) + 1
-        flat = out.reshape(len(rows), -1).view(np.uint8)
-        for a, b in zip(np.r_[0, breaks], np.r_[breaks, len(rows)], strict=True):
-            first, last = int(ordered[a]), int(ordered[b - 1])
-            block = (
-                self.read_range(table, suffix, first, last + 1).reshape(last + 1 - first, -1).view(np.uint8)
-            )
-            flat[order[a:b]] = block[ordered[a:b] - first]
-        return out
+        row_bytes, name, fd = self._row_bytes(table, suffix), f"{table}{suffix}", self._fd(table, suffix)
+        uniq, inverse = np.unique(rows, return_inverse=True)
+        buf = np.empty((len(uniq), row_bytes), np.uint8)
+        breaks = np.flatnonzero(np.diff(uniq) * row_bytes > READ_GAP + row_bytes) + 1
+        firsts, lasts = uniq[np.r_[0, breaks]].tolist(), uniq[np.r_[breaks, len(uniq)] - 1].tolist()
+        for a, b, first, last in zip(
+            np.r_[0, breaks].tolist(), np.r_[breaks, len(uniq)].tolist(), firsts, lasts, strict=True
+        ):
+            if last - first == b - a - 1:  # consecutive rows: straight into place
+                self._pread_into(fd, buf[a:b], first * row_bytes, name)
+            else:
+                span = np.empty((last + 1 - first, row_bytes), np.uint8)
+                self._pread_into(fd, span, first * row_bytes, name)
+                buf[a:b] = span[uniq[a:b] - first]
+        return buf[inverse.reshape(-1)].view(dtype).reshape(len(rows), *shape)
 
     def feature_rows(self, table: str, rows: np.ndarray) -> np.ndarray:
         """(len(rows), D) float16 features of the given rows (positioned reads, see `read_rows`)."""
