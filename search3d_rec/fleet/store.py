@@ -176,13 +176,16 @@ class FleetIndex:
         row_bytes, name, fd = self._row_bytes(table, suffix), f"{table}{suffix}", self._fd(table, suffix)
         uniq, inverse = np.unique(rows, return_inverse=True)
         buf = np.empty((len(uniq), row_bytes), np.uint8)
+        view, pread = memoryview(buf).cast("B"), os.preadv  # the loop runs once per read: keep it lean
         breaks = np.flatnonzero(np.diff(uniq) * row_bytes > READ_GAP + row_bytes) + 1
-        firsts, lasts = uniq[np.r_[0, breaks]].tolist(), uniq[np.r_[breaks, len(uniq)] - 1].tolist()
+        starts, stops = np.r_[0, breaks], np.r_[breaks, len(uniq)]
         for a, b, first, last in zip(
-            np.r_[0, breaks].tolist(), np.r_[breaks, len(uniq)].tolist(), firsts, lasts, strict=True
+            starts.tolist(), stops.tolist(), uniq[starts].tolist(), uniq[stops - 1].tolist(), strict=True
         ):
             if last - first == b - a - 1:  # consecutive rows: straight into place
-                self._pread_into(fd, buf[a:b], first * row_bytes, name)
+                size = (b - a) * row_bytes
+                if pread(fd, [view[a * row_bytes : b * row_bytes]], first * row_bytes) != size:
+                    self._pread_into(fd, buf[a:b], first * row_bytes, name)  # short read: finish it
             else:
                 span = np.empty((last + 1 - first, row_bytes), np.uint8)
                 self._pread_into(fd, span, first * row_bytes, name)
