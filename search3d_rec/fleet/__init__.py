@@ -4,7 +4,7 @@
     add_scenes("fleet.index", ["c.s3d"])                 # incremental; refuses another encoder's scenes
     FleetSearcher(FleetIndex.open("fleet.index"), encoder).search(["wooden chair"])
 
-Storage: float16 tables on disk (memory-mapped) + FAISS IVF-PQ once a table is large (store.py, ann.py).
+Storage: float16 tables on disk (searches read only the rows they score) + FAISS IVF-PQ once a table is large (store.py, ann.py).
 """
 
 from search3d_rec.fleet.rows import recording_name

@@ -111,11 +111,11 @@ class FleetIndex:
         return int(self.manifest["rows"][table])
 
     def features(self, table: str) -> np.ndarray:
-        """(rows, D) float16, memory-mapped (empty array for an empty table)."""
+        """(rows, D) float16, memory-mapped, for offline use (a search reads rows with `feature_rows`)."""
         return self._mapped(table, ".f16")
 
     def meta(self, table: str) -> np.ndarray:
-        """(rows,) metadata records, memory-mapped."""
+        """(rows,) metadata records, memory-mapped, for offline use (a search uses `meta_rows`)."""
         return self._mapped(table, ".meta")
 
     def _mapped(self, table: str, suffix: str) -> np.ndarray:
