@@ -38,6 +38,7 @@ import numpy as np
 from search3d_rec.errors import InputError
 from search3d_rec.eval.ground_truth import gt_hierarchy, object_gt_ids, part_gt_ids
 from search3d_rec.eval.metrics import Prediction, evaluate_instances, nanmean, semantic_scores
+from search3d_rec.eval.proposals import gt_instances, proposal_counts, proposal_summary
 from search3d_rec.eval.queries import QuerySet, Vocabulary, material_queries, object_queries, part_queries
 from search3d_rec.eval.scoring import (
     best_match_iou,
@@ -133,6 +134,7 @@ class RoomEval:
     material_precision: dict[str, dict] = field(default_factory=dict)  # query → precision@k record
     part_iou: dict[str, float] = field(default_factory=dict)  # query → best-match IoU
     counts: dict[str, int] = field(default_factory=dict)
+    proposals: dict[str, int] = field(default_factory=dict)  # class-agnostic matches at IoU 0.5
     seconds: float = 0.0
 
 
@@ -178,6 +180,7 @@ def room_predictions(scan: Scan, encoder, config: PipelineConfig, vocabulary: Vo
         counts={"objects": raw.num_objects, "segments": raw.num_segments, "merges": len(merges),
                 "segments after merging": merged.num_segments, "gt parts": oracle.num_segments},
     )
+    room.proposals = proposal_counts(gt_instances(room.object_gt), raw.object_masks())
     for c, text in enumerate(mq.texts):
         record = precision_at_k(merged, material_scores[:, c], np.asarray(gt.material), c)
         if record["relevant"]:
@@ -227,6 +230,7 @@ def summarize(rooms: list[RoomEval], gt: GroundTruth, vocabulary: Vocabulary) ->
         "ablation": {name: part_ap(lambda r, name=name: r.part_preds[name]) for name in VARIANTS + EXTRA_VARIANTS},
         "object": object_ap(lambda r: r.object_preds),
         "object_all_ones": object_ap(lambda r: r.object_preds_ones, order="input"),
+        "proposals": proposal_summary([r.proposals for r in rooms]),
         "material": {"miou": material["miou"], "macc": material["macc"],
                      "per_class_iou": dict(zip(gt.material_labels, material["per_class_iou"].tolist(), strict=True))},
         "retrieval": {
