@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 from corpus.harness import OWN_PREFIXES, call_cli, snapshot
-from corpus.inputs import build_base
+from corpus.inputs import FOLDER_FILES, build_base
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -99,19 +99,6 @@ def test_fuzzed_mcap_run(base, d, compressed):
         _check(["run", "log.mcap", "--encoder", "demo", "--out", "run.rrd", "--scene-out", "scene.s3d"], work)
     finally:
         shutil.rmtree(work, ignore_errors=True)
-
-
-FOLDER_FILES = [
-    "color/0.png",
-    "color/3.png",
-    "depth/0.png",
-    "depth/4.png",
-    "pose/0.txt",
-    "pose/2.txt",
-    "intrinsic/intrinsic_depth.txt",
-    "intrinsic/intrinsic_color.txt",
-    "scan_info.json",
-]
 
 
 @FUZZ

@@ -21,19 +21,7 @@ if __package__ in (None, ""):  # run as a script: make the `corpus` package impo
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from corpus.harness import OWN_PREFIXES, call_cli, snapshot  # noqa: E402
-from corpus.inputs import build_base  # noqa: E402
-
-FOLDER_FILES = [
-    "color/0.png",
-    "color/3.png",
-    "depth/0.png",
-    "depth/4.png",
-    "pose/0.txt",
-    "pose/2.txt",
-    "intrinsic/intrinsic_depth.txt",
-    "intrinsic/intrinsic_color.txt",
-    "scan_info.json",
-]
+from corpus.inputs import FOLDER_FILES, build_base  # noqa: E402
 
 
 def damage(data: bytes, rng: np.random.Generator) -> bytes:

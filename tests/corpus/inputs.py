@@ -20,6 +20,18 @@ import numpy as np
 ROOM = "synthetic:small?seed=1&frames=6&width=64&height=48&objects=2"
 COLOR_TOPIC = "/camera/color/image_raw"
 DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
+# Files of the exported scan folder (`build_base`) that the fuzzers damage: images, poses, intrinsics, info.
+FOLDER_FILES = [
+    "color/0.png",
+    "color/3.png",
+    "depth/0.png",
+    "depth/4.png",
+    "pose/0.txt",
+    "pose/2.txt",
+    "intrinsic/intrinsic_depth.txt",
+    "intrinsic/intrinsic_color.txt",
+    "scan_info.json",
+]
 
 MessageEdit = Callable[[str, int, dict], dict | None]  # (topic, n-th message on it, message) → message
 
