@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 
 from search3d_rec.cli.common import DEVICES, LEVELS, MODES, config_option, pipeline_config, print_results
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
             from recorders.rerun import RerunRecorder
 
             recorder = RerunRecorder(args.out, partial=plan.partial("--out"))
-        try:
+        with recorder or contextlib.nullcontext():  # the recorder closes on success, aborts on failure
             if recorder is not None:
                 recorder.on_geometry(scene.mesh, "scene file")
             results = answer_queries(
@@ -61,11 +62,5 @@ def run(args: argparse.Namespace) -> int:
                 mesh=scene.mesh,
                 recorder=recorder,
             )
-        except BaseException:
-            if recorder is not None:
-                recorder.abort()
-            raise
-        if recorder is not None:
-            recorder.close()
     print_results(results, args.json)
     return 0

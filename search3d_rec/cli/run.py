@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                 port=args.port,
                 partial=plan.partial("--out"),
             )
-        try:
+        with recorder or contextlib.nullcontext():  # the recorder closes on success, aborts on failure
             with Progress(enabled=not args.quiet) as progress:
                 result = run_pipeline(
                     scan,
@@ -91,12 +92,6 @@ def run(args: argparse.Namespace) -> int:
                     encoder=encoder,
                     scene_out=plan.partial("--scene-out"),
                 )
-        except BaseException:
-            if recorder is not None:
-                recorder.abort()
-            raise
-        if recorder is not None:
-            recorder.close()
     if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
         summary = {**result.counts, "timings": result.timings}
         print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
