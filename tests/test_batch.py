@@ -120,6 +120,66 @@ def test_local_ray_gives_the_same_scenes_and_stops(batch_dir, tmp_path):
     assert not left
 
 
+# --- the memory bound per worker ---------------------------------------------------------------------
+
+# Five times the pixels of a room frame at 1280x960: well over a hundred MB more than a small room needs.
+BIG_ROOM = "synthetic:small?seed=15&frames=2&width=2560&height=1920"
+
+
+def _by_input(folder):
+    return {r["input"]: r for r in _summary(folder).values()}
+
+
+def _check_over_memory_run(out, code, err, inputs):
+    """The big room is one line on stderr (input and reason), the others finish, exit 1, no partial file."""
+    assert code == 1, err
+    rows = _by_input(out)
+    big = rows[BIG_ROOM]
+    assert big["status"] == "over memory" and "--worker-memory" in big["message"], big
+    lines = [line for line in err.splitlines() if BIG_ROOM in line]
+    assert len(lines) == 1 and "over memory" in lines[0] and "Traceback" not in err
+    assert not (out / f"{big['name']}.s3d").exists()
+    for spec in inputs:
+        if spec != BIG_ROOM:
+            assert rows[spec]["status"] == "ok", rows[spec]
+            load_scene(rows[spec]["scene"])
+    assert not list(out.glob(".*tmp")) and not list(out.glob(".*over-memory*"))
+
+
+def test_a_recording_above_worker_memory_is_stopped_and_the_rest_finish(batch_dir, tmp_path):
+    from search3d_rec.cli.batch_worker import release_memory, rss_mb
+
+    release_memory()  # the bound sits 400 MB above what this process holds now (small rooms need ~100)
+    limit_gb = (rss_mb() + 400) / 1024
+    inputs = [ROOMS[0], BIG_ROOM, ROOMS[1]]  # the one after the big room runs in the same process
+    out = tmp_path / "scenes"
+    code, _, err = _call(
+        ["--quiet", "batch", *inputs, "--out-dir", str(out), "--no-ray", "--worker-memory", f"{limit_gb:.4f}"]
+        + COMMON
+    )
+    _check_over_memory_run(out, code, err, inputs)
+
+
+@pytest.mark.slow
+def test_a_ray_worker_above_worker_memory_exits_and_a_fresh_one_takes_the_rest(tmp_path):
+    calibrate = tmp_path / "calibrate"  # a Ray worker's peak on a small room (its first, with warm-up)
+    code, _, err = _call(
+        ["--quiet", "batch", ROOMS[2], "--out-dir", str(calibrate), "--workers", "1", *COMMON]
+    )
+    assert code == 0, err
+    peak = next(iter(_summary(calibrate).values()))["peak_rss_mb"]
+    inputs = [ROOMS[0], BIG_ROOM, ROOMS[1]]
+    out = tmp_path / "scenes"
+    code, _, err = _call(
+        ["--quiet", "batch", *inputs, "--out-dir", str(out), "--workers", "1"]
+        + ["--worker-memory", f"{(peak + 400) / 1024:.4f}", *COMMON]
+    )
+    _check_over_memory_run(out, code, err, inputs)
+    rows = _by_input(out)
+    assert rows[BIG_ROOM]["worker_died"]  # the process exited; a new worker did the room after it
+    assert rows[ROOMS[1]]["worker_pid"] != rows[ROOMS[0]]["worker_pid"]
+
+
 # --- the index over the batch's scenes ---------------------------------------------------------------
 
 

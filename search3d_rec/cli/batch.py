@@ -8,7 +8,8 @@ on storage every node sees). `--no-ray` (with `--workers 1`) runs in this proces
 
 A recording whose scene file already carries the same input fingerprint (input size + mtime, pipeline
 settings, encoder) is skipped; `--force` redoes it. Exit code: 0 all done, 2 some input bad, 1 an
-internal error. Ctrl-C stops the workers; finished outputs stay, no partial file is left.
+internal error or a recording stopped above --worker-memory (a resource failure, not bad input: it may
+succeed with more memory). Ctrl-C stops the workers; finished outputs stay, no partial file is left.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def add_parser(subparsers) -> None:
         type=float,
         default=6.0,
         metavar="GB",
-        help="memory bound per worker: Ray schedules by it and a worker above it is stopped",
+        help="memory bound per worker (0: none): Ray schedules by it and a recording above it is stopped",
     )
     add_method_options(p)
     p.add_argument(
@@ -118,7 +119,7 @@ def plan(args: argparse.Namespace, config: dict, encoder_name: str) -> tuple[lis
 
 def run(args: argparse.Namespace) -> int:
     from search3d_rec.cli.batch_runner import run_in_process, run_on_ray
-    from search3d_rec.cli.batch_summary import exit_code, print_summary, write_summary
+    from search3d_rec.cli.batch_summary import FAILED, exit_code, print_summary, write_summary
 
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers must be at least 1")
@@ -139,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     try:
         if args.no_ray:
-            rows += run_in_process(jobs, _reuse(encoder, config, args.query), quiet=args.quiet)
+            worker = _reuse(encoder, config, args.query, args.worker_memory)
+            rows += run_in_process(jobs, worker, quiet=args.quiet)
         else:
             del encoder  # the workers load their own
             rows += run_on_ray(
@@ -166,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
         )
         return 130
     for row in rows:
-        if row["status"] in ("bad input", "error"):
+        if row["status"] in FAILED:
             print(
                 f"search3d-rec: {row['status']}: {row.get('input', row['name'])}: {row['message']}",
                 file=sys.stderr,
@@ -174,21 +176,16 @@ def run(args: argparse.Namespace) -> int:
     return exit_code(rows)
 
 
-def _reuse(encoder, config: dict, queries: list[str]) -> Worker:
-    """An in-process worker around the encoder already loaded (no second load)."""
-    from search3d_rec.pipeline import PipelineConfig
-
-    worker = Worker.__new__(Worker)
-    worker.config, worker.queries, worker.encoder = PipelineConfig(**config), list(queries), encoder
-    worker.stage, worker.current, worker.memory_limit_mb = "idle", "", None
-    worker._peak = 0.0
-    return worker
+def _reuse(encoder, config: dict, queries: list[str], memory_gb: float) -> Worker:
+    """An in-process worker around the encoder already loaded (no second load); a recording above
+    `memory_gb` is stopped at its next pipeline event (exiting would end the whole batch)."""
+    return Worker(config, queries, memory_gb * 1024 or None, exit_on_limit=False, encoder=encoder)
 
 
 def _remove_partials(out_dir: str, jobs: list[Job]) -> None:
     """Temporary files of recordings that were cut off (a stopped worker cannot clean up after itself)."""
     for job in jobs:
-        for pattern in (f".{job.name}.s3d.*.tmp", f".{job.name}.rrd.*.tmp"):
+        for pattern in (f".{job.name}.s3d.*.tmp", f".{job.name}.rrd.*.tmp", f".{job.name}.over-memory*"):
             for path in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
                 try:
                     os.unlink(path)

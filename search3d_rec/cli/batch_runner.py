@@ -10,7 +10,7 @@ import os
 import threading
 from contextlib import contextmanager
 
-from search3d_rec.cli.batch_worker import Job, Worker
+from search3d_rec.cli.batch_worker import Job, Worker, take_over_memory_marker
 
 
 class _Display:
@@ -172,7 +172,7 @@ def run_on_ray(
                     _poll_status(ray, actors, display)
                     for ref in done:
                         i, job = running.pop(ref)
-                        rows.append(_result(ray, ref, job, memory_gb))
+                        rows.append(_result(ray, ref, job))
                         rows[-1]["ray_address"] = ray.get_runtime_context().gcs_address
                         if rows[-1].get("worker_died"):
                             actors[i] = start()
@@ -186,16 +186,27 @@ def run_on_ray(
     return rows
 
 
-def _result(ray, ref, job: Job, memory_gb: float) -> dict:
+def _result(ray, ref, job: Job) -> dict:
+    """The worker's result row, or one made here when the worker process died on the recording: over the
+    memory bound (the marker its watchdog left, or Ray's own memory monitor) or a crash."""
     try:
         return ray.get(ref)
-    except ray.exceptions.RayActorError:
+    except ray.exceptions.OutOfMemoryError:
         return {
             "name": job.name,
             "input": job.input,
-            "status": "error",
+            "status": "over memory",
             "worker_died": True,
-            "message": f"the worker process died on it (above --worker-memory {memory_gb:g} GB, or a crash)",
+            "message": "Ray stopped the worker: the node ran low on memory; use fewer --workers or more memory",
+        }
+    except ray.exceptions.RayActorError:
+        over = take_over_memory_marker(job)
+        return {
+            "name": job.name,
+            "input": job.input,
+            "status": "over memory" if over else "error",
+            "worker_died": True,
+            "message": over or "the worker process died on it (a crash; see the Ray worker logs)",
         }
     except ray.exceptions.RayError as err:
         return {

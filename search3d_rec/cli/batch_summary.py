@@ -7,13 +7,14 @@ import json
 from search3d_rec.atomic import atomic_output
 from search3d_rec.jsonable import to_jsonable
 
-FAILED = ("bad input", "error")
+FAILED = ("bad input", "over memory", "error")
 
 
 def exit_code(rows: list[dict]) -> int:
-    """1 if any internal error, else 2 if any input was bad, else 0 (skipped counts as done)."""
+    """1 if any internal error or recording stopped above the memory bound (a resource failure: more memory
+    may fix it, so it is not bad input), else 2 if any input was bad, else 0 (skipped counts as done)."""
     statuses = {r["status"] for r in rows}
-    return 1 if "error" in statuses else 2 if "bad input" in statuses else 0
+    return 1 if statuses & {"error", "over memory"} else 2 if "bad input" in statuses else 0
 
 
 def totals(rows: list[dict], wall: float) -> dict:
