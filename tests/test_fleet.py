@@ -183,3 +183,46 @@ def test_positioned_reads_equal_the_table_and_search_maps_nothing(tmp_path, monk
                 res = FleetSearcher(folder_index, mode=mode).search_embeddings(text, list("abc"), level, 10)
                 assert all(len(r.hits) == 10 for r in res)
         monkeypatch.undo()
+
+
+def test_streamed_exact_search_equals_the_in_memory_one_and_reads_in_chunks(tmp_path, monkeypatch):
+    from search3d_rec.fleet import search as fleet_search
+
+    rng = np.random.default_rng(3)
+    centres = _unit(rng.standard_normal((8, DIM)))
+    parts = [_rows(rng, f"r{i}", 300, centres=centres) for i in range(3)]  # 900 objects, 3600 segments
+    parts[1].segment_features[5:9] = parts[1].segment_features[4]  # equal scores: the tie rule is kept
+    index = _index(tmp_path, parts, exact_below=10**9, ann=False)
+    text = _unit(
+        np.concatenate([centres[:3] + 0.5 * rng.standard_normal((3, DIM)), parts[1].segment_features[4:5]])
+    )
+    queries = list("abcd")
+    searches = [(mode, level) for mode in ("avg", "max", "segment") for level in ("object", "segment")]
+    in_memory = {
+        s: FleetSearcher(index, mode=s[0]).search_embeddings(text, queries, s[1], 25) for s in searches
+    }
+    monkeypatch.setattr(fleet_search, "EXACT_CACHE_BYTES", 0)  # as if the tables were too large to hold
+    monkeypatch.setattr(fleet_search, "STREAM_BYTES", 500 * DIM * 4)  # 500 rows a chunk: 8 segment chunks
+    reads = []
+    read_range = FleetIndex.read_range
+
+    def spy(self, table, suffix, start, stop):
+        out = read_range(self, table, suffix, start, stop)
+        if suffix == ".f16":
+            reads.append(len(out))
+        return out
+
+    monkeypatch.setattr(FleetIndex, "read_range", spy)
+    for s in searches:
+        streamed = FleetSearcher(FleetIndex.open(index.folder), mode=s[0]).search_embeddings(
+            text, queries, s[1], 25
+        )
+        for m, g in zip(in_memory[s], streamed, strict=True):
+            assert g.exact and m.target == g.target
+            assert [(h.kind, h.recording, h.id) for h in g.hits] == [
+                (h.kind, h.recording, h.id) for h in m.hits
+            ]
+            np.testing.assert_allclose(
+                [h.score for h in g.hits], [h.score for h in m.hits], rtol=0, atol=1e-7
+            )
+    assert reads and max(reads) <= 500  # never more than one chunk of features in memory

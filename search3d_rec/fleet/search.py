@@ -4,7 +4,10 @@ Scores are exactly those of `query` on one scene (object cosine; segment ½(obje
 max, or the segment's own, by `mode`; unseen items −1), computed by the same `SearchIndex`. What differs
 is which rows are scored:
 
-* a table below the index's `exact_below` rows: all of them (exact, like `query`);
+* a table below the index's `exact_below` rows: all of them (exact, like `query`). Tables whose float32
+  features fit `EXACT_CACHE_BYTES` are kept in memory between queries; larger ones (an index searched
+  exactly on purpose) are streamed from disk in `STREAM_BYTES` chunks, keeping only the object cosines
+  and each chunk's best rows, so the memory stays bounded however many rows are scored;
 * a larger table: the candidates its IVF-PQ index proposes for the very score being ranked (top × refine
   rows, plus rows appended after the ANN was last extended), reranked exactly from the float16 features.
   For `mode="max"` the candidates are the best segments by their own cosine together with the segments of
@@ -24,7 +27,20 @@ import numpy as np
 from search3d_rec.errors import InputError
 from search3d_rec.fleet import ann
 from search3d_rec.fleet.store import FleetIndex
-from search3d_rec.retrieval import MODES, TARGETS, SearchIndex, auto_level, normalize
+from search3d_rec.retrieval import (
+    MODES,
+    TARGETS,
+    ZERO_FEATURE_SCORE,
+    Hit,
+    SearchIndex,
+    auto_level,
+    hit_label,
+    normalize,
+    top_indices,
+)
+
+EXACT_CACHE_BYTES = 256 * 2**20  # float32 features up to this are kept in memory for exact searches
+STREAM_BYTES = 32 * 2**20  # float32 features scored at a time when an exact search streams the tables
 
 
 @dataclass
@@ -118,22 +134,22 @@ class FleetSearcher:
         aug = np.concatenate([t, np.ones((1, 1), np.float32)], axis=1)
         if target == "object":
             if self.index.ann("objects") is None:  # exact: every object (segments are not loaded)
-                res = self._exact("object").search(t, [query], "object", self.mode, top)[0]
-                return FleetResult(query, target, self._hits(res.hits, np.arange(n_obj), None), True)
+                hits = self._exact_hits(t, query, "object", top)
+                return FleetResult(query, target, self._hits(hits, np.arange(n_obj), None), True)
             obj_rows = self._candidates("objects", aug, top)
             res = self._sub_index(obj_rows, None).search(t, [query], "object", self.mode, top)[0]
             return FleetResult(query, target, self._hits(res.hits, obj_rows, None), False)
         seg_table = "segments_avg" if self.mode == "avg" else "segments"
         if self.index.ann(seg_table) is None:  # exact: the segment table is small, so is the object table
-            res = self._exact("both").search(t, [query], "segment", self.mode, top)[0]
-            return FleetResult(query, target, self._hits(res.hits, np.arange(n_obj), np.arange(n_seg)), True)
+            hits = self._exact_hits(t, query, "segment", top)
+            return FleetResult(query, target, self._hits(hits, np.arange(n_obj), np.arange(n_seg)), True)
         seg_rows = self._candidates(seg_table, aug, top)
         if self.mode == "max":  # + the segments of the best objects (see module doc)
             if self.index.ann("objects") is not None:
                 best_objects = self._candidates("objects", aug, top)
             else:
-                best = self._exact("object").search(t, [query], "object", self.mode, top)[0]
-                best_objects = np.asarray([h.id for h in best.hits], np.int64)
+                best = self._exact_hits(t, query, "object", top)
+                best_objects = np.asarray([h.id for h in best], np.int64)
             parents = self.index.parent_rows()
             seg_rows = np.union1d(seg_rows, np.flatnonzero(np.isin(parents, best_objects)))
         parent = self.index.parent_rows()[seg_rows]  # a small column kept in memory: no read per row
@@ -172,6 +188,62 @@ class FleetSearcher:
                 [np.zeros((0, self.index.dim), np.float32)] + [np.asarray(p, np.float32) for p in parts]
             )
         return np.asarray(self.index.feature_rows(table, rows), np.float32)
+
+    def _exact_hits(self, t: np.ndarray, query: str, target: str, top: int) -> list[Hit]:
+        """Every object (and segment) scored: from memory when the tables are small, else streamed."""
+        rows = self.index.rows("objects") + (self.index.rows("segments") if target == "segment" else 0)
+        if rows * self.index.dim * 4 <= EXACT_CACHE_BYTES:
+            tables = "object" if target == "object" else "both"
+            return self._exact(tables).search(t, [query], target, self.mode, top)[0].hits
+        return self._streamed_hits(t, query, target, top)
+
+    def _chunk_cosines(self, table: str, t: np.ndarray):
+        """(start, cosines) per chunk of a table: the product `SearchIndex` computes, chunk by chunk."""
+        step = max(1, STREAM_BYTES // (4 * self.index.dim))
+        for a in range(0, self.index.rows(table), step):
+            feats, valid = normalize(self.index.read_range(table, ".f16", a, a + step))
+            cos = (t @ np.ascontiguousarray(feats.T))[0]  # (D, n) as SearchIndex holds it: same numbers
+            cos[~valid] = ZERO_FEATURE_SCORE
+            yield a, cos
+
+    def _streamed_hits(self, t: np.ndarray, query: str, target: str, top: int) -> list[Hit]:
+        """Exact hits with bounded memory: the object cosines (4 bytes an object) and, per segment chunk,
+        its `top` best rows; the best of those are the best overall (same scores, same tie rule)."""
+        obj = np.concatenate(
+            [np.zeros(0, np.float32)] + [cos for _, cos in self._chunk_cosines("objects", t)]
+        )
+        if target == "object":
+            best = top_indices(obj, top)
+            return [
+                Hit(r, "object", int(k), int(k), float(obj[k]), hit_label(query, float(obj[k])))
+                for r, k in enumerate(best.tolist())
+            ]
+        parents = self.index.parent_rows()
+        ids, scores = [np.zeros(0, np.int64)], [np.zeros(0, np.float32)]
+        for a, cos in self._chunk_cosines("segments", t):
+            parent = obj[parents[a : a + len(cos)]]
+            if self.mode == "avg":
+                chunk = (parent + cos) * np.float32(0.5)
+            elif self.mode == "max":
+                chunk = np.maximum(parent, cos)
+            else:
+                chunk = cos
+            keep = top_indices(chunk, top)  # by score, then row: concatenated, ties stay in row order
+            ids.append(keep + a)
+            scores.append(chunk[keep])
+        ids, scores = np.concatenate(ids), np.concatenate(scores)
+        best = top_indices(scores, top)
+        return [
+            Hit(
+                r,
+                "segment",
+                int(ids[k]),
+                int(parents[ids[k]]),
+                float(scores[k]),
+                hit_label(query, float(scores[k])),
+            )
+            for r, k in enumerate(best.tolist())
+        ]
 
     def _exact(self, tables: str) -> SearchIndex:
         """Every object ("object") or every object and segment ("both"), prepared once."""
