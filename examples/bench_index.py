@@ -32,7 +32,7 @@ from search3d_rec.fleet.rows import OBJECT_META, SEGMENT_META, SceneRows
 from search3d_rec.fleet.search import FleetSearcher
 
 SEGMENTS_PER_OBJECT = 8
-RECORDING_ROWS = 50_000  # segment rows per synthetic "recording"
+RECORDING_ROWS = 16_384  # segment rows per synthetic "recording" (generated at once: bounds its memory)
 SEED = 7
 
 
@@ -55,9 +55,10 @@ def make_index(folder: Path, rows: int, dim: int) -> dict:
     for rec, start in enumerate(range(0, n_obj, RECORDING_ROWS // SEGMENTS_PER_OBJECT)):
         m = min(RECORDING_ROWS // SEGMENTS_PER_OBJECT, n_obj - start)
         cls = rng.integers(0, len(centres), m)
-        obj = _unit(centres[cls] + rng.standard_normal((m, dim)) / np.sqrt(dim))
+        obj = _unit(centres[cls] + rng.standard_normal((m, dim), np.float32) / np.float32(np.sqrt(dim)))
         parent = np.repeat(np.arange(m), SEGMENTS_PER_OBJECT)
-        seg = _unit(obj[parent] + 0.7 * rng.standard_normal((len(parent), dim)) / np.sqrt(dim))
+        noise = rng.standard_normal((len(parent), dim), np.float32)
+        seg = _unit(obj[parent] + np.float32(0.7 / np.sqrt(dim)) * noise)
         om = np.zeros(m, OBJECT_META)
         om["object"] = np.arange(m)
         sm = np.zeros(len(parent), SEGMENT_META)
@@ -69,9 +70,11 @@ def make_index(folder: Path, rows: int, dim: int) -> dict:
         rows_ = SceneRows(f"rec{rec:04d}", obj.astype(np.float16), om, seg.astype(np.float16), sm)
         store.append_rows(folder, manifest, rows_, f"rec{rec:04d}.s3d", "synthetic")
     t_tables = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    tables_rss = _peak_mb()
+    _reset_peak()  # the ANN build's own peak, apart from generating the synthetic tables
+    t0, c0 = time.perf_counter(), time.process_time()
     store.update_ann(folder, manifest)
-    t_ann = time.perf_counter() - t0
+    t_ann, cpu_ann = time.perf_counter() - t0, time.process_time() - c0
     store.write_manifest(folder, manifest)
     np.save(
         folder / "bench_queries.npy",
@@ -82,11 +85,29 @@ def make_index(folder: Path, rows: int, dim: int) -> dict:
         ),
     )
     size = sum(p.stat().st_size for p in folder.iterdir() if p.suffix != ".npy")
-    return {"tables_s": t_tables, "ann_s": t_ann, "disk_mb": size / 2**20, "build_rss_mb": _rss_mb()}
+    return {
+        "tables_s": t_tables,
+        "ann_s": t_ann,
+        "ann_cpu_s": cpu_ann,
+        "disk_mb": size / 2**20,
+        "tables_rss_mb": tables_rss,
+        "build_rss_mb": _peak_mb(),
+    }
 
 
 def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _peak_mb() -> float:
+    """Peak resident memory since the last `_reset_peak` (Linux VmHWM), MB."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmHWM:"))
+
+
+def _reset_peak() -> None:
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
 
 
 def _rss_split() -> dict:
@@ -310,7 +331,8 @@ def main() -> None:
                     flush=True,
                 )
             print(
-                f"   build: tables {built['tables_s']:.1f} s, ANN {built['ann_s']:.1f} s, build RSS "
+                f"   build: tables {built['tables_s']:.1f} s (RSS {built['tables_rss_mb']:.0f} MB, generating "
+                f"them included), ANN {built['ann_s']:.1f} s (CPU {built['ann_cpu_s']:.1f} s), ANN build RSS "
                 f"{built['build_rss_mb']:.0f} MB",
                 flush=True,
             )

@@ -24,10 +24,10 @@ import numpy as np
 SUB_DIM = 8  # dimensions per PQ sub-quantizer (8 bits each)
 TRAIN_ROWS = 32_768  # rows sampled to train the coarse and product quantizers
 KMEANS_ITERATIONS = 10
-CHUNK = 65_536  # rows converted and added at a time (bounds the build's memory)
+CHUNK = 16_384  # rows converted and added at a time (bounds the build's memory: ~80 MB at 1152-d)
 SEED = 0
 
-Chunks = Callable[[int, int], np.ndarray]  # (start, stop) -> (n, D+1) float32 augmented rows
+Chunks = Callable[[int, int], np.ndarray]  # (start, stop) -> (n, D+1) or padded float32 augmented rows
 
 
 def padded_dim(dim: int) -> int:
@@ -35,7 +35,9 @@ def padded_dim(dim: int) -> int:
 
 
 def pad(rows: np.ndarray, dim: int) -> np.ndarray:
-    """(n, D+1) augmented rows → (n, padded_dim(D)) contiguous float32."""
+    """(n, D+1) augmented rows → (n, padded_dim(D)) contiguous float32 (rows already padded pass as they are)."""
+    if rows.shape[1] == padded_dim(dim) and rows.dtype == np.float32 and rows.flags.c_contiguous:
+        return rows
     out = np.zeros((rows.shape[0], padded_dim(dim)), np.float32)
     out[:, : rows.shape[1]] = rows
     return out

@@ -214,13 +214,23 @@ class FleetIndex:
         return self._parents
 
     def augmented(self, table: str, start: int, stop: int) -> np.ndarray:
-        """(n, D+1) float32 rows [v, c] of an ANN table (see ann.py) for rows start..stop."""
+        """(n, ann.padded_dim(D)) float32 rows [v, c, 0...] of an ANN table (see ann.py) for rows
+        start..stop, written straight into the padded buffer FAISS takes (no intermediate copies)."""
+        d = self.dim
         if table == "segments_avg":
-            seg = _with_offset(self.read_range("segments", ".f16", start, stop))
+            seg = self.read_range("segments", ".f16", start, stop)
             parent = self.read_range("segments", ".meta", start, stop)["parent_row"]
-            obj = _with_offset(self.feature_rows("objects", parent))
-            return (seg + obj) * np.float32(0.5)
-        return _with_offset(self.read_range(ANN_TABLES[table], ".f16", start, stop))
+            obj = self.feature_rows("objects", parent)
+            out = np.zeros((len(seg), ann.padded_dim(d)), np.float32)
+            np.add(seg, obj, out=out[:, :d], dtype=np.float32)
+            out[:, d] = _offset(seg) + _offset(obj)
+            out[:, : d + 1] *= np.float32(0.5)
+            return out
+        feats = self.read_range(ANN_TABLES[table], ".f16", start, stop)
+        out = np.zeros((len(feats), ann.padded_dim(d)), np.float32)
+        out[:, :d] = feats
+        out[:, d] = _offset(feats)
+        return out
 
     def ann(self, table: str):
         """The FAISS index of an ANN table, or None while the table is searched exactly."""
@@ -235,11 +245,9 @@ class FleetIndex:
         return self.manifest.get("ann", {}).get(table)
 
 
-def _with_offset(feats: np.ndarray) -> np.ndarray:
-    """[f, c]: unit rows with c = 0; zero rows (unseen) with c = −1."""
-    f = np.asarray(feats, np.float32)
-    valid = np.any(f != 0, axis=1)
-    return np.concatenate([f, np.where(valid, 0.0, -1.0).astype(np.float32)[:, None]], axis=1)
+def _offset(feats: np.ndarray) -> np.ndarray:
+    """The offset c of each row: 0 for a unit feature, −1 for a zero one (unseen)."""
+    return np.where(np.any(feats != 0, axis=1), np.float32(0.0), np.float32(-1.0))
 
 
 def _empty_manifest(encoder_name: str, dim: int, exact_below: int) -> dict:
