@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from search3d_rec.objects.planes import Plane, find_structure_planes, sample_surface
+from search3d_rec.objects.planes import Plane, PlaneSearch, search_planes
 from search3d_rec.scan import Mesh
 
 Z_UP = np.array([0.0, 0.0, 1.0])
@@ -36,6 +36,7 @@ class Gravity:
     source: str  # "floor" | "cameras" | "z-up input" | "default"
     planes: list[Plane] = field(default_factory=list)
     floor: Plane | None = None
+    search: PlaneSearch | None = None  # the plane search behind it, for the object step to reuse
 
     def rotation(self) -> np.ndarray:
         """3×3 rotation taking input-frame vectors to a frame whose +Z is `up` (identity for Z-up input)."""
@@ -71,11 +72,11 @@ def estimate_up(
     prior = camera_up(cam_to_world)
     centres = np.asarray([np.asarray(T)[:3, 3] for T in cam_to_world if T is not None], np.float64)
     planes: list[Plane] = []
-    floor = None
+    floor = search = None
     if mesh is not None and mesh.num_vertices >= 3 and len(mesh.faces):
-        points = sample_surface(mesh, samples, seed)
-        planes = find_structure_planes(points, plane_distance, min_plane_extent, up=None, seed=seed)
-        floor = _floor(points, planes, prior, centres, plane_distance, max_tilt_deg)
+        search = search_planes(mesh, samples, seed, plane_distance, min_plane_extent)
+        planes = search.planes
+        floor = _floor(search.points, planes, prior, centres, plane_distance, max_tilt_deg)
     if floor is not None:
         up, source = floor.normal, "floor"
     elif prior is not None:
@@ -84,7 +85,7 @@ def estimate_up(
         up, source = Z_UP.copy(), "default"
     if source != "default" and angle_deg(up, Z_UP) <= snap_deg:
         up, source = Z_UP.copy(), "z-up input"
-    return Gravity(np.asarray(up, np.float64), source, planes, floor)
+    return Gravity(np.asarray(up, np.float64), source, planes, floor, search)
 
 
 def _floor(

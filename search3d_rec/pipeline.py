@@ -33,6 +33,7 @@ class PipelineConfig:
     segments2d: str = "default"  # default | sam:CKPT
     frame_step: int = 5  # every 5th frame is used for features
     max_frames: int | None = None
+    frame_cache_mb: float = 256.0  # sampled frames kept in memory between the feature steps (0: re-read)
     device: str = "auto"
     tsdf_voxel: float = 0.02  # only when the input has no mesh
     tsdf_sdf_trunc: float | None = None  # metres; None: 4 voxels
@@ -189,9 +190,11 @@ def step_geometry(scan: Scan, config: PipelineConfig, progress: Progress | None 
     return mesh, source
 
 
-def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig, up: np.ndarray | None = None):
+def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig, up: np.ndarray | None = None,
+                 plane_search=None):
     """② Class-agnostic object proposals (at least one, else InputError). `up` (the estimated gravity
-    direction, input frame) tells the geometric backend where the floor is; default +Z."""
+    direction, input frame) tells the geometric backend where the floor is; default +Z. `plane_search`
+    (the gravity estimate's `search`) spares the backend a second plane search of the same mesh."""
     from search3d_rec import objects
 
     params = {}
@@ -199,6 +202,8 @@ def step_objects(scan: Scan, mesh: Mesh, config: PipelineConfig, up: np.ndarray 
         params = geometric_params(config)
         if up is not None:
             params["up"] = tuple(float(v) for v in up)
+        if plane_search is not None:
+            params["plane_search"] = plane_search
     proposals = objects.propose_objects(mesh, config.objects, gt=scan.gt, scan=scan, **params)
     if not proposals.masks:
         raise InputError(f"{scan.source}: no object found in the scene (objects backend {config.objects!r})")
@@ -315,6 +320,8 @@ def run_pipeline(
         recorder.on_note(note)
     scan = _teeing_scan(scan, recorder)
     counts["frames"] = len(scan)
+    positions = sampled_positions(scan, config)
+    scan = scan.with_frame_cache(positions, int(config.frame_cache_mb * 2**20))
 
     with timed(timings, "1 geometry"):
         mesh, source = step_geometry(scan, config, progress)
@@ -327,7 +334,7 @@ def run_pipeline(
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
     with timed(timings, "2 objects"):
-        proposals = step_objects(scan, mesh, config, up=gravity.up)
+        proposals = step_objects(scan, mesh, config, up=gravity.up, plane_search=gravity.search)
     counts["objects"] = len(proposals.masks)
 
     with timed(timings, "3 segments"):
@@ -338,7 +345,6 @@ def run_pipeline(
     counts["segments"] = hierarchy.num_segments
     recorder.on_stage(3, "segments", timings["3 segments"], {"segments": hierarchy.num_segments})
 
-    positions = sampled_positions(scan, config)
     counts["sampled frames"] = len(positions)
 
     with timed(timings, "4 object features"):

@@ -232,6 +232,18 @@ class Scan:
         scan._read_pixels = read_pixels
         return scan
 
+    def with_frame_cache(self, positions: Iterable[int], max_bytes: int) -> Scan:
+        """The same recording, keeping the pixels of the frames at `positions` once read, up to `max_bytes`.
+
+        The feature steps read every sampled frame three or four times (visibility, crops, 2D segments,
+        best views); a decoded or rendered frame costs far more than holding it. Frames are admitted until
+        the budget is full and never evicted, so repeated passes in frame order keep hitting the first ones
+        however long the recording. Cached arrays are read-only: a step that wrote into a frame would
+        corrupt every later step's copy.
+        """
+        cache = _FrameCache({self.infos[int(p)].index for p in positions}, max_bytes, self._read_pixels)
+        return self.with_reader(cache.read)
+
     def with_mesh(self, mesh: Mesh | None) -> Scan:
         scan = self.with_infos(self.infos)
         scan.mesh = mesh
@@ -268,3 +280,28 @@ def is_valid_pose(T: np.ndarray | None) -> bool:
     if np.abs(R).max() > 1.0 + 1e-3 or np.abs(T[:3, 3]).max() > 1e6:  # rotation entries lie in [-1, 1];
         return False  # a translation beyond 1000 km is a broken file, and would overflow later products
     return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1.0) < 1e-3)
+
+
+class _FrameCache:
+    """(colour, depth) by frame index for an allowed set of frames, admitted until `max_bytes` is full."""
+
+    def __init__(self, allowed: set[int], max_bytes: int, read_pixels: PixelReader) -> None:
+        self.allowed = allowed
+        self.free_bytes = int(max_bytes)
+        self.read_pixels = read_pixels
+        self.frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def read(self, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
+        hit = self.frames.get(info.index)
+        if hit is not None:
+            return hit
+        color, depth = self.read_pixels(info)
+        if info.index in self.allowed:
+            color = np.ascontiguousarray(color, dtype=np.uint8)
+            depth = np.ascontiguousarray(depth, dtype=np.float32)
+            size = color.nbytes + depth.nbytes
+            if size <= self.free_bytes:
+                color.flags.writeable = depth.flags.writeable = False
+                self.frames[info.index] = (color, depth)
+                self.free_bytes -= size
+        return color, depth

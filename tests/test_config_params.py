@@ -17,6 +17,7 @@ def test_geometric_backend_parameters_are_config_fields_with_the_backends_defaul
     params = geometric_params(PipelineConfig())
     backend = _defaults(geometric_objects)
     backend.pop("up")  # from the gravity estimate, not a setting
+    backend.pop("plane_search")  # the gravity estimate's plane search, reused
     assert params == backend
 
 

@@ -224,3 +224,18 @@ def test_geometric_backend_on_the_fused_redwood_frames(redwood_dir):
     assert 0.2 < covered.mean() < 0.8  # furniture and curtains are objects, the floor and back wall not
     for m in props.masks:
         assert np.ptp(mesh.vertices[m], axis=0).max() < 2.0  # no proposal spans the room
+
+
+def test_ransac_plane_is_deterministic_and_finds_the_plane():
+    from search3d_rec.objects.planes import find_structure_planes, ransac_plane
+
+    rng = np.random.default_rng(3)
+    floor = np.c_[rng.uniform(0, 4, (3000, 2)), rng.normal(0.5, 0.005, 3000)]  # z = 0.5 ± 5 mm
+    clutter = rng.uniform(0, 4, (1000, 3))
+    points = np.vstack([clutter, floor])
+    inliers = ransac_plane(points, 0.03, 1000, np.random.default_rng(0))
+    assert np.count_nonzero(inliers >= 1000) >= 0.99 * 3000 and np.count_nonzero(inliers < 1000) < 30
+    runs = [find_structure_planes(points, seed=5) for _ in range(3)]
+    for other in runs[1:]:  # Open3D's threaded RANSAC gave planes millimetres apart from call to call
+        assert [(p.offset, p.reason, *p.normal) for p in other] == [(p.offset, p.reason, *p.normal) for p in runs[0]]
+    assert abs(abs(runs[0][0].normal[2]) - 1) < 1e-3 and abs(abs(runs[0][0].offset) - 0.5) < 0.005

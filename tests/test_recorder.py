@@ -391,6 +391,17 @@ def test_merges_without_segments_event(tmp_path):
     assert len(set(last[[0, 2, 3]].tolist())) == 1 and len(set(last[[0, 4, 5]].tolist())) == 3
 
 
+def test_merge_replay_vertices_of_each_side_equal_the_full_scan():
+    from recorders.rerun.replay import MergeReplay
+
+    rng = np.random.default_rng(0)
+    replay = MergeReplay(rng.integers(-1, 50, 5000), None)
+    for a, b in rng.integers(0, 60, (40, 2)):  # ids past the vertices' own grow the bookkeeping
+        replay.merge(int(a), int(b))
+        for side in replay.last:
+            assert np.array_equal(replay.vertices_of(side), np.flatnonzero(np.isin(replay.base, side)))
+
+
 def test_merge_text_format():
     r = types.SimpleNamespace(object_id=3, a=41, b=44, distance=0.0312, cosine=0.271, size_a=180, size_b=95)
     assert merge_text(12, r) == "merge 12: object 3 · seg 41 ← seg 44 · d=0.031 m · cos=0.27 · 180+95 verts"

@@ -27,6 +27,27 @@ def test_scan_is_lazy_and_skips_unreadable():
     assert len(scan.skipped_frames) == 1
 
 
+def test_frame_cache_reads_each_sampled_frame_once_within_its_budget():
+    reads = []
+    base = _scan(6, bad=(4,))
+    read = base.read_pixels
+
+    def counting(info):
+        reads.append(info.index)
+        return read(info)
+
+    frame_bytes = 6 * 8 * 3 + 6 * 8 * 4
+    scan = base.with_reader(counting).with_frame_cache([0, 2, 3, 4], max_bytes=2 * frame_bytes)
+    for _ in range(3):
+        frames = list(scan.iter_frames([0, 1, 2, 3, 4]))
+        assert [f.depth[0, 0] for f in frames] == [0, 1, 2, 3]
+    # 0 and 2 fit the budget and are read once; 3 did not fit, 1 is not sampled, 4 fails every time
+    assert sorted(reads) == [0, 1, 1, 1, 2, 3, 3, 3, 4, 4, 4]
+    assert len(scan.skipped_frames) == 3 and not scan.with_mesh(None)[0].depth.flags.writeable
+    with pytest.raises(ValueError):
+        scan[2].color[0, 0, 0] = 1  # a cached frame cannot be changed in place
+
+
 def test_scale_intrinsics_per_axis():
     K = np.array([[1000.0, 0, 648], [0, 1000, 484], [0, 0, 1]])
     K2 = scale_intrinsics(K, (1296, 968), (640, 480))

@@ -7,7 +7,6 @@ light and ambient, both scaled by ambient occlusion baked per vertex, plus a mat
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numba
@@ -15,11 +14,7 @@ import numpy as np
 
 from loaders.synthetic.catalog import MATERIALS
 from loaders.synthetic.materials import LATTICE, SPECULAR, albedo, albedo_sample
-
-# numba notes an old TBB when it first starts its threads, then uses another threading layer by itself;
-# that note is noise here, so the first parallel launch happens with it silenced
-_TBB_NOTE = "The TBB threading layer requires"
-_threads_started = False
+from search3d_rec.numba_launch import launch
 
 _KEY_LIGHT = (np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])).astype(np.float32)
 
@@ -237,16 +232,9 @@ class Renderer:
 
     def shade(self, cast: dict[str, np.ndarray], fx: float) -> np.ndarray:
         """(H, W, 3) uint8 colour of the hits in `cast`."""
-        global _threads_started
         height, width = cast["shape"]
         out = np.zeros((height * width, 3), np.uint8)
-        if _threads_started:
-            self._launch_shade(cast, fx, out)
-        else:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=_TBB_NOTE, category=numba.NumbaWarning)
-                self._launch_shade(cast, fx, out)
-            _threads_started = True
+        launch(self._launch_shade, cast, fx, out)
         return out.reshape(height, width, 3)
 
     def _launch_shade(self, cast: dict[str, np.ndarray], fx: float, out: np.ndarray) -> None:

@@ -77,11 +77,9 @@ class MergeLogging:
     def _log_pair(self, mesh: Mesh, step: int) -> None:
         """The two sides of the merge as bright points and labelled boxes (a orange = kept, b cyan)."""
         rng = np.random.default_rng(step)
-        ids = np.full(mesh.num_vertices, -1, np.int64)
+        sides_members = [self._replay.vertices_of(side) for side in self._replay.last]
         points, colors = [], []
-        for k, side in enumerate(self._replay.last):
-            members = np.flatnonzero(np.isin(self._replay.base, side))
-            ids[members] = k
+        for k, members in enumerate(sides_members):
             if len(members) > MAX_PAIR_POINTS:
                 members = rng.choice(members, MAX_PAIR_POINTS, replace=False)
             points.append(mesh.vertices[members])
@@ -90,7 +88,9 @@ class MergeLogging:
         self.rec.log(
             P.MERGE_PAIR, rr.Points3D(np.concatenate(points), colors=np.concatenate(colors), radii=-5.0)
         )
-        sides, boxes = boxes3d(mesh.vertices, ids, self.rotation, colors=HIGHLIGHT, radii=-3.0)
+        pair = np.concatenate(sides_members)
+        side_of = np.repeat(np.arange(len(sides_members)), [len(m) for m in sides_members])
+        sides, boxes = boxes3d(mesh.vertices[pair], side_of, self.rotation, colors=HIGHLIGHT, radii=-3.0)
         if len(sides) == 2:
             self.rec.log(f"{P.MERGE_PAIR}/boxes", boxes)
         else:

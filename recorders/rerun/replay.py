@@ -81,6 +81,9 @@ class MergeReplay:
             self.objects[: len(segment_object)] = np.asarray(segment_object)
         self.steps = 0
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # pre-merge ids on each side of the last merge
+        ok = np.flatnonzero(self.base >= 0)  # vertices grouped by pre-merge id, for `vertices_of`
+        self._by_segment = ok[np.argsort(self.base[ok], kind="stable")]
+        self._sorted_ids = self.base[self._by_segment]
 
     def _grow(self, n: int) -> None:
         old = len(self.root)
@@ -102,6 +105,16 @@ class MergeReplay:
         if self.objects[ra] < 0:
             self.objects[ra] = object_id
 
+    def vertices_of(self, side: np.ndarray) -> np.ndarray:
+        """Ascending indices of the vertices whose pre-merge id is in `side` (= `flatnonzero(isin(base,
+        side))`, without a pass over every vertex: the recorder asks this twice per merge)."""
+        side = np.asarray(side, np.int64)
+        if not len(side):
+            return np.zeros(0, np.int64)
+        lo = np.searchsorted(self._sorted_ids, side, "left")
+        hi = np.searchsorted(self._sorted_ids, side, "right")
+        return np.sort(np.concatenate([self._by_segment[a:b] for a, b in zip(lo, hi, strict=True)]))
+
     def vertex_roots(self) -> np.ndarray:
         """Per-vertex merged segment id (the root), −1 where no segment."""
         out = np.full(self.base.shape, -1, np.int64)
@@ -120,7 +133,7 @@ class MergeReplay:
         out[ok] = colors[roots[ok]]
         if highlight and self.last is not None:
             for side, color in zip(self.last, HIGHLIGHT, strict=True):
-                out[np.isin(self.base, side)] = color
+                out[self.vertices_of(side)] = color
         return out
 
     def renumbering(self, segment_ids: np.ndarray) -> np.ndarray | None:

@@ -29,6 +29,13 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
         raise InputError(f"{message} (see `{self.prog} --help`)")
 
+    def format_help(self) -> str:
+        """Help text; an epilog given as a function is computed only now (listing the loaders imports
+        every loader module, which no command but `--help` needs)."""
+        if callable(self.epilog):
+            self.epilog = self.epilog()
+        return super().format_help()
+
 
 def _command(name: str):
     return importlib.import_module(f"search3d_rec.cli.{name}")

@@ -62,9 +62,13 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
         help="where camera poses come from (kiss-icp: estimate them from depth)",
     )
     p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="any other loader option (repeatable)")
+    p.epilog = _inputs_epilog  # computed when help is shown (the parser class calls it)
+
+
+def _inputs_epilog() -> str:
     from loaders import supported_inputs
 
-    p.epilog = "inputs: " + supported_inputs()
+    return "inputs: " + supported_inputs()
 
 
 def open_input(args: argparse.Namespace):

@@ -12,9 +12,11 @@ from scipy.spatial import cKDTree
 
 from search3d_rec.objects.planes import (
     Plane,
+    PlaneSearch,
     find_structure_planes,
     floor_height,
     hugs_structure,
+    judge_tilt,
     sample_surface,
     structure_vertices,
 )
@@ -282,20 +284,21 @@ def geometric_objects(
     split_on_top: bool = True,
     samples: int = 20000,
     seed: int = 0,
+    plane_search: PlaneSearch | None = None,
 ) -> ObjectProposals:
     """Weight-free objects (see module doc). `up` is the world's up axis (z-up by default); where no floor
-    faces that way (another convention, or None), the floor-based steps fall back to contact tests."""
+    faces that way (another convention, or None), the floor-based steps fall back to contact tests.
+    `plane_search` (e.g. the gravity estimate's) is used instead of sampling and RANSAC again when it was
+    made on this mesh with these settings; the result is the same."""
     if mesh.num_vertices == 0:
         return ObjectProposals([], None, "geometric")
-    pts = sample_surface(mesh, samples, seed)
-    planes = find_structure_planes(
-        pts,
-        plane_distance,
-        min_plane_extent,
-        hidden_fraction,
-        None if up is None else np.asarray(up),
-        seed=seed,
-    )
+    up_axis = None if up is None else np.asarray(up)
+    if plane_search is not None and plane_search.serves(mesh, samples, seed, plane_distance, min_plane_extent,
+                                                        hidden_fraction):
+        pts, planes = plane_search.points, judge_tilt(plane_search.planes, up_axis)
+    else:
+        pts = sample_surface(mesh, samples, seed)
+        planes = find_structure_planes(pts, plane_distance, min_plane_extent, hidden_fraction, up_axis, seed=seed)
     for p in planes:
         log.debug("plane n=%s d=%.3f: %s", np.round(p.normal, 3), p.offset, p.reason)
     structure = structure_vertices(mesh, planes, plane_distance)

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from search3d_rec.numba_launch import launch
 from search3d_rec.scan import Mesh
+
+RANSAC_ITERATIONS = 1000
 
 
 @dataclass
@@ -85,7 +89,7 @@ def find_structure_planes(
     min_inlier_fraction: float = 0.02,
     seed: int = 0,
 ) -> list[Plane]:
-    """Planes found by iterative Open3D RANSAC, each judged as structure or not.
+    """Planes found by iterative RANSAC (`ransac_plane`), each judged as structure or not.
 
     Points are surface samples (uniform by area). A plane is structure when it (1) spans at least
     `min_extent` metres one way and half that the other (a scan often sees only the lower metre of a
@@ -94,18 +98,79 @@ def find_structure_planes(
     own samples — and (3) when `up` is given, is horizontal or vertical within `max_angle_deg`. Test (2)
     keeps table tops and shelves (the floor and legs lie under them) while accepting a wall with a window
     (what is seen through the hole is not behind the wall's surface). "Behind" is the side with fewer points.
+    `up` only adds test (3): the planes themselves do not depend on it (see `judge_tilt`).
     """
-    import open3d as o3d
+    planes = _ransac_planes(points, distance, min_extent, hidden_fraction, max_planes, min_inlier_fraction, seed)
+    return judge_tilt(planes, up, max_angle_deg)
 
-    o3d.utility.random.seed(seed)
+
+def ransac_plane(points: np.ndarray, distance: float, iterations: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of the points within `distance` of the best of `iterations` planes through three random points
+    (most such points; ties: the first drawn) — the RANSAC of Open3D's `segment_plane`, made deterministic.
+    Open3D runs its iterations on several threads that draw from one shared generator, so the same call on
+    the same points found planes a few millimetres apart from run to run, and different objects downstream.
+    Here the candidates come from `rng` up front and each one's count is exact and independent."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    tri = rng.integers(0, len(points), size=(iterations, 3))
+    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    normal = np.cross(b - a, c - a)
+    norm = np.linalg.norm(normal, axis=1)
+    valid = norm > 1e-12  # three distinct, non-collinear points
+    normal[valid] /= norm[valid, None]
+    offset = -np.einsum("ij,ij->i", normal, a)
+    best = int(np.argmax(launch(_inlier_counts, points, normal, offset, float(distance), valid)))
+    n, d = normal[best], offset[best]
+    dist = points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2] + d
+    return np.flatnonzero(np.abs(dist) <= distance) if valid[best] else np.zeros(0, np.int64)
+
+
+@numba.njit(parallel=True, cache=True)
+def _inlier_counts(points, normals, offsets, distance, valid):  # pragma: no cover - compiled
+    """Per candidate plane, how many points lie within `distance` (−1 for an invalid candidate)."""
+    counts = np.full(normals.shape[0], -1, np.int64)
+    for i in numba.prange(normals.shape[0]):
+        if valid[i]:
+            nx, ny, nz, d = normals[i, 0], normals[i, 1], normals[i, 2], offsets[i]
+            c = 0
+            for j in range(points.shape[0]):
+                if abs(points[j, 0] * nx + points[j, 1] * ny + points[j, 2] * nz + d) <= distance:
+                    c += 1
+            counts[i] = c
+    return counts
+
+
+def judge_tilt(planes: list[Plane], up: np.ndarray | None, max_angle_deg: float = 15.0) -> list[Plane]:
+    """Test (3) of `find_structure_planes`: structure planes neither horizontal nor vertical within
+    `max_angle_deg` of `up` become "tilted" (no `up`: unchanged)."""
+    if up is None:
+        return list(planes)
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    out = []
+    for p in planes:
+        cosang = abs(float(p.normal @ up))
+        level = cosang >= np.cos(np.radians(max_angle_deg)) or cosang <= np.sin(np.radians(max_angle_deg))
+        out.append(p if not p.structural or level else Plane(p.normal, p.offset, False, "tilted"))
+    return out
+
+
+def _ransac_planes(
+    points: np.ndarray,
+    distance: float,
+    min_extent: float,
+    hidden_fraction: float,
+    max_planes: int,
+    min_inlier_fraction: float,
+    seed: int,
+) -> list[Plane]:
+    """Tests (1) and (2) of `find_structure_planes` over the planes RANSAC peels off one after another."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    rng = np.random.default_rng(seed)
     remaining = np.arange(points.shape[0])
     planes: list[Plane] = []
     for _ in range(max_planes):
         if remaining.size < max(3, min_inlier_fraction * points.shape[0]):
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[remaining]))
-        _, inl = pcd.segment_plane(distance, 3, 1000)
-        inl = remaining[np.asarray(inl, dtype=np.int64)]
+        inl = remaining[ransac_plane(points[remaining], distance, RANSAC_ITERATIONS, rng)]
         if inl.size < min_inlier_fraction * points.shape[0]:
             break
         normal, offset = _fit_plane(points[inl])
@@ -122,15 +187,33 @@ def find_structure_planes(
             reason = f"small ({extent[0]:.2f}×{extent[1]:.2f} m)"
         elif hidden > hidden_fraction * np.count_nonzero(on_plane):
             reason = f"inside the scene (hides {hidden / np.count_nonzero(on_plane):.0%} of its area)"
-        elif up is not None:
-            cosang = abs(float(normal @ (np.asarray(up) / np.linalg.norm(up))))
-            if not (
-                cosang >= np.cos(np.radians(max_angle_deg)) or cosang <= np.sin(np.radians(max_angle_deg))
-            ):
-                reason = "tilted"
         planes.append(Plane(normal, offset, not reason, reason or "structure"))
         remaining = np.setdiff1d(remaining, inl, assume_unique=True)
     return planes
+
+
+@dataclass
+class PlaneSearch:
+    """A mesh's surface samples and the planes found in them, judged without `up`: found once, used by the
+    gravity estimate and again by the geometric object step (which adds its tilt test with `judge_tilt`)."""
+
+    mesh: Mesh
+    points: np.ndarray
+    planes: list[Plane]
+    settings: tuple[int, int, float, float, float]  # samples, seed, distance, min_extent, hidden_fraction
+
+    def serves(self, mesh: Mesh, samples: int, seed: int, distance: float, min_extent: float,
+               hidden_fraction: float) -> bool:
+        """Whether this search is what those settings would find on `mesh` (the very same mesh object)."""
+        return mesh is self.mesh and self.settings == (samples, seed, distance, min_extent, hidden_fraction)
+
+
+def search_planes(mesh: Mesh, samples: int = 20000, seed: int = 0, distance: float = 0.03,
+                  min_extent: float = 1.0, hidden_fraction: float = 0.2) -> PlaneSearch:
+    """Sample `mesh`'s surface and find its planes (tests (1) and (2) of `find_structure_planes`)."""
+    points = sample_surface(mesh, samples, seed)
+    planes = find_structure_planes(points, distance, min_extent, hidden_fraction, up=None, seed=seed)
+    return PlaneSearch(mesh, points, planes, (samples, seed, distance, min_extent, hidden_fraction))
 
 
 def structure_vertices(
