@@ -13,7 +13,7 @@ import numpy as np
 RADIX_BITS = 8  # 4 passes of 256 buckets
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def float_keys(w: np.ndarray) -> np.ndarray:
     """uint32 keys whose unsigned order is the float32 order of `w` (sign bit flipped for w ≥ 0, all bits
     for w < 0); +inf sorts after every finite weight."""
@@ -25,7 +25,7 @@ def float_keys(w: np.ndarray) -> np.ndarray:
     return keys
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def sort_edges_by_weight(
     w: np.ndarray, ea: np.ndarray, eb: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -8,7 +8,9 @@ No H×W×D feature map is ever built: a frame is held as its label map plus one 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.ndimage as ndi
@@ -134,6 +136,23 @@ def segment_features(
     return normalize_rows(acc)
 
 
+def segmented_frames(frames: Iterable[tuple[int, Frame]], segmenter, ahead: int = 2
+                     ) -> Iterator[tuple[Frame, np.ndarray]]:
+    """(frame, 2D label map) in frame order; the segmenter runs on one worker thread up to `ahead` frames in
+    front of the caller (its compiled kernels and OpenCV release the GIL), so segmenting the next frames
+    overlaps encoding this one. At most `ahead` + 1 frames are held."""
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="segments2d") as pool:
+        pending: deque = deque()
+        for _, frame in frames:
+            pending.append((frame, pool.submit(segmenter, frame.color, frame.depth, frame.K)))
+            if len(pending) > ahead:
+                done, labels = pending.popleft()
+                yield done, labels.result()
+        while pending:
+            done, labels = pending.popleft()
+            yield done, labels.result()
+
+
 def fused_sums(
     scan: Scan,
     verts: np.ndarray,
@@ -177,8 +196,8 @@ def fused_sums(
         hits.clear()
         pixels = 0
 
-    for _, frame in read_posed_frames(scan, positions):
-        labels = np.asarray(segmenter(frame.color, frame.depth, frame.K), dtype=np.int32)
+    for frame, labels in segmented_frames(read_posed_frames(scan, positions), segmenter):
+        labels = np.asarray(labels, dtype=np.int32)
         if labels.shape != frame.depth.shape:
             raise InputError(
                 f"segmenter {segmenter.name} returned {labels.shape}, expected {frame.depth.shape}"

@@ -122,7 +122,7 @@ def _join(state: np.ndarray, a: int, b: int) -> int:
     return b
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)  # releases the GIL: frames are segmented on a worker thread
 def _felzenszwalb(
     n: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_size: int
 ) -> np.ndarray:
@@ -168,7 +168,7 @@ def depth_normals(depth: np.ndarray, K: np.ndarray, max_jump: float = 0.05) -> t
     return _depth_normals(depth, u, v, np.float32(max_jump))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)  # releases the GIL: frames are segmented on a worker thread
 def _depth_normals(
     depth: np.ndarray, u: np.ndarray, v: np.ndarray, max_jump: np.float32
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -207,7 +207,7 @@ def _depth_normals(
     return n, ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)  # releases the GIL: frames are segmented on a worker thread
 def _edge_weights(
     lab: np.ndarray,
     d: np.ndarray,
