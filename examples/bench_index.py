@@ -143,7 +143,13 @@ def exact_topk(index: store.FleetIndex, text: np.ndarray, level: str, k: int = 1
     return best
 
 
-def search_bench(folder: Path, exact: bool, refine: int | None = None, nprobe: int | None = None) -> dict:
+def search_bench(
+    folder: Path,
+    exact: bool,
+    refine: int | None = None,
+    nprobe: int | None = None,
+    queries: int | None = None,
+) -> dict:
     """Latency p50/p95 and recall@10 of the index's search (run in its own process for a clean RSS)."""
     index = store.FleetIndex.open(folder)
     if exact:
@@ -151,7 +157,7 @@ def search_bench(folder: Path, exact: bool, refine: int | None = None, nprobe: i
     for entry in index.manifest["ann"].values():  # search-time settings (they are stored at build time)
         entry["refine"] = refine or entry["refine"]
         entry["nprobe"] = nprobe or entry["nprobe"]
-    text = np.load(folder / "bench_queries.npy")
+    text = np.load(folder / "bench_queries.npy")[: queries or None]
     searcher = FleetSearcher(index, mode="avg")
     runs = {}
     for level in ("segment", "object"):
@@ -182,8 +188,10 @@ def search_bench(folder: Path, exact: bool, refine: int | None = None, nprobe: i
     return out
 
 
-def lancedb_bench(folder: Path) -> dict:
-    """The same augmented segment-avg vectors in LanceDB (IVF_PQ, refine), for the store choice."""
+def lancedb_bench(folder: Path, phase: str) -> dict:
+    """The same augmented segment-avg vectors in LanceDB (IVF_PQ with FAISS's partitions, sub-vectors and
+    training budget; refine), for the store choice. `phase` "build" writes it, "search" (a fresh process,
+    like the FAISS search) times the queries."""
     import lancedb
     import pyarrow as pa
 
@@ -193,6 +201,8 @@ def lancedb_bench(folder: Path) -> dict:
     rows, dim = index.rows("segments"), index.dim
     dp = ann.padded_dim(dim)
     db_dir = folder.parent / (folder.name + ".lance")
+    if phase == "search":
+        return _lancedb_search(index, lancedb.connect(str(db_dir)).open_table("segments"))
     shutil.rmtree(db_dir, ignore_errors=True)
     db = lancedb.connect(str(db_dir))
     t0 = time.perf_counter()
@@ -211,18 +221,28 @@ def lancedb_bench(folder: Path) -> dict:
     t_tables = time.perf_counter() - t0
     nlist = ann.default_nlist(rows)
     t0 = time.perf_counter()
-    table.create_index(
+    table.create_index(  # the training budget of ann.train: k-means iterations and sample size
         metric="dot",
         vector_column_name="vector",
         index_type="IVF_PQ",
         num_partitions=nlist,
         num_sub_vectors=dp // ann.SUB_DIM,
+        max_iterations=ann.KMEANS_ITERATIONS,
+        sample_rate=-(-max(ann.TRAIN_ROWS, 32 * nlist) // nlist),
     )
     t_ann = time.perf_counter() - t0
-    text = np.load(folder / "bench_queries.npy")
-    truth = exact_topk(index, text, "segment")
-    times, cpu, recalls = [], [], []
-    for i, t in enumerate(text):
+    size = sum(f.stat().st_size for f in db_dir.rglob("*") if f.is_file())
+    return {"tables_s": t_tables, "ann_s": t_ann, "disk_mb": size / 2**20, "build_rss_mb": _rss_mb()}
+
+
+def _lancedb_search(index: store.FleetIndex, table) -> dict:
+    from search3d_rec.fleet import ann
+
+    dim = index.dim
+    dp = ann.padded_dim(dim)
+    text = np.load(index.folder / "bench_queries.npy")
+    times, cpu, found = [], [], []
+    for t in text:
         q = np.concatenate([t, [1.0], np.zeros(dp - dim - 1)]).astype(np.float32)
         t0, c0 = time.perf_counter(), time.process_time()
         res = (
@@ -236,18 +256,17 @@ def lancedb_bench(folder: Path) -> dict:
         )
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-        recalls.append(len(set(res["row"].to_pylist()) & set(truth[i].tolist())) / 10)
-    size = sum(f.stat().st_size for f in db_dir.rglob("*") if f.is_file())
+        found.append(set(res["row"].to_pylist()))
+    rss = _rss_mb()  # before the brute-force reference below
+    truth = exact_topk(index, text, "segment")
+    recalls = [len(f & set(t.tolist())) / 10 for f, t in zip(found, truth, strict=True)]
     warm = np.asarray(times[5:]) * 1000
     return {
-        "tables_s": t_tables,
-        "ann_s": t_ann,
-        "disk_mb": size / 2**20,
         "p50_ms": float(np.percentile(warm, 50)),
         "p95_ms": float(np.percentile(warm, 95)),
         "cpu_p50_ms": float(np.percentile(np.asarray(cpu[5:]) * 1000, 50)),
         "recall10": float(np.mean(recalls)),
-        "rss_mb": _rss_mb(),
+        "rss_mb": rss,
     }
 
 
@@ -274,9 +293,11 @@ def main() -> None:
     p.add_argument("--search-only", metavar="INDEX", help="only time searches of an index --keep left")
     p.add_argument("--refine", type=int, default=None, help="rerank top x refine candidates (search only)")
     p.add_argument("--nprobe", type=int, default=None, help="inverted lists probed (search only)")
+    p.add_argument("--exact", action="store_true", help="search only: score every row (no ANN)")
+    p.add_argument("--queries", type=int, default=None, help="search only: the first N of the 200 queries")
     p.add_argument("--_build", nargs=3, help=argparse.SUPPRESS)
     p.add_argument("--_search", nargs=2, help=argparse.SUPPRESS)
-    p.add_argument("--_lance", nargs=1, help=argparse.SUPPRESS)
+    p.add_argument("--_lance", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args._build:
         print(json.dumps(make_index(Path(args._build[0]), int(args._build[1]), int(args._build[2]))))
@@ -286,18 +307,19 @@ def main() -> None:
         print(json.dumps(res))
         return
     if args.search_only:
-        res = search_bench(Path(args.search_only), False, args.refine, args.nprobe)
+        res = search_bench(Path(args.search_only), args.exact, args.refine, args.nprobe, args.queries)
         for level in ("segment", "object"):
             r = res[level]
+            mode = "exact" if r["exact"] else f"refine {args.refine} nprobe {args.nprobe}"
             print(
-                f"{r['rows']:>9} {level:>8} refine {args.refine} nprobe {args.nprobe}: p50 {r['p50_ms']:.2f} ms, "
+                f"{r['rows']:>9} {level:>8} {mode}: p50 {r['p50_ms']:.2f} ms, "
                 f"p95 {r['p95_ms']:.2f} ms, CPU p50 {r['cpu_p50_ms']:.2f} ms, recall@10 {r['recall10']:.3f}, "
                 f"RSS {res['rss_mb']:.0f} MB (anon {res['rssanon_mb']:.0f}, file {res['rssfile_mb']:.0f})",
                 flush=True,
             )
         return
     if args._lance:
-        print(json.dumps(lancedb_bench(Path(args._lance[0]))))
+        print(json.dumps(lancedb_bench(Path(args._lance[0]), args._lance[1])))
         return
     work = Path(args.work)
     print(
@@ -323,11 +345,13 @@ def main() -> None:
                         flush=True,
                     )
             if args.lancedb:
-                r = _child(["--_lance", str(folder)])
+                r = _child(["--_lance", str(folder), "build"])
+                r.update(_child(["--_lance", str(folder), "search"]))
                 print(
                     f"{rows:>9} {dim:>5} {'segment':>8} {'lancedb':>7} {r['tables_s'] + r['ann_s']:>8.1f} "
                     f"{r['disk_mb']:>8.0f} {r['p50_ms']:>7.2f} {r['p95_ms']:>7.2f} {r['cpu_p50_ms']:>7.2f} {r['recall10']:>9.3f} "
-                    f"{r['rss_mb']:>7.0f}",
+                    f"{r['rss_mb']:>7.0f}   (LanceDB build: tables {r['tables_s']:.1f} s, index {r['ann_s']:.1f} s, "
+                    f"RSS {r['build_rss_mb']:.0f} MB)",
                     flush=True,
                 )
             print(

@@ -223,6 +223,9 @@ def test_streamed_exact_search_equals_the_in_memory_one_and_reads_in_chunks(tmp_
                 (h.kind, h.recording, h.id) for h in m.hits
             ]
             np.testing.assert_allclose(
-                [h.score for h in g.hits], [h.score for h in m.hits], rtol=0, atol=1e-7
+                [h.score for h in g.hits],
+                [h.score for h in m.hits],
+                rtol=0,
+                atol=1e-6,  # float32 rounding
             )
     assert reads and max(reads) <= 500  # never more than one chunk of features in memory

@@ -198,11 +198,17 @@ class FleetSearcher:
         return self._streamed_hits(t, query, target, top)
 
     def _chunk_cosines(self, table: str, t: np.ndarray):
-        """(start, cosines) per chunk of a table: the product `SearchIndex` computes, chunk by chunk."""
+        """(start, cosines) per chunk of a table: f·t / |f| (no normalised copy of the chunk: that copy
+        cost 4x the product), zero features ZERO_FEATURE_SCORE as in `SearchIndex`."""
         step = max(1, STREAM_BYTES // (4 * self.index.dim))
         for a in range(0, self.index.rows(table), step):
-            feats, valid = normalize(self.index.read_range(table, ".f16", a, a + step))
-            cos = (t @ np.ascontiguousarray(feats.T))[0]  # (D, n) as SearchIndex holds it: same numbers
+            feats = self.index.read_range(table, ".f16", a, a + step).astype(np.float32)
+            norms = np.sqrt(np.einsum("ij,ij->i", feats, feats))
+            if not np.isfinite(norms).all():
+                raise InputError(f"{self.index.folder}: {table} features contain NaN/inf; rebuild the index")
+            valid = norms > 0
+            cos = feats @ t[0]
+            cos[valid] /= norms[valid]
             cos[~valid] = ZERO_FEATURE_SCORE
             yield a, cos
 
