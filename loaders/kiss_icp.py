@@ -299,3 +299,22 @@ def absolute_trajectory_error(
     R, t, s = align_umeyama(est, ref, with_scale)
     residual = (s * (R @ est.T)).T + t - ref
     return float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+
+def trajectory_errors(estimated: list[np.ndarray], reference: list[np.ndarray]) -> dict[str, float]:
+    """Pose error of an estimated trajectory against the true one, after the best rigid alignment of the
+    camera centres (Umeyama): translation RMSE (ATE, m) and rotation RMSE (degrees, the angle of
+    R_refᵀ·R_align·R_est per frame)."""
+    est, ref = np.asarray(estimated, np.float64), np.asarray(reference, np.float64)
+    if est.shape != ref.shape or len(est) == 0:
+        raise ValueError("trajectories must have the same, non-zero number of poses")
+    R, t, _ = align_umeyama(est[:, :3, 3], ref[:, :3, 3])
+    residual = est[:, :3, 3] @ R.T + t - ref[:, :3, 3]
+    relative = np.einsum("nji,jk,nkl->nil", ref[:, :3, :3], R, est[:, :3, :3])  # R_refᵀ · R · R_est
+    cos = np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    angles = np.degrees(np.arccos(cos))
+    return {
+        "ate_m": float(np.sqrt(np.mean(np.sum(residual**2, axis=1)))),
+        "rotation_deg": float(np.sqrt(np.mean(angles**2))),
+        "frames": len(est),
+    }

@@ -53,6 +53,16 @@ def test_fused_benchmark_end_to_end(capsys, tmp_path):
     assert "proposals recall / precision" in out
 
 
+def test_fused_benchmark_with_kiss_icp_poses_reports_their_error(capsys):
+    assert eval_cli.run(_args(poses="kiss-icp", frames=12), encoder=HashEncoder()) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ours"]["setup"]["poses"] == "kiss-icp"
+    error = doc["fusion"]["rooms"][0]["pose_error"]
+    assert error["frames"] + error["skipped"] == 12
+    assert 0.0 <= error["ate_m"] < 0.1 and 0.0 <= error["rotation_deg"] < 5.0
+    assert doc["ours"]["proposals"]["gt"] == 4  # the estimated poses still fuse the room's objects
+
+
 def test_bad_fused_options():
     with pytest.raises(InputError, match="kiss-icp"):
         eval_cli.run(_args(geometry="given", poses="kiss-icp"), encoder=HashEncoder())

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from loaders.kiss_icp import absolute_trajectory_error, align_umeyama, backproject, estimate_poses
+from loaders.kiss_icp import (
+    absolute_trajectory_error,
+    align_umeyama,
+    backproject,
+    estimate_poses,
+    trajectory_errors,
+)
 from search3d_rec.errors import InputError
 from search3d_rec.scan import FrameInfo, Scan
 
@@ -35,6 +41,33 @@ def test_umeyama_recovers_a_similarity():
     assert np.allclose(R2, R, atol=1e-9) and s2 == pytest.approx(2.5) and np.allclose(t2, [1, 2, 3])
 
 
+def test_trajectory_errors_after_rigid_alignment():
+    rng = np.random.default_rng(1)
+    reference = []
+    for _ in range(30):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        T[:3, 3] = rng.normal(size=3)
+        reference.append(T)
+    world = np.eye(4)  # the estimate lives in another world frame: alignment removes that
+    world[:3, :3] = Rotation.from_euler("z", 40, degrees=True).as_matrix()
+    world[:3, 3] = [1.0, -2.0, 0.5]
+    estimated = [world @ T for T in reference]
+    exact = trajectory_errors(estimated, reference)
+    assert exact["ate_m"] < 1e-9 and exact["rotation_deg"] < 1e-5 and exact["frames"] == 30
+    tilted = [T.copy() for T in estimated]
+    for T in tilted:  # every camera turned 3° about its own x axis, centres unchanged
+        T[:3, :3] = T[:3, :3] @ Rotation.from_euler("x", 3, degrees=True).as_matrix()
+    err = trajectory_errors(tilted, reference)
+    assert err["ate_m"] < 1e-9 and err["rotation_deg"] == pytest.approx(3.0, abs=1e-6)
+    shifted = [T.copy() for T in estimated]
+    for k, T in enumerate(shifted):  # centres off by ±2 cm along alternating directions
+        T[:3, 3] += (0.02 if k % 2 else -0.02) * world[:3, 0]
+    assert trajectory_errors(shifted, reference)["ate_m"] == pytest.approx(0.02, abs=2e-3)
+    with pytest.raises(ValueError):
+        trajectory_errors(estimated[:3], reference)
+
+
 def test_backproject_inverts_projection():
     K = np.array([[500.0, 0, 4], [0, 500.0, 3], [0, 0, 1]])
     depth = np.full((6, 8), 2.0, np.float32)
@@ -59,7 +92,9 @@ def test_kiss_icp_tracks_real_redwood_frames(redwood_dir):
 def test_no_depth_is_an_error():
     K = np.eye(3)
     infos = [FrameInfo(0, 0, K, None, 8, 6)]
-    scan = Scan("empty", "test", infos, lambda info: (np.zeros((6, 8, 3), np.uint8), np.zeros((6, 8), np.float32)))
+    scan = Scan(
+        "empty", "test", infos, lambda info: (np.zeros((6, 8, 3), np.uint8), np.zeros((6, 8), np.float32))
+    )
     with pytest.raises(InputError, match="enough valid depth"):
         estimate_poses(scan)
 

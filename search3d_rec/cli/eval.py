@@ -250,6 +250,25 @@ def _check(args: argparse.Namespace) -> None:
         raise InputError(f"--voxel must be between 0.005 and 0.2 m, got {args.voxel}")
 
 
+def fuse_for_eval(scan, poses: str, voxel: float, cache: str | None) -> tuple:
+    """(FusedRoom, fusion record) of one room: its frames posed by `poses` ("input", or "kiss-icp":
+    estimated from depth, anchored at the first frame's true pose) and TSDF-fused. The record holds the
+    fused mesh's size and labelled fraction, and with KISS-ICP its pose error against the true poses."""
+    from search3d_rec.eval.fused import fused_room
+
+    record: dict = {"name": scan.source}
+    if poses == "kiss-icp":
+        from loaders.kiss_icp import estimate_poses, trajectory_errors
+
+        truth = {info.index: info.cam_to_world for info in scan.infos}
+        scan = estimate_poses(scan)
+        errors = trajectory_errors([i.cam_to_world for i in scan.infos], [truth[i.index] for i in scan.infos])
+        record["pose_error"] = {**errors, "skipped": len(truth) - len(scan.infos)}
+    room = fused_room(scan, voxel=voxel, cache_dir=cache)
+    record.update(vertices=room.scan.mesh.num_vertices, cached=room.cached, labelled=room.labelled_fraction)
+    return room, record
+
+
 def run_fused(args: argparse.Namespace, encoder=None) -> int:
     """Evaluate on the given and (with --geometry fused) the fused meshes; print both tables or JSON."""
     geometry = getattr(args, "geometry", "given")
@@ -258,8 +277,6 @@ def run_fused(args: argparse.Namespace, encoder=None) -> int:
         raise InputError("--poses kiss-icp only changes the fused geometry; add --geometry fused")
     _check(args)
     from loaders import open_scan
-    from search3d_rec.eval.fused import fused_room
-    from search3d_rec.pipeline import PipelineConfig
 
     config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
     vocabulary = synthetic_vocabulary()
@@ -275,21 +292,10 @@ def run_fused(args: argparse.Namespace, encoder=None) -> int:
         given_rooms.append(room_predictions(scan, encoder, config, vocabulary))
         if geometry == "fused":
             started = time.perf_counter()
-            if poses == "kiss-icp":
-                from loaders.kiss_icp import estimate_poses
-
-                scan = estimate_poses(scan)
-            room = fused_room(scan, voxel=args.voxel, cache_dir=args.cache)
+            room, record = fuse_for_eval(scan, poses, args.voxel, args.cache)
             fused_rooms.append(room_predictions(room.scan, encoder, config, vocabulary))
-            fusion.append(
-                {
-                    "name": scan.source,
-                    "vertices": room.scan.mesh.num_vertices,
-                    "cached": room.cached,
-                    "labelled": room.labelled_fraction,
-                    "seconds": time.perf_counter() - started - fused_rooms[-1].seconds,
-                }
-            )
+            record["seconds"] = time.perf_counter() - started - fused_rooms[-1].seconds
+            fusion.append(record)
         if not quiet:
             print(f"evaluated {scan.source}", file=sys.stderr)
     setup = {
@@ -361,6 +367,12 @@ def format_comparison(given: dict, fused: dict, fusion: dict | None = None) -> s
         done = ", ".join(
             f"{r['name']}: {r['vertices']} vertices, {100 * r['labelled']:.1f} % labelled, {r['seconds']:.0f} s"
             + (" (cached)" if r["cached"] else "")
+            + (
+                f", KISS-ICP pose error {100 * r['pose_error']['ate_m']:.1f} cm / "
+                f"{r['pose_error']['rotation_deg']:.2f}° RMSE"
+                if "pose_error" in r
+                else ""
+            )
             for r in fusion["rooms"]
         )
         lines.append(
