@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
 import pytest
 from stand_ins import HashEncoder
 
@@ -53,14 +54,34 @@ def test_fused_benchmark_end_to_end(capsys, tmp_path):
     assert "proposals recall / precision" in out
 
 
-def test_fused_benchmark_with_kiss_icp_poses_reports_their_error(capsys):
-    assert eval_cli.run(_args(poses="kiss-icp", frames=12), encoder=HashEncoder()) == 0
+def test_fused_benchmark_with_estimated_poses_reports_their_error(capsys, monkeypatch):
+    """The fused path fuses with the estimated poses and reports their error against the true ones (here
+    a stand-in estimate: the true poses with every other camera centre 1 cm off, so ATE = 1 cm, 0°)."""
+    import dataclasses
+
+    import loaders.kiss_icp
+
+    used = {}
+
+    def estimate(scan):
+        infos = []
+        for k, info in enumerate(scan.infos):
+            pose = np.array(info.cam_to_world, dtype=np.float64)
+            pose[:3, 3] += [0.01 if k % 2 else -0.01, 0.0, 0.0]
+            infos.append(dataclasses.replace(info, cam_to_world=pose))
+        used["frames"] = len(infos)
+        return scan.with_infos(infos, pose_source="kiss-icp")
+
+    monkeypatch.setattr(loaders.kiss_icp, "estimate_poses", estimate)
+    assert eval_cli.run(_args(poses="kiss-icp"), encoder=HashEncoder()) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["ours"]["setup"]["poses"] == "kiss-icp"
+    assert doc["ours"]["setup"]["poses"] == "kiss-icp" and used["frames"] == 8
     error = doc["fusion"]["rooms"][0]["pose_error"]
-    assert error["frames"] + error["skipped"] == 12
-    assert 0.0 <= error["ate_m"] < 0.1 and 0.0 <= error["rotation_deg"] < 5.0
-    assert doc["ours"]["proposals"]["gt"] == 4  # the estimated poses still fuse the room's objects
+    assert error["frames"] == 8 and error["skipped"] == 0
+    assert error["ate_m"] == pytest.approx(0.01, abs=1e-3) and error["rotation_deg"] < 1e-4
+    assert doc["ours"]["proposals"]["gt"] == 4  # 1 cm off still fuses the room's objects
+    assert eval_cli.run(_args(poses="kiss-icp", json=False), encoder=HashEncoder()) == 0
+    assert "KISS-ICP pose error 1.0 cm / 0.00° RMSE" in capsys.readouterr().out
 
 
 def test_bad_fused_options():
