@@ -7,8 +7,10 @@ and then dissolves segments under 30 vertices into the nearest kept segment. All
 the C++, and vertex normals and edge weights are bit-identical to the tool's (tests/test_parts.py checks
 them against plain scalar versions of its rules). The one deliberate difference is the order of edges of
 equal weight: ours is the edge order (deterministic), the tool's unstable sort leaves it unspecified. The
-kernels are compiled with numba; a radix sort (`search3d_rec.radix`) carries the edge endpoints along so
-the union-find streams.
+kernels are compiled with numba: one pass over the faces gives every edge's weight as a sort key with its
+endpoints, a radix sort (`search3d_rec.radix`) carries the endpoints along so that the union-find
+(`search3d_rec.union_find`) streams; the edge pass and the sort use numba's threads (same result on any
+number of them), the normals and the union-find are sequential by nature.
 """
 
 from __future__ import annotations
@@ -22,8 +24,17 @@ from scipy.spatial import cKDTree
 
 from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
-from search3d_rec.radix import sort_edges_by_weight
+from search3d_rec.radix import (
+    BUCKETS,
+    PASSES,
+    chunk_bounds,
+    count_digits,
+    order_key,
+    sort_keyed_edges,
+)
 from search3d_rec.scan import Mesh
+from search3d_rec.union_find import felzenszwalb as _felzenszwalb
+from search3d_rec.union_find import relabel_dense
 
 SCANNET_K = 0.01
 SCANNET_MIN_VERTICES = 20
@@ -102,27 +113,59 @@ _EDGE_TO = np.array([1, 2, 1])
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _edge_weight(vertices: np.ndarray, normals: np.ndarray, a: int, b: int) -> np.float32:
+    """The weight of edge a→b, exactly as `edge_weights` defines it (NaN → +inf)."""
+    dx = vertices[b, 0] - vertices[a, 0]
+    dy = vertices[b, 1] - vertices[a, 1]
+    dz = vertices[b, 2] - vertices[a, 2]
+    length = np.float32(np.sqrt(dx * dx + dy * dy + dz * dz))
+    dx, dy, dz = dx / length, dy / length, dz / length  # unit direction first, as the tool does
+    dot = normals[a, 0] * normals[b, 0] + normals[a, 1] * normals[b, 1] + normals[a, 2] * normals[b, 2]
+    weight = np.float32(1.0) - dot
+    convex = normals[b, 0] * dx + normals[b, 1] * dy + normals[b, 2] * dz
+    if convex > 0:
+        weight = weight * weight
+    return np.float32(np.inf) if np.isnan(weight) else weight
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _edge_key(vertices: np.ndarray, normals: np.ndarray, a: int, b: int) -> np.uint32:
+    """`radix.order_key` of the weight of edge a→b."""
+    return order_key(np.float32(_edge_weight(vertices, normals, a, b)).view(np.uint32))
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
 def _edge_weights_kernel(vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Compiled `edge_weights` over all 3·F face edges (edge 3·f + j is edge j of face f)."""
     w = np.empty(3 * faces.shape[0], dtype=np.float32)
-    for f in range(faces.shape[0]):
+    for f in numba.prange(faces.shape[0]):
         for j in range(3):
-            a = faces[f, _EDGE_FROM[j]]
-            b = faces[f, _EDGE_TO[j]]
-            dx = vertices[b, 0] - vertices[a, 0]
-            dy = vertices[b, 1] - vertices[a, 1]
-            dz = vertices[b, 2] - vertices[a, 2]
-            length = np.float32(np.sqrt(dx * dx + dy * dy + dz * dz))
-            dx, dy, dz = dx / length, dy / length, dz / length  # unit direction first, as the tool does
-            dot = (
-                normals[a, 0] * normals[b, 0] + normals[a, 1] * normals[b, 1] + normals[a, 2] * normals[b, 2]
-            )
-            weight = np.float32(1.0) - dot
-            convex = normals[b, 0] * dx + normals[b, 1] * dy + normals[b, 2] * dz
-            if convex > 0:
-                weight = weight * weight
-            w[3 * f + j] = np.float32(np.inf) if np.isnan(weight) else weight
+            w[3 * f + j] = _edge_weight(vertices, normals, faces[f, _EDGE_FROM[j]], faces[f, _EDGE_TO[j]])
     return w
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _keyed_edges(
+    vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, bounds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sort keys of the face-edge weights (`radix.order_key`), endpoints packed a << 32 | b, and the digit
+    histograms of each slice of faces between `bounds` (faces): the input of `radix.sort_keyed_edges`
+    (edge bounds 3·bounds), in one pass over the faces."""
+    m = 3 * faces.shape[0]
+    keys = np.empty(m, dtype=np.uint32)
+    ends = np.empty(m, dtype=np.int64)
+    chunks = bounds.shape[0] - 1
+    hist = np.zeros((chunks, PASSES, BUCKETS), dtype=np.int64)
+    for c in numba.prange(chunks):
+        for f in range(bounds[c], bounds[c + 1]):
+            for j in range(3):
+                a = faces[f, _EDGE_FROM[j]]
+                b = faces[f, _EDGE_TO[j]]
+                key = _edge_key(vertices, normals, a, b)
+                keys[3 * f + j] = key
+                ends[3 * f + j] = (np.int64(a) << 32) | np.int64(b)
+                count_digits(hist, c, key)
+    return keys, ends, hist
 
 
 def sort_edges(w: np.ndarray) -> np.ndarray:
@@ -136,89 +179,34 @@ def sort_edges(w: np.ndarray) -> np.ndarray:
     return (np.sort(keys) & np.uint64(0xFFFFFFFF)).astype(np.int64)
 
 
-# Union-find state, one row per vertex so that a root's fields share a cache line.
-_PARENT, _RANK, _SIZE, _TAU = 0, 1, 2, 3
+_FACE_TYPES = (np.dtype(np.int32), np.dtype(np.int64))  # compiled for both; anything else → int64
 
 
-@numba.njit(cache=True)
-def _find(state: np.ndarray, x: int) -> int:
-    """Root of x, halving the path on the way (every node then points to its grandparent).
-
-    The Segmentator compresses only the queried node; roots depend only on the joins (union by rank),
-    never on how paths are compressed, so the partition and its root ids are the same, with shorter walks.
-    """
-    while state[x, _PARENT] != x:
-        state[x, _PARENT] = state[state[x, _PARENT], _PARENT]
-        x = state[x, _PARENT]
-    return x
-
-
-@numba.njit(cache=True)
-def _join(state: np.ndarray, x: int, y: int) -> int:
-    """Union by rank of two roots: y becomes the parent unless x has the higher rank; returns the new root."""
-    if state[x, _RANK] > state[y, _RANK]:
-        state[y, _PARENT] = x
-        state[x, _SIZE] += state[y, _SIZE]
-        return x
-    state[x, _PARENT] = y
-    state[y, _SIZE] += state[x, _SIZE]
-    if state[x, _RANK] == state[y, _RANK]:
-        state[y, _RANK] += 1
-    return y
-
-
-@numba.njit(cache=True)
-def _sorted_edges(faces: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _sorted_edges(
+    vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, chunks: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(a, b, w) of all face edges sorted by w, ties in edge order 3·f + j — the order of `sort_edges` —
     as contiguous arrays, so the union-find passes stream instead of jumping to `faces[e // 3]` and `w[e]`
-    in sorted order (a cache miss per edge on large meshes)."""
-    m = 3 * faces.shape[0]
-    ea = np.empty(m, dtype=np.int32)
-    eb = np.empty(m, dtype=np.int32)
-    for f in range(faces.shape[0]):
-        for j in range(3):
-            ea[3 * f + j] = faces[f, _EDGE_FROM[j]]
-            eb[3 * f + j] = faces[f, _EDGE_TO[j]]
-    return sort_edges_by_weight(w, ea, eb)
-
-
-@numba.njit(cache=True)
-def _felzenszwalb(
-    num_vertices: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_vertices: int
-) -> np.ndarray:
-    """Main pass with τ = w + k/size, then the small-segment pass, over edges (ea, eb, w) sorted by w."""
-    state = np.empty((num_vertices, 4), dtype=np.int32)  # parent, rank, size, τ (float32 bits)
-    tau = state.view(np.float32)[:, _TAU]
-    kf = np.float32(k)
-    for v in range(num_vertices):
-        state[v, _PARENT] = v
-        state[v, _RANK] = 0
-        state[v, _SIZE] = 1
-        tau[v] = kf
-    for i in range(ea.shape[0]):
-        ra = _find(state, ea[i])
-        rb = _find(state, eb[i])
-        if ra != rb and w[i] <= tau[ra] and w[i] <= tau[rb]:
-            r = _join(state, ra, rb)
-            tau[r] = w[i] + kf / np.float32(state[r, _SIZE])
-    for i in range(ea.shape[0]):
-        ra = _find(state, ea[i])
-        rb = _find(state, eb[i])
-        if ra != rb and (state[ra, _SIZE] < min_vertices or state[rb, _SIZE] < min_vertices):
-            _join(state, ra, rb)
-    roots = np.empty(num_vertices, dtype=np.int64)
-    for v in range(num_vertices):
-        roots[v] = _find(state, v)
-    return roots
+    in sorted order (a cache miss per edge on large meshes). Weights, keys, endpoints and digit counts
+    come from one pass over the faces; `chunks` slices of faces are processed in parallel (same result)."""
+    bounds = chunk_bounds(faces.shape[0], max(1, min(chunks, faces.shape[0])))
+    keys, ends, hist = _keyed_edges(vertices, normals, faces, bounds)
+    return sort_keyed_edges(keys, ends, hist, 3 * bounds)
 
 
 def relabel_by_first_vertex(roots: np.ndarray) -> np.ndarray:
     """Contiguous labels 0..S-1, numbered in order of each segment's smallest vertex index (stable ids)."""
+    roots = np.asarray(roots)
+    if roots.size == 0:
+        return np.zeros(0, dtype=np.int32)
+    low, high = int(roots.min()), int(roots.max())
+    if low >= 0 and high < 4 * roots.size + 1024:  # dense ids (roots are vertex ids): one linear pass
+        return relabel_dense(np.ascontiguousarray(roots, dtype=np.int64), high + 1)
     _, first, inverse = np.unique(roots, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")
     rank = np.empty_like(order)
     rank[order] = np.arange(order.shape[0])
-    return rank[inverse].astype(np.int32)
+    return rank[inverse.reshape(-1)].astype(np.int32)
 
 
 def segment_mesh(
@@ -232,7 +220,9 @@ def segment_mesh(
     differ where ties meet a threshold. Vertices in no face stay singleton segments.
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float32)
-    faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+    faces = np.asarray(faces)
+    faces = np.ascontiguousarray(faces, dtype=faces.dtype if faces.dtype in _FACE_TYPES else np.int64)
+    faces = faces.reshape(-1, 3)
     n = vertices.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.int32)
@@ -241,8 +231,7 @@ def segment_mesh(
     if k <= 0:
         raise InputError(f"segmentation threshold k must be > 0 (got {k}); pass e.g. k=0.05")
     normals = _vertex_normals(vertices, faces)
-    w = _edge_weights_kernel(vertices, normals, faces)
-    ea, eb, ws = _sorted_edges(faces, w)
+    ea, eb, ws = _sorted_edges(vertices, normals, faces, numba.get_num_threads())
     roots = _felzenszwalb(n, ea, eb, ws, float(k), int(min_vertices))
     return relabel_by_first_vertex(roots)
 

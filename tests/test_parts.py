@@ -306,8 +306,16 @@ def plain_segmentation(v: np.ndarray, f: np.ndarray, k: float, min_vertices: int
     n = tool_normals(v, f)
     w = tool_edges(v, n, f)[0]
     a, b = face_edges(f)
-    parent, rank, size = list(range(len(v))), [0] * len(v), [1] * len(v)
-    tau = [np.float32(k)] * len(v)
+    order = np.argsort(w, kind="stable")
+    return plain_union_find(len(v), a[order], b[order], w[order], k, min_vertices)
+
+
+def plain_union_find(
+    num: int, a: np.ndarray, b: np.ndarray, w: np.ndarray, k: float, min_vertices: int
+) -> np.ndarray:
+    """Both passes over edges sorted by weight, every edge visited in each pass, as the tool does."""
+    parent, rank, size = list(range(num)), [0] * num, [1] * num
+    tau = [np.float32(k)] * num
 
     def find(x):
         y = x
@@ -325,18 +333,18 @@ def plain_segmentation(v: np.ndarray, f: np.ndarray, k: float, min_vertices: int
             size[y] += size[x]
             rank[y] += rank[x] == rank[y]
 
-    order = np.argsort(w, kind="stable")
-    for e in order:
+    a, b, w = a.tolist(), b.tolist(), w.tolist()
+    for e in range(len(w)):
         ra, rb = find(a[e]), find(b[e])
         if ra != rb and w[e] <= tau[ra] and w[e] <= tau[rb]:
             join(ra, rb)
             r = find(ra)
-            tau[r] = w[e] + np.float32(k) / np.float32(size[r])
-    for e in order:
+            tau[r] = np.float32(w[e]) + np.float32(k) / np.float32(size[r])
+    for e in range(len(w)):
         ra, rb = find(a[e]), find(b[e])
         if ra != rb and (size[ra] < min_vertices or size[rb] < min_vertices):
             join(ra, rb)
-    return np.array([find(x) for x in range(len(v))])
+    return np.array([find(x) for x in range(num)])
 
 
 @pytest.mark.parametrize("name,v,f", parity_meshes(), ids=lambda x: x if isinstance(x, str) else "")
@@ -351,15 +359,96 @@ def test_segmentation_equals_the_plain_reference(name, v, f):
             assert expected.max() > 0
 
 
-def test_radix_sorted_edges_follow_sort_edges():
-    from search3d_rec.parts import _sorted_edges, sort_edges
+def noisy_meshes() -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Rough surfaces (many weights above k, so the main pass ends early and many edges stay unjoined),
+    with a degenerate face, a duplicate vertex position and an unused vertex."""
+    rng = np.random.default_rng(11)
+    out = []
+    for name, noise in (("rough fold", 0.01), ("very rough fold", 0.03)):
+        v, f, _ = bent_plane(50)
+        v = v + rng.normal(0, noise, v.shape).astype(np.float32)
+        v = np.concatenate([v, v[:1], [[5.0, 5.0, 5.0]]]).astype(np.float32)
+        extra = [[0, 0, 1], [len(v) - 2, 1, 2]]  # zero area; an edge of zero length
+        out.append((name, v, np.concatenate([f, extra]).astype(np.int32)))
+    return out
 
-    rng = np.random.default_rng(3)
-    faces = rng.integers(0, 50, size=(400, 3)).astype(np.int64)
-    w = rng.choice(np.float32([0.0, -0.0, -1e-7, 1e-8, 0.25, 2.0, np.inf]), size=1200)
-    w[::7] = rng.random(w[::7].shape).astype(np.float32)
-    ea, eb, ws = _sorted_edges(faces, w.astype(np.float32))
+
+@pytest.mark.parametrize("name,v,f", noisy_meshes(), ids=lambda x: x if isinstance(x, str) else "")
+def test_union_find_shortcuts_leave_the_joins_unchanged(name, v, f):
+    from search3d_rec.parts import _felzenszwalb, _sorted_edges, _vertex_normals
+
+    n = _vertex_normals(v, f)
+    ea, eb, ws = _sorted_edges(v, n, f)
+    assert np.isinf(ws).sum() > 0
+    for k, min_vertices in ((0.01, 20), (0.05, 100)):
+        assert (ws > 3 * k).mean() > 0.2, name  # the main pass stops long before the last edge
+        expected = plain_union_find(len(v), ea, eb, ws, k, min_vertices)
+        got = _felzenszwalb(len(v), ea, eb, ws, k, min_vertices)
+        assert np.array_equal(got, expected), (name, k)
+        assert 2 < len(np.unique(got)) < len(v) // 8
+
+
+@pytest.mark.parametrize("chunks", [1, 2, 3])
+def test_radix_sorted_edges_follow_sort_edges(chunks):
+    from search3d_rec.parts import _sorted_edges, _vertex_normals, sort_edges
+
+    name, v, f = noisy_meshes()[0]
+    v = v.copy()
+    v[:, 2] = np.round(v[:, 2], 1)  # coplanar patches: many weights tie at exactly 0
+    n = _vertex_normals(v, f)
+    a, b = face_edges(f)
+    w = edge_weights(v, n, a, b)
+    assert (w == 0).mean() > 0.1 and np.isinf(w).any() and len(np.unique(w)) > 1000
+    ea, eb, ws = _sorted_edges(v, n, f.astype(np.int64), chunks)
     order = sort_edges(w)
-    a, b = face_edges(faces)
     assert np.array_equal(ea, a[order]) and np.array_equal(eb, b[order])
     assert np.array_equal(ws.view(np.uint32), w[order].view(np.uint32))
+
+
+@pytest.mark.parametrize("chunks", [1, 2, 5])
+def test_radix_sort_orders_signed_zeros_negatives_and_inf(chunks):
+    from search3d_rec.parts import sort_edges
+    from search3d_rec.radix import sort_edges_by_weight
+
+    rng = np.random.default_rng(3)
+    w = rng.choice(np.float32([0.0, -0.0, -1e-7, -3.0, 1e-8, 0.25, 2.0, np.inf]), size=3000)
+    w[::7] = rng.normal(size=w[::7].shape).astype(np.float32)
+    w = w.astype(np.float32)
+    ea, eb = rng.integers(0, 2**31 - 1, (2, w.size)).astype(np.int32)
+    order = sort_edges(w)
+    sa, sb, sw = sort_edges_by_weight(w, ea, eb, chunks)
+    assert np.array_equal(sa, ea[order]) and np.array_equal(sb, eb[order])
+    assert np.array_equal(sw.view(np.uint32), w[order].view(np.uint32))
+    # every key the same (no pass moves anything) and high digits the same (those passes are skipped)
+    flat = np.full(10, 0.5, np.float32)
+    sa, sb, sw = sort_edges_by_weight(flat, ea[:10], eb[:10], chunks)
+    assert np.array_equal(sw, flat) and np.array_equal(sa, ea[:10]) and np.array_equal(sb, eb[:10])
+    falling = (np.float32(1.0) + np.arange(100, dtype=np.float32) * np.float32(1e-6))[::-1].copy()
+    sa, sb, sw = sort_edges_by_weight(falling, ea[:100], eb[:100], chunks)
+    assert np.array_equal(sw, falling[::-1]) and np.array_equal(sa, ea[:100][::-1])
+
+
+def relabel_with_unique(labels: np.ndarray) -> np.ndarray:
+    """The readable definition of relabel_by_first_vertex: np.unique, then rank by first occurrence."""
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(first.shape[0], dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.shape[0])
+    return rank[inverse.reshape(-1)]
+
+
+def test_relabel_by_first_vertex_matches_the_unique_definition():
+    from search3d_rec.parts import relabel_by_first_vertex
+
+    rng = np.random.default_rng(5)
+    cases = [
+        rng.integers(0, 1000, 5000),  # dense ids (union-find roots): the linear pass
+        rng.integers(0, 2**40, 300),  # sparse ids
+        rng.integers(-50, 50, 400),  # negative ids
+        np.zeros(7, np.int64),
+        np.array([3], np.int32),
+    ]
+    for labels in cases:
+        got = relabel_by_first_vertex(labels)
+        assert got.dtype == np.int32
+        assert np.array_equal(got, relabel_with_unique(labels))
+    assert relabel_by_first_vertex(np.zeros(0, np.int64)).shape == (0,)
