@@ -43,8 +43,15 @@ SEARCH3D_MIN_VERTICES = 100
 SEARCH3D_CLEANUP_MIN = 30
 
 
-@numba.njit(cache=True, error_model="numpy")  # 0/0 gives NaN, as in C++
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 vertex normals by the Segmentator's rule (`_blend_normals`), in numpy's memory."""
+    normals = np.zeros((vertices.shape[0], 3), dtype=np.float32)
+    _blend_normals(vertices, faces, normals, np.zeros(vertices.shape[0], dtype=np.int32))
+    return normals
+
+
+@numba.njit(cache=True, error_model="numpy")  # 0/0 gives NaN, as in C++
+def _blend_normals(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, counts: np.ndarray) -> None:
     """Running (unweighted) mean of the unit normals of each vertex's faces, in face order, not re-normalised.
 
     Blended exactly as the Segmentator does, in float32: t = 1/(count+1), n = t·n_f + (1 − t)·n (a lerp;
@@ -52,9 +59,6 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     A zero-area face has a NaN normal (0/0, as in the C++), which poisons its vertices' normals; the edge
     weights of such vertices become NaN and are handled in `_edge_weights_kernel`.
     """
-    n = vertices.shape[0]
-    normals = np.zeros((n, 3), dtype=np.float32)
-    counts = np.zeros(n, dtype=np.int64)
     one = np.float32(1.0)
     for f in range(faces.shape[0]):
         i1, i2, i3 = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -76,7 +80,6 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
             normals[v, 1] = t * cy + s * normals[v, 1]
             normals[v, 2] = t * cz + s * normals[v, 2]
             counts[v] += 1
-    return normals
 
 
 def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -146,14 +149,16 @@ def _edge_weights_kernel(vertices: np.ndarray, normals: np.ndarray, faces: np.nd
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
 def _keyed_edges(
-    vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, bounds: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sort keys of the face-edge weights (`radix.order_key`), endpoints packed a << 32 | b, and the digit
-    histograms of each slice of faces between `bounds` (faces): the input of `radix.sort_keyed_edges`
-    (edge bounds 3·bounds), in one pass over the faces."""
-    m = 3 * faces.shape[0]
-    keys = np.empty(m, dtype=np.uint32)
-    ends = np.empty(m, dtype=np.int64)
+    vertices: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    bounds: np.ndarray,
+    keys: np.ndarray,
+    ends: np.ndarray,
+) -> np.ndarray:
+    """Fill keys with the sort keys of the face-edge weights (`radix.order_key`) and ends with their
+    endpoints packed a << 32 | b, and return the digit histograms of each slice of faces between `bounds`:
+    the input of `radix.sort_keyed_edges` (edge bounds 3·bounds), in one pass over the faces."""
     chunks = bounds.shape[0] - 1
     hist = np.zeros((chunks, PASSES, BUCKETS), dtype=np.int64)
     for c in numba.prange(chunks):
@@ -165,7 +170,7 @@ def _keyed_edges(
                 keys[3 * f + j] = key
                 ends[3 * f + j] = (np.int64(a) << 32) | np.int64(b)
                 count_digits(hist, c, key)
-    return keys, ends, hist
+    return hist
 
 
 def sort_edges(w: np.ndarray) -> np.ndarray:
@@ -179,7 +184,7 @@ def sort_edges(w: np.ndarray) -> np.ndarray:
     return (np.sort(keys) & np.uint64(0xFFFFFFFF)).astype(np.int64)
 
 
-_FACE_TYPES = (np.dtype(np.int32), np.dtype(np.int64))  # compiled for both; anything else → int64
+_INDEX_TYPES = (np.dtype(np.int32), np.dtype(np.int64))  # kernels compiled for both; else → int64
 
 
 def _sorted_edges(
@@ -188,20 +193,27 @@ def _sorted_edges(
     """(a, b, w) of all face edges sorted by w, ties in edge order 3·f + j — the order of `sort_edges` —
     as contiguous arrays, so the union-find passes stream instead of jumping to `faces[e // 3]` and `w[e]`
     in sorted order (a cache miss per edge on large meshes). Weights, keys, endpoints and digit counts
-    come from one pass over the faces; `chunks` slices of faces are processed in parallel (same result)."""
+    come from one pass over the faces; `chunks` slices of faces are processed in parallel (same result).
+    The buffers are numpy's (which asks the kernel for huge pages), so fresh memory costs fewer faults."""
+    m = 3 * faces.shape[0]
+    keys, keys2 = np.empty(m, dtype=np.uint32), np.empty(m, dtype=np.uint32)
+    ends, ends2 = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
     bounds = chunk_bounds(faces.shape[0], max(1, min(chunks, faces.shape[0])))
-    keys, ends, hist = _keyed_edges(vertices, normals, faces, bounds)
-    return sort_keyed_edges(keys, ends, hist, 3 * bounds)
+    hist = _keyed_edges(vertices, normals, faces, bounds, keys, ends)
+    return sort_keyed_edges(keys, ends, keys2, ends2, hist, 3 * bounds)
 
 
 def relabel_by_first_vertex(roots: np.ndarray) -> np.ndarray:
     """Contiguous labels 0..S-1, numbered in order of each segment's smallest vertex index (stable ids)."""
-    roots = np.asarray(roots)
+    roots = np.asarray(roots).reshape(-1)
     if roots.size == 0:
         return np.zeros(0, dtype=np.int32)
     low, high = int(roots.min()), int(roots.max())
     if low >= 0 and high < 4 * roots.size + 1024:  # dense ids (roots are vertex ids): one linear pass
-        return relabel_dense(np.ascontiguousarray(roots, dtype=np.int64), high + 1)
+        dense = np.ascontiguousarray(roots if roots.dtype in _INDEX_TYPES else roots.astype(np.int64))
+        out = np.empty(roots.shape[0], dtype=np.int32)
+        relabel_dense(dense, np.full(high + 1, -1, dtype=np.int32), out)
+        return out
     _, first, inverse = np.unique(roots, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")
     rank = np.empty_like(order)
@@ -221,7 +233,7 @@ def segment_mesh(
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float32)
     faces = np.asarray(faces)
-    faces = np.ascontiguousarray(faces, dtype=faces.dtype if faces.dtype in _FACE_TYPES else np.int64)
+    faces = np.ascontiguousarray(faces, dtype=faces.dtype if faces.dtype in _INDEX_TYPES else np.int64)
     faces = faces.reshape(-1, 3)
     n = vertices.shape[0]
     if n == 0:

@@ -182,22 +182,26 @@ def _unpack(keys: np.ndarray, ends: np.ndarray, sa: np.ndarray, sb: np.ndarray, 
 
 @numba.njit(cache=True, nogil=True)
 def sort_keyed_edges(
-    keys: np.ndarray, ends: np.ndarray, hist: np.ndarray, bounds: np.ndarray
+    keys: np.ndarray,
+    ends: np.ndarray,
+    keys2: np.ndarray,
+    ends2: np.ndarray,
+    hist: np.ndarray,
+    bounds: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(a, b, w) sorted by key, ties in input order, from `order_key` keys, endpoints packed as a << 32 | b
-    and the digit histograms of the chunks `bounds` delimits (`count_digits`). Overwrites keys and ends.
+    and the digit histograms of the chunks `bounds` delimits (`count_digits`); keys2 and ends2 are work
+    buffers of the same shapes. Both pairs are overwritten: the results are views into one of them (the
+    last pass writes a, b and w where its input is not), so sorting needs no memory beyond the two pairs.
     With one chunk the first histograms serve every pass; with more, later passes recount their chunks."""
     m = keys.shape[0]
-    sa = np.empty(m, dtype=np.int32)
-    sb = np.empty(m, dtype=np.int32)
-    ws = np.empty(m, dtype=np.uint32)
     totals = hist.sum(axis=0)  # (PASSES, BUCKETS), the same in every order of the keys
     moving = [p for p in range(PASSES) if totals[p].max() < m]  # a constant digit moves nothing
+    halves = ends2.view(np.int32)
+    sa, sb, ws = halves[:m], halves[m:], keys2
     if len(moving) == 0:
         _unpack(keys, ends, sa, sb, ws)
         return sa, sb, ws.view(np.float32)
-    keys2 = np.empty_like(keys)
-    ends2 = np.empty_like(ends)
     for j in range(len(moving)):
         shift = moving[j] * RADIX_BITS
         if j == 0 or hist.shape[0] == 1:  # the chunks still hold the keys the histograms counted
@@ -205,6 +209,8 @@ def sort_keyed_edges(
         else:
             offsets = _chunk_offsets(_digit_histograms(keys, bounds, shift))
         if j == len(moving) - 1:
+            halves = ends2.view(np.int32)
+            sa, sb, ws = halves[:m], halves[m:], keys2
             _scatter_unpack(keys, ends, sa, sb, ws, shift, offsets, bounds)
         else:
             _scatter(keys, ends, keys2, ends2, shift, offsets, bounds)
@@ -225,4 +231,5 @@ def sort_edges_by_weight(
     for i in range(m):
         ends[i] = (np.int64(ea[i]) << 32) | np.int64(eb[i])
     bounds = chunk_bounds(m, max(1, min(chunks, m)))
-    return sort_keyed_edges(keys, ends, _histograms(keys, bounds), bounds)
+    hist = _histograms(keys, bounds)
+    return sort_keyed_edges(keys, ends, np.empty_like(keys), np.empty_like(ends), hist, bounds)

@@ -50,10 +50,29 @@ def _join_if_small(state: np.ndarray, x: int, y: int, min_vertices: int) -> None
         _join(state, ra, rb)
 
 
-@numba.njit(cache=True)
 def felzenszwalb(
     num_vertices: int, ea: np.ndarray, eb: np.ndarray, w: np.ndarray, k: float, min_vertices: int
 ) -> np.ndarray:
+    """Root vertex of every vertex after both passes over edges (ea, eb, w) sorted by w (`_passes`).
+    Work arrays are numpy's (huge pages where the kernel offers them: fewer faults on fresh memory)."""
+    state = np.empty((num_vertices, 4), dtype=np.int32)
+    unjoined = np.empty((2, ea.shape[0]), dtype=np.int32)
+    roots = np.empty(num_vertices, dtype=np.int32)
+    _passes(ea, eb, w, np.float32(k), int(min_vertices), state, unjoined, roots)
+    return roots
+
+
+@numba.njit(cache=True)
+def _passes(
+    ea: np.ndarray,
+    eb: np.ndarray,
+    w: np.ndarray,
+    kf: np.float32,
+    min_vertices: int,
+    state: np.ndarray,
+    unjoined: np.ndarray,
+    roots: np.ndarray,
+) -> None:
     """Main pass with τ = w + k/size, then the small-segment pass, over edges (ea, eb, w) sorted by w.
 
     Two shortcuts that leave every join as it was: the main pass stops at the first edge heavier than
@@ -61,17 +80,15 @@ def felzenszwalb(
     small-segment pass visits only the edges that could still join — those the main pass saw between two
     components without joining them (kept as those components' roots, shorter to walk from), then the
     edges after the stop. An edge whose ends were already in one component stays inside one."""
-    state = np.empty((num_vertices, 4), dtype=np.int32)  # parent, rank, size, τ (float32 bits)
+    num_vertices = state.shape[0]  # rows: parent, rank, size, τ (float32 bits)
     tau = state.view(np.float32)[:, _TAU]
-    kf = np.float32(k)
     for v in range(num_vertices):
         state[v, _PARENT] = v
         state[v, _RANK] = 0
         state[v, _SIZE] = 1
         tau[v] = kf
     m = ea.shape[0]
-    ca = np.empty(m, dtype=np.int32)  # roots of the edges left unjoined by the main pass
-    cb = np.empty(m, dtype=np.int32)
+    ca, cb = unjoined[0], unjoined[1]  # roots of the edges left unjoined by the main pass
     left = 0
     max_tau = kf
     stop = m
@@ -96,18 +113,14 @@ def felzenszwalb(
         _join_if_small(state, ca[i], cb[i], min_vertices)
     for i in range(stop, m):
         _join_if_small(state, ea[i], eb[i], min_vertices)
-    roots = np.empty(num_vertices, dtype=np.int64)
     for v in range(num_vertices):
         roots[v] = _find(state, v)
-    return roots
 
 
 @numba.njit(cache=True)
-def relabel_dense(labels: np.ndarray, bound: int) -> np.ndarray:
-    """`parts.relabel_by_first_vertex` for labels in 0..bound−1, in one pass: a label's number is assigned
-    when its first vertex is met."""
-    number = np.full(bound, -1, dtype=np.int32)
-    out = np.empty(labels.shape[0], dtype=np.int32)
+def relabel_dense(labels: np.ndarray, number: np.ndarray, out: np.ndarray) -> None:
+    """`parts.relabel_by_first_vertex` for labels in 0..len(number)−1 into `out`, in one pass: a label's
+    number is assigned when its first vertex is met (`number` starts all −1)."""
     count = 0
     for v in range(labels.shape[0]):
         x = labels[v]
@@ -115,4 +128,3 @@ def relabel_dense(labels: np.ndarray, bound: int) -> np.ndarray:
             number[x] = count
             count += 1
         out[v] = number[x]
-    return out
