@@ -3,8 +3,9 @@
     python examples/bench_parts.py [--kind living_room] [--seed 0] [--repeat 3]
 
 Reports the first call separately (numba compiles the loops, or loads them from its cache), then the
-time to segment every object of a synthetic room (k = 0.05, ≥ 100 vertices, < 30 clean-up) and to
-segment a ~200k-vertex mesh in one piece, best of `--repeat` runs on one thread.
+time to segment every object of a synthetic room (k = 0.05, ≥ 100 vertices, < 30 clean-up), a ~200k- and
+a 1M-vertex height field in one piece, and the whole room with ScanNet's defaults, best of `--repeat` runs
+on `--threads` numba threads (default 1; the edge pass and the sort use them, same labels on any number).
 """
 
 from __future__ import annotations
@@ -42,11 +43,12 @@ def main() -> None:
     ap.add_argument("--kind", default="living_room")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
 
     import numba
 
-    numba.set_num_threads(1)
+    numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
     v, f = wavy_grid(10)
     t = time.perf_counter()
     segment_mesh(v, f, 0.05, 100)
@@ -71,9 +73,10 @@ def main() -> None:
             f"{segments} segments in {dt:.3f} s ({dt / n * 2e5:.3f} s per 200k vertices)"
         )
 
-    v, f = wavy_grid(448)
-    dt, labels = best_of(args.repeat, lambda: segment_mesh(v, f, 0.05, 100))
-    print(f"height field: {len(v)} vertices, {len(f)} faces, {labels.max() + 1} segments in {dt:.3f} s")
+    for side in (448, 1000):
+        v, f = wavy_grid(side)
+        dt, labels = best_of(args.repeat, lambda v=v, f=f: segment_mesh(v, f, 0.05, 100))
+        print(f"height field: {len(v)} vertices, {len(f)} faces, {labels.max() + 1} segments in {dt:.3f} s")
     dt, labels = best_of(args.repeat, lambda: segment_mesh(mesh.vertices, mesh.faces, 0.01, 20))
     print(
         f"whole synthetic room, ScanNet defaults: {mesh.num_vertices} vertices, {labels.max() + 1} "

@@ -184,6 +184,7 @@ def sort_edges(w: np.ndarray) -> np.ndarray:
     return (np.sort(keys) & np.uint64(0xFFFFFFFF)).astype(np.int64)
 
 
+_PARALLEL_FACES = 50_000  # smaller meshes (most single objects) gain nothing from a second thread
 _INDEX_TYPES = (np.dtype(np.int32), np.dtype(np.int64))  # kernels compiled for both; else → int64
 
 
@@ -243,7 +244,8 @@ def segment_mesh(
     if k <= 0:
         raise InputError(f"segmentation threshold k must be > 0 (got {k}); pass e.g. k=0.05")
     normals = _vertex_normals(vertices, faces)
-    ea, eb, ws = _sorted_edges(vertices, normals, faces, numba.get_num_threads())
+    chunks = numba.get_num_threads() if faces.shape[0] >= _PARALLEL_FACES else 1
+    ea, eb, ws = _sorted_edges(vertices, normals, faces, chunks)
     roots = _felzenszwalb(n, ea, eb, ws, float(k), int(min_vertices))
     return relabel_by_first_vertex(roots)
 
