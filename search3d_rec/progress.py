@@ -17,6 +17,7 @@ class Progress:
         self.enabled = enabled
         self._rich = None
         if enabled:
+            from rich.console import Console
             from rich.progress import (
                 BarColumn,
                 MofNCompleteColumn,
@@ -34,6 +35,7 @@ class Progress:
                 TextColumn("ETA"),
                 TimeRemainingColumn(),
                 transient=False,
+                console=Console(stderr=True),  # stdout carries results (`--json` output stays parseable)
             )
 
     def __enter__(self) -> Progress:

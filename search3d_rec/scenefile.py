@@ -173,13 +173,15 @@ def save_scene(
         header["hierarchy_params"] = h.params
     header_bytes = _to_json(header)
 
-    # a scene file is meant to be shared: readable by everyone, whatever the umask
-    with atomic_output(path, permissions=0o644) as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
-        zf.writestr(zipfile.ZipInfo(HEADER, _ZIP_TIME), header_bytes, zipfile.ZIP_DEFLATED)
+    # a scene file is meant to be shared: readable by everyone, whatever the umask. Deflate level 1: a
+    # ZipInfo entry ignores the archive's compresslevel, so each write names it (level 6 was 4× slower
+    # for a few per cent of size)
+    with atomic_output(path, permissions=0o644) as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr(zipfile.ZipInfo(HEADER, _ZIP_TIME), header_bytes, zipfile.ZIP_DEFLATED, 1)
         for name in sorted(arrays):
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-            zf.writestr(zipfile.ZipInfo(f"{name}.npy", _ZIP_TIME), buf.getvalue(), zipfile.ZIP_DEFLATED)
+            zf.writestr(zipfile.ZipInfo(f"{name}.npy", _ZIP_TIME), buf.getvalue(), zipfile.ZIP_DEFLATED, 1)
 
 
 def _read_header(zf: zipfile.ZipFile, path: str) -> dict:

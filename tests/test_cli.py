@@ -137,3 +137,17 @@ def test_inspect_prints_the_cameras_up():
     assert len(up) == 3 and abs(sum(v * v for v in up) - 1) < 1e-3 and up[2] > 0.95  # the room is Z-up
     code, stdout, _ = _call(["inspect", ROOM])
     assert "up          [" in stdout
+
+
+def test_run_geometry_fused_ignores_the_given_mesh_and_keeps_json_on_stdout(tmp_path):
+    from loaders import open_scan
+
+    room = "synthetic:small?seed=1&frames=8"
+    argv = ["run", room, "--encoder", "demo", "--geometry", "fused", "--out", "", "--query", "chair",
+            "--scene-out", str(tmp_path / "fused.s3d"), "--json"]  # not --quiet: the bars must not reach stdout
+    code, stdout, _ = _call(argv)
+    assert code == 0
+    summary = json.loads(stdout)["summary"]
+    assert summary["vertices"] != open_scan(room).mesh.num_vertices and summary["objects"] >= 1
+    code, _, stderr = _call(["--quiet", *argv[:-1], "--objects", "gt"])  # no ground truth on a fused mesh
+    assert code == 2 and "error" in stderr

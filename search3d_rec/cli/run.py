@@ -33,6 +33,13 @@ def add_parser(subparsers) -> None:
     view.add_argument("--serve", action="store_true", help="serve the recording on 127.0.0.1 for a viewer")
     p.add_argument("--port", type=int, default=9876, help="port for --serve")
     add_method_options(p)
+    p.add_argument(
+        "--geometry",
+        choices=["given", "fused"],
+        default="given",
+        help="given: the input's own mesh when it has one, else TSDF fusion of its frames; fused: always fuse "
+        "(the input's mesh and its per-vertex ground truth are set aside)",
+    )
     config_option(p, "--level", "level", "query level", choices=LEVELS)
     config_option(
         p,
@@ -70,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
     recorder = None
     with plan:
         scan = open_input(args)
+        if args.geometry == "fused":
+            scan = scan.with_mesh(None)
+            scan.gt = None  # per-vertex labels of the set-aside mesh
         check_against_input(config, scan)
         if args.out or args.spawn or args.serve:
             from recorders.rerun import RerunRecorder
