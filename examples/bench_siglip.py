@@ -127,7 +127,7 @@ def build(kind: str, workdir: Path, dtype: torch.dtype, batch_size: int):
 
 
 def _cast_pixels(enc, images, dtype, orig):
-    inputs = enc.processor(images=images, return_tensors="pt")
+    inputs = enc.processor(images=images, return_tensors="pt", input_data_format="channels_last")
     return enc.model.get_image_features(pixel_values=inputs["pixel_values"].to(dtype)).pooler_output
 
 

@@ -92,6 +92,25 @@ def _images(n: int, seed: int = 0) -> list[np.ndarray]:
     ]
 
 
+def test_siglip_reads_thin_crops_as_channels_last(tiny_siglip: str) -> None:
+    """A crop 1–3 px tall is (h, w, 3) like every other; the processor alone would guess channels-first."""
+    from PIL import Image
+    from transformers import AutoModel
+
+    enc = get_encoder(f"siglip:{tiny_siglip}", device="cpu", batch_size=4)
+    rng = np.random.default_rng(1)
+    crops = [rng.integers(0, 256, shape, dtype=np.uint8) for shape in [(3, 40, 3), (1, 50, 3), (2, 3, 3)]]
+    model = AutoModel.from_pretrained(tiny_siglip).eval()
+    pixels = []
+    for crop in crops:  # the processor's documented steps: bicubic resize, rescale 1/255, (x − 0.5) / 0.5
+        small = np.asarray(Image.fromarray(crop).resize((28, 28), Image.BICUBIC), np.float32) / 255.0
+        pixels.append(((small - 0.5) / 0.5).transpose(2, 0, 1))
+    with torch.no_grad():
+        ref = model.get_image_features(pixel_values=torch.from_numpy(np.stack(pixels))).pooler_output
+    ref = torch.nn.functional.normalize(ref, dim=-1).numpy()
+    np.testing.assert_allclose(enc.encode_images(crops), ref, atol=1e-5)
+
+
 def test_siglip_matches_transformers(tiny_siglip: str) -> None:
     enc = get_encoder(f"siglip:{tiny_siglip}", device="cpu", batch_size=2)
     assert enc.dim == 32 and enc.max_length == 16 and enc.merge_threshold == pytest.approx(0.13)

@@ -125,7 +125,8 @@ class SiglipEncoder(Encoder):
         return _pooled(self.model.get_text_features(input_ids=ids))
 
     def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:
-        inputs = self.processor(images=images, return_tensors="pt")
+        # crops are (h, w, 3); without the format a 3-px-tall crop (3, w, 3) is read as channels-first
+        inputs = self.processor(images=images, return_tensors="pt", input_data_format="channels_last")
         inputs = {k: v.to(self.device) for k, v in inputs.items() if isinstance(v, torch.Tensor)}
         return _pooled(self.model.get_image_features(**inputs))
 
