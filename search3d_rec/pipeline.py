@@ -33,7 +33,7 @@ class PipelineConfig:
     segments2d: str = "default"  # default | sam:CKPT
     frame_step: int = 5  # every 5th frame is used for features
     max_frames: int | None = None
-    frame_cache_mb: float = 256.0  # sampled frames kept in memory between the feature steps (0: re-read)
+    frame_cache_mb: float = 128.0  # sampled frames kept in memory between the feature steps (0: re-read)
     device: str = "auto"
     tsdf_voxel: float = 0.02  # only when the input has no mesh
     tsdf_sdf_trunc: float | None = None  # metres; None: 4 voxels
@@ -406,8 +406,18 @@ def run_pipeline(
     return result
 
 
+# Settings that change only speed or memory, never a result: left out of the scene's method parameters
+# and of the batch fingerprint, so changing them neither looks like another method nor redoes a batch.
+RUNTIME_SETTINGS = frozenset({"frame_cache_mb"})
+
+
+def method_settings(config: PipelineConfig) -> dict[str, Any]:
+    """The config's fields that define the result (all but `RUNTIME_SETTINGS`)."""
+    return {k: v for k, v in dataclasses.asdict(config).items() if k not in RUNTIME_SETTINGS}
+
+
 def _method_params(config: PipelineConfig, encoder) -> dict:
-    params = dataclasses.asdict(config)
+    params = method_settings(config)
     params["encoder_name"] = encoder.name
     params["encoder_dim"] = encoder.dim
     params["merge_threshold_used"] = merge_threshold(config, encoder)

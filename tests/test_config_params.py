@@ -34,3 +34,12 @@ def test_a_changed_geometric_parameter_reaches_the_backend_and_the_scene_paramet
     config = dataclasses.replace(PipelineConfig(), geometric_min_vertices=50)
     assert geometric_params(config)["min_vertices"] == 50
     assert dataclasses.asdict(config)["geometric_min_vertices"] == 50  # what _method_params stores
+
+
+def test_speed_only_settings_stay_out_of_the_method_parameters():
+    from search3d_rec.pipeline import method_settings
+
+    base = method_settings(PipelineConfig())
+    assert "frame_cache_mb" not in base
+    assert method_settings(dataclasses.replace(PipelineConfig(), frame_cache_mb=0)) == base
+    assert method_settings(dataclasses.replace(PipelineConfig(), frame_step=3)) != base

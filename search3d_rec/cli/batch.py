@@ -72,8 +72,10 @@ def plan(args: argparse.Namespace, config: dict, encoder_name: str) -> tuple[lis
     inputs, missing = expand_inputs(args.inputs)
     out_dir = os.path.abspath(args.out_dir)
     options = loader_options(args)
+    from search3d_rec.pipeline import RUNTIME_SETTINGS
+
     settings = {
-        "config": config,
+        "config": {k: v for k, v in config.items() if k not in RUNTIME_SETTINGS},
         "encoder": encoder_name,
         "loader": args.loader,
         "options": options,
