@@ -22,6 +22,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+import search3d_rec.numba_threads  # noqa: F401  (a thread-safe layer; see the module)
 from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
 from search3d_rec.radix import (

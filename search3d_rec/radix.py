@@ -15,6 +15,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+import search3d_rec.numba_threads  # noqa: F401  (a thread-safe layer; see the module)
+
 RADIX_BITS = 8
 BUCKETS = 1 << RADIX_BITS
 PASSES = (32 + RADIX_BITS - 1) // RADIX_BITS

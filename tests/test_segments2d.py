@@ -1,6 +1,8 @@
+
 """2D segment backends: label-map rules, the graph segmenter, SAM error paths."""
 
 import importlib.util
+import os
 
 import numpy as np
 import pytest
@@ -224,3 +226,36 @@ def test_radix_edge_sort_is_a_stable_sort():
     sa, sb, sw = sort_edges_by_weight(w, ea, eb)
     order = np.argsort(w, kind="stable")
     assert np.array_equal(sa, ea[order]) and np.array_equal(sb, eb[order]) and np.array_equal(sw, w[order])
+
+
+def test_parallel_kernels_run_from_two_threads_at_once():
+    """The 2D segmenter's worker thread and the main thread launch parallel numba kernels concurrently; the
+    package asks numba for a thread-safe layer (its `workqueue` fallback aborts the process then)."""
+    import threading
+
+    import numba
+
+    from search3d_rec.objects.planes import ransac_plane
+    from search3d_rec.radix import sort_edges_by_weight
+
+    assert numba.config.THREADING_LAYER in ("threadsafe", "tbb", "omp") or "NUMBA_THREADING_LAYER" in os.environ
+    rng = np.random.default_rng(0)
+    w = rng.random(200_000).astype(np.float32)
+    ea, eb = np.arange(200_000, dtype=np.int32), np.arange(200_000, dtype=np.int32)[::-1].copy()
+    points = rng.random((50_000, 3))
+    expected = sort_edges_by_weight(w, ea, eb, 4)[2].copy()
+    results, errors = [], []
+
+    def sort_many():
+        try:
+            for _ in range(20):
+                results.append(np.array_equal(sort_edges_by_weight(w, ea, eb, 4)[2], expected))
+        except Exception as err:  # noqa: BLE001 - reported below
+            errors.append(err)
+
+    worker = threading.Thread(target=sort_many)
+    worker.start()
+    for _ in range(20):
+        ransac_plane(points, 0.01, 200, np.random.default_rng(1))
+    worker.join()
+    assert not errors and len(results) == 20 and all(results)

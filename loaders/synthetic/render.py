@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+import search3d_rec.numba_threads  # noqa: F401  (a thread-safe layer; see the module)
 from loaders.synthetic.catalog import MATERIALS
 from loaders.synthetic.materials import LATTICE, SPECULAR, albedo, albedo_sample
-from search3d_rec.numba_launch import launch
 
 _KEY_LIGHT = (np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])).astype(np.float32)
 
@@ -234,7 +234,7 @@ class Renderer:
         """(H, W, 3) uint8 colour of the hits in `cast`."""
         height, width = cast["shape"]
         out = np.zeros((height * width, 3), np.uint8)
-        launch(self._launch_shade, cast, fx, out)
+        self._launch_shade(cast, fx, out)
         return out.reshape(height, width, 3)
 
     def _launch_shade(self, cast: dict[str, np.ndarray], fx: float, out: np.ndarray) -> None:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from search3d_rec.numba_launch import launch
+import search3d_rec.numba_threads  # noqa: F401  (a thread-safe layer; see the module)
 from search3d_rec.scan import Mesh
 
 RANSAC_ITERATIONS = 1000
@@ -118,7 +118,7 @@ def ransac_plane(points: np.ndarray, distance: float, iterations: int, rng: np.r
     valid = norm > 1e-12  # three distinct, non-collinear points
     normal[valid] /= norm[valid, None]
     offset = -np.einsum("ij,ij->i", normal, a)
-    best = int(np.argmax(launch(_inlier_counts, points, normal, offset, float(distance), valid)))
+    best = int(np.argmax(_inlier_counts(points, normal, offset, float(distance), valid)))
     n, d = normal[best], offset[best]
     dist = points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2] + d
     return np.flatnonzero(np.abs(dist) <= distance) if valid[best] else np.zeros(0, np.int64)
