@@ -17,6 +17,7 @@ def test_geometric_backend_parameters_are_config_fields_with_the_backends_defaul
     params = geometric_params(PipelineConfig())
     backend = _defaults(geometric_objects)
     backend.pop("up")  # from the gravity estimate, not a setting
+    backend.pop("plane_search")  # the gravity estimate's plane search, reused
     assert params == backend
 
 
@@ -33,3 +34,12 @@ def test_a_changed_geometric_parameter_reaches_the_backend_and_the_scene_paramet
     config = dataclasses.replace(PipelineConfig(), geometric_min_vertices=50)
     assert geometric_params(config)["min_vertices"] == 50
     assert dataclasses.asdict(config)["geometric_min_vertices"] == 50  # what _method_params stores
+
+
+def test_speed_only_settings_stay_out_of_the_method_parameters():
+    from search3d_rec.pipeline import method_settings
+
+    base = method_settings(PipelineConfig())
+    assert "frame_cache_mb" not in base
+    assert method_settings(dataclasses.replace(PipelineConfig(), frame_cache_mb=0)) == base
+    assert method_settings(dataclasses.replace(PipelineConfig(), frame_step=3)) != base
