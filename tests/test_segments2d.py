@@ -259,3 +259,26 @@ def test_parallel_kernels_run_from_two_threads_at_once():
         ransac_plane(points, 0.01, 200, np.random.default_rng(1))
     worker.join()
     assert not errors and len(results) == 20 and all(results)
+
+
+def test_segmented_frames_keeps_the_order_and_raises_the_segmenters_error():
+    from types import SimpleNamespace
+
+    from search3d_rec.segment_features.fusion import segmented_frames
+
+    frames = [(i, SimpleNamespace(index=i, color=np.full((4, 4, 3), i, np.uint8), depth=None, K=None)) for i in range(7)]
+
+    def segmenter(color, depth, K):
+        if int(color[0, 0, 0]) == 5 and fail:
+            raise ValueError("frame 5 cannot be segmented")
+        return np.full((4, 4), int(color[0, 0, 0]) + 1, np.int32)
+
+    fail = False
+    out = list(segmented_frames(iter(frames), segmenter, ahead=2))
+    assert [f.index for f, _ in out] == list(range(7)) and [int(lab[0, 0]) for _, lab in out] == list(range(1, 8))
+    fail = True
+    seen = []
+    with pytest.raises(ValueError, match="frame 5"):
+        for frame, _ in segmented_frames(iter(frames), segmenter, ahead=2):
+            seen.append(frame.index)
+    assert seen == [0, 1, 2, 3, 4]
