@@ -1,6 +1,8 @@
+
 """2D segment backends: label-map rules, the graph segmenter, SAM error paths."""
 
 import importlib.util
+import os
 
 import numpy as np
 import pytest
@@ -224,3 +226,59 @@ def test_radix_edge_sort_is_a_stable_sort():
     sa, sb, sw = sort_edges_by_weight(w, ea, eb)
     order = np.argsort(w, kind="stable")
     assert np.array_equal(sa, ea[order]) and np.array_equal(sb, eb[order]) and np.array_equal(sw, w[order])
+
+
+def test_parallel_kernels_run_from_two_threads_at_once():
+    """The 2D segmenter's worker thread and the main thread launch parallel numba kernels concurrently; the
+    package asks numba for a thread-safe layer (its `workqueue` fallback aborts the process then)."""
+    import threading
+
+    import numba
+
+    from search3d_rec.objects.planes import ransac_plane
+    from search3d_rec.radix import sort_edges_by_weight
+
+    assert numba.config.THREADING_LAYER in ("threadsafe", "tbb", "omp") or "NUMBA_THREADING_LAYER" in os.environ
+    rng = np.random.default_rng(0)
+    w = rng.random(200_000).astype(np.float32)
+    ea, eb = np.arange(200_000, dtype=np.int32), np.arange(200_000, dtype=np.int32)[::-1].copy()
+    points = rng.random((50_000, 3))
+    expected = sort_edges_by_weight(w, ea, eb, 4)[2].copy()
+    results, errors = [], []
+
+    def sort_many():
+        try:
+            for _ in range(20):
+                results.append(np.array_equal(sort_edges_by_weight(w, ea, eb, 4)[2], expected))
+        except Exception as err:  # noqa: BLE001 - reported below
+            errors.append(err)
+
+    worker = threading.Thread(target=sort_many)
+    worker.start()
+    for _ in range(20):
+        ransac_plane(points, 0.01, 200, np.random.default_rng(1))
+    worker.join()
+    assert not errors and len(results) == 20 and all(results)
+
+
+def test_segmented_frames_keeps_the_order_and_raises_the_segmenters_error():
+    from types import SimpleNamespace
+
+    from search3d_rec.segment_features.fusion import segmented_frames
+
+    frames = [(i, SimpleNamespace(index=i, color=np.full((4, 4, 3), i, np.uint8), depth=None, K=None)) for i in range(7)]
+
+    def segmenter(color, depth, K):
+        if int(color[0, 0, 0]) == 5 and fail:
+            raise ValueError("frame 5 cannot be segmented")
+        return np.full((4, 4), int(color[0, 0, 0]) + 1, np.int32)
+
+    fail = False
+    out = list(segmented_frames(iter(frames), segmenter, ahead=2))
+    assert [f.index for f, _ in out] == list(range(7)) and [int(lab[0, 0]) for _, lab in out] == list(range(1, 8))
+    fail = True
+    seen = []
+    with pytest.raises(ValueError, match="frame 5"):
+        for frame, _ in segmented_frames(iter(frames), segmenter, ahead=2):
+            seen.append(frame.index)
+    assert seen == [0, 1, 2, 3, 4]
