@@ -55,14 +55,12 @@ def test_camera_first_world_up_within_3_degrees(room, tilt):
 @pytest.mark.parametrize("tilt", [None, 10.0])
 def test_object_step_reusing_the_gravity_plane_search_finds_the_same_objects(room, tilt):
     from search3d_rec.objects.geometric import geometric_objects
-    from search3d_rec.objects.planes import find_structure_planes
+    from search3d_rec.objects.planes import find_structure_planes, judge_tilt
 
     mesh, poses = (room.mesh, [i.cam_to_world for i in room.infos]) if tilt is None else _camera_first(room, tilt)[:2]
     g = estimate_up(mesh, poses)
     assert g.search is not None and g.search.serves(mesh, 20000, 0, 0.03, 1.0, 0.2)
     fresh = find_structure_planes(g.search.points, up=g.up)
-    from search3d_rec.objects.planes import judge_tilt
-
     judged = judge_tilt(g.search.planes, g.up)
     assert [(p.structural, p.reason) for p in judged] == [(p.structural, p.reason) for p in fresh]
     a = geometric_objects(mesh, up=tuple(g.up))

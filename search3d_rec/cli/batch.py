@@ -45,14 +45,6 @@ def add_parser(subparsers) -> None:
         help="memory bound per worker (0: none): Ray schedules by it and a recording above it is stopped",
     )
     add_method_options(p)
-    p.add_argument(
-        "--no-merge",
-        dest="merge",
-        action="store_const",
-        const=False,
-        default=None,
-        help="skip semantic merging (ablation)",
-    )
     p.add_argument("--loader", help="force a loader by name")
     p.add_argument("--opt", action="append", metavar="KEY=VALUE", help="loader option (repeatable)")
     p.add_argument("--poses", choices=["input", "kiss-icp"], default="input")
@@ -73,10 +65,10 @@ def plan(args: argparse.Namespace, config: dict, encoder_name: str) -> tuple[lis
     inputs, missing = expand_inputs(args.inputs)
     out_dir = os.path.abspath(args.out_dir)
     options = loader_options(args)
-    from search3d_rec.pipeline import RUNTIME_SETTINGS
+    from search3d_rec.pipeline import PipelineConfig, method_settings
 
     settings = {
-        "config": {k: v for k, v in config.items() if k not in RUNTIME_SETTINGS},
+        "config": method_settings(PipelineConfig(**config)),
         "encoder": encoder_name,
         "loader": args.loader,
         "options": options,

@@ -158,6 +158,14 @@ def add_method_options(p: argparse.ArgumentParser) -> None:
     config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
     config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
     config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
+    p.add_argument(
+        "--no-merge",
+        dest="merge",
+        action="store_const",
+        const=False,
+        default=None,
+        help="skip semantic merging (ablation)",
+    )
 
 
 def pipeline_config(args: argparse.Namespace, **fixed):

@@ -74,13 +74,7 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     ) != ("given", "clean", "input"):
         return run_fused(args, encoder)
     _check_rooms(args)
-    config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
-    vocabulary = synthetic_vocabulary()
-    if encoder is None:
-        from search3d_rec.encoders import get_encoder
-
-        encoder = get_encoder(args.encoder, device=args.device)
-    quiet = getattr(args, "quiet", False) or args.json
+    config, vocabulary, encoder, quiet = _setup(args, encoder)
     rooms, gt = [], None
     for seed in args.seeds:
         scan = open_scan(room_uri(args.kind, seed, args.frames))
@@ -269,6 +263,16 @@ def fuse_for_eval(scan, poses: str, voxel: float, cache: str | None) -> tuple:
     return room, record
 
 
+def _setup(args: argparse.Namespace, encoder=None):
+    """(config, vocabulary, encoder, quiet) shared by both evaluations; `encoder` overrides `--encoder`."""
+    config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
+    if encoder is None:
+        from search3d_rec.encoders import get_encoder
+
+        encoder = get_encoder(args.encoder, device=args.device)
+    return config, synthetic_vocabulary(), encoder, getattr(args, "quiet", False) or args.json
+
+
 def run_fused(args: argparse.Namespace, encoder=None) -> int:
     """Evaluate on the given and (with --geometry fused) the fused meshes; print both tables or JSON."""
     geometry = getattr(args, "geometry", "given")
@@ -278,13 +282,7 @@ def run_fused(args: argparse.Namespace, encoder=None) -> int:
     _check(args)
     from loaders import open_scan
 
-    config = PipelineConfig(encoder=args.encoder, objects=args.objects, device=args.device)
-    vocabulary = synthetic_vocabulary()
-    if encoder is None:
-        from search3d_rec.encoders import get_encoder
-
-        encoder = get_encoder(args.encoder, device=args.device)
-    quiet = getattr(args, "quiet", False) or args.json
+    config, vocabulary, encoder, quiet = _setup(args, encoder)
     given_rooms, fused_rooms, fusion, gt = [], [], [], None
     for seed in args.seeds:
         scan = open_scan(room_uri(args.kind, seed, args.frames, sensor))

@@ -48,14 +48,6 @@ def add_parser(subparsers) -> None:
         "segment score: mean (paper) or max of the object and segment cosines, or the segment's alone",
         choices=MODES,
     )
-    p.add_argument(
-        "--no-merge",
-        dest="merge",
-        action="store_const",
-        const=False,
-        default=None,
-        help="skip semantic merging (ablation)",
-    )
     config_option(p, "--top", "top", "results per query", type=int)
     p.add_argument("--json", action="store_true", help='print {"summary": ..., "queries": [...]} as JSON')
 

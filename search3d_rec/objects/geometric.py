@@ -13,11 +13,10 @@ from scipy.spatial import cKDTree
 from search3d_rec.objects.planes import (
     Plane,
     PlaneSearch,
-    find_structure_planes,
     floor_height,
     hugs_structure,
     judge_tilt,
-    sample_surface,
+    search_planes,
     structure_vertices,
 )
 from search3d_rec.objects.proposals import ObjectProposals
@@ -292,13 +291,10 @@ def geometric_objects(
     made on this mesh with these settings; the result is the same."""
     if mesh.num_vertices == 0:
         return ObjectProposals([], None, "geometric")
-    up_axis = None if up is None else np.asarray(up)
-    if plane_search is not None and plane_search.serves(mesh, samples, seed, plane_distance, min_plane_extent,
-                                                        hidden_fraction):
-        pts, planes = plane_search.points, judge_tilt(plane_search.planes, up_axis)
-    else:
-        pts = sample_surface(mesh, samples, seed)
-        planes = find_structure_planes(pts, plane_distance, min_plane_extent, hidden_fraction, up_axis, seed=seed)
+    if plane_search is None or not plane_search.serves(mesh, samples, seed, plane_distance, min_plane_extent,
+                                                       hidden_fraction):
+        plane_search = search_planes(mesh, samples, seed, plane_distance, min_plane_extent, hidden_fraction)
+    planes = judge_tilt(plane_search.planes, None if up is None else np.asarray(up))
     for p in planes:
         log.debug("plane n=%s d=%.3f: %s", np.round(p.normal, 3), p.offset, p.reason)
     structure = structure_vertices(mesh, planes, plane_distance)
