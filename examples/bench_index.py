@@ -228,7 +228,7 @@ def lancedb_bench(folder: Path, phase: str) -> dict:
         num_partitions=nlist,
         num_sub_vectors=dp // ann.SUB_DIM,
         max_iterations=ann.KMEANS_ITERATIONS,
-        sample_rate=-(-max(ann.TRAIN_ROWS, 32 * nlist) // nlist),
+        sample_rate=-(-max(ann.TRAIN_ROWS, ann.MIN_ROWS_PER_LIST * nlist) // nlist),
     )
     t_ann = time.perf_counter() - t0
     size = sum(f.stat().st_size for f in db_dir.rglob("*") if f.is_file())

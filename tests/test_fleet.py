@@ -229,3 +229,42 @@ def test_streamed_exact_search_equals_the_in_memory_one_and_reads_in_chunks(tmp_
                 atol=1e-6,  # float32 rounding
             )
     assert reads and max(reads) <= 500  # never more than one chunk of features in memory
+
+
+def test_a_grown_table_is_retrained_with_more_lists_and_a_crash_keeps_the_old_pair(tmp_path):
+    rng = np.random.default_rng(3)
+    centres = _unit(rng.standard_normal((8, DIM)))
+    index = _index(tmp_path, [_rows(rng, "r0", 600, centres=centres)], exact_below=0)  # 2400 segments
+    first = dict(index.manifest["ann"]["segments_avg"])
+    assert first["trained_rows"] == 2400 and (index.folder / first["file"]).is_file()
+    manifest = index.manifest
+    for i in range(1, 5):  # 12 000 segments: 5x the rows it was trained on
+        store.append_rows(
+            index.folder, manifest, _rows(rng, f"r{i}", 600, centres=centres), f"r{i}.s3d", f"r{i}"
+        )
+    store.update_ann(index.folder, manifest)
+    grown = manifest["ann"]["segments_avg"]
+    assert grown["trained_rows"] == grown["rows"] == 12_000 and grown["nlist"] > first["nlist"]
+    # the process dies before the manifest is replaced: the index on disk is the old one, whole
+    before = FleetIndex.open(index.folder)
+    assert before.manifest["ann"]["segments_avg"] == first and before.ann("segments_avg").ntotal == 2400
+    text = _unit(centres[:3] + 0.5 * rng.standard_normal((3, DIM)))
+    assert all(
+        r.hits for r in FleetSearcher(before, mode="avg").search_embeddings(text, list("abc"), "segment", 5)
+    )
+    # committed: the superseded file goes, and the retrained index still finds the exact top 10
+    store.write_manifest(index.folder, manifest)
+    assert not (index.folder / first["file"]).exists()
+    after = FleetIndex.open(index.folder)
+    assert after.ann("segments_avg").ntotal == 12_000 and after.ann("segments_avg").nlist == grown["nlist"]
+    exact = FleetSearcher(FleetIndex(after.folder, {**after.manifest, "ann": {}}), mode="avg")
+    key = lambda h: (h.recording, h.id)  # noqa: E731
+    recalls = [
+        len({key(h) for h in e.hits} & {key(h) for h in a.hits}) / 10
+        for e, a in zip(
+            exact.search_embeddings(text, list("abc"), "segment", 10),
+            FleetSearcher(after, mode="avg").search_embeddings(text, list("abc"), "segment", 10),
+            strict=True,
+        )
+    ]
+    assert np.mean(recalls) >= 0.9

@@ -43,9 +43,26 @@ def pad(rows: np.ndarray, dim: int) -> np.ndarray:
     return out
 
 
+MIN_ROWS_PER_LIST = 39  # FAISS's k-means asks for at least 39 training rows per centroid
+MAX_NLIST = 4096  # the build assigns every row to a list by brute force: rows × lists × D multiply-adds
+
+
 def default_nlist(rows: int) -> int:
-    """Inverted lists: about √rows (clamped), so a probe scans a few thousand codes."""
-    return int(np.clip(2 ** round(math.log2(max(math.sqrt(rows), 1))), 16, 4096))
+    """Inverted lists: about 4·√rows as a power of two (clamped to 16..`MAX_NLIST`).
+
+    Fewer, larger lists (√rows, the earlier rule) mix many feature clusters in one list, so a cluster's
+    members scatter over lists the probe does not reach: on the benchmark's 625 000 objects (6 250
+    classes) probing 32 of 1 024 lists found 0.81 of the exact top 10, 32 of 4 096 found 0.985, and in
+    less time (fewer codes per list)."""
+    by_size = 2 ** round(math.log2(max(4 * math.sqrt(rows), 1)))
+    trainable = 2 ** int(math.log2(max(rows // MIN_ROWS_PER_LIST, 1)))  # k-means needs rows for every list
+    return int(np.clip(min(by_size, trainable), 16, MAX_NLIST))
+
+
+def needs_retraining(trained_rows: int, nlist: int, rows: int) -> bool:
+    """An index trained on far fewer rows than it now holds has too few lists for its size: retrain it
+    (from scratch, same rule) once the table has grown 4× and the rule gives more lists."""
+    return rows >= 4 * max(trained_rows, 1) and default_nlist(rows) > nlist
 
 
 @dataclass
@@ -69,7 +86,9 @@ def train(rows: int, dim: int, get: Chunks, nlist: int):
 
     dp = padded_dim(dim)
     rng = np.random.default_rng(SEED)
-    take = np.sort(rng.choice(rows, size=min(rows, max(TRAIN_ROWS, 32 * nlist)), replace=False))
+    take = np.sort(
+        rng.choice(rows, size=min(rows, max(TRAIN_ROWS, MIN_ROWS_PER_LIST * nlist)), replace=False)
+    )
     sample = _gather(get, take, dim)
     quantizer = faiss.IndexFlatIP(dp)
     index = faiss.IndexIVFPQ(quantizer, dp, nlist, dp // SUB_DIM, 8, faiss.METRIC_INNER_PRODUCT)
@@ -97,11 +116,25 @@ def add(index, start: int, stop: int, dim: int, get: Chunks) -> None:
         index.add(pad(get(a, b), dim))
 
 
+MIN_SCANNED = 16_384  # codes a search scans at least: small indexes are probed (almost) exhaustively
+
+
+def probes(nprobe: int, nlist: int, rows: int) -> int:
+    """Lists to probe: the configured `nprobe`, raised so that at least `MIN_SCANNED` codes are scanned.
+
+    Scanning a few thousand PQ codes costs well under a millisecond, while on a small index (few rows per
+    list) 32 lists are a thin slice of the table; fixed-nprobe recall there depends on how well the lists
+    happen to match the features' clusters."""
+    per_list = max(rows / max(nlist, 1), 1.0)
+    return int(min(nlist, max(nprobe, math.ceil(MIN_SCANNED / per_list))))
+
+
 def candidates(index, query: np.ndarray, k: int, nprobe: int) -> np.ndarray:
-    """Row numbers of the (approximately) `k` best rows for one augmented query (1, D+1)."""
+    """Row numbers of the (approximately) `k` best rows for one augmented query (1, D+1); `nprobe` is
+    raised by `probes` for the index's size."""
     import faiss
 
-    index.nprobe = nprobe
+    index.nprobe = probes(nprobe, index.nlist, index.ntotal)
     dim = query.shape[1] - 1
     threads = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)  # one query: waking a second thread costs more than it saves

@@ -4,7 +4,8 @@
                        ranges), row counts per table, the ANN indexes and their parameters
     objects.f16        (M, D) float16 object features, raw row-major      objects.meta   (M,) OBJECT_META
     segments.f16       (S, D) float16 segment features                    segments.meta  (S,) SEGMENT_META
-    <table>.ivfpq      FAISS IVF-PQ over the augmented rows of a table, once it has `exact_below` rows
+    <table>.<rows>.ivfpq  FAISS IVF-PQ over the first <rows> augmented rows of a table, once it has
+                       `exact_below` rows (retrained with more lists when the table has grown 4×)
 
 The manifest is the truth: it is replaced atomically last, and rows past its counts (left by an
 interrupted `add`) are cut off by the next `add`. A search reads only the rows it scores, with positioned
@@ -308,15 +309,27 @@ def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 40)
         if entry is None and rows < max(index.exact_below, MIN_ANN_ROWS):
             continue
         get = lambda a, b, t=table: index.augmented(t, a, b)  # noqa: E731
+        if entry is not None and ann.needs_retraining(
+            entry.get("trained_rows", entry["rows"]), entry["nlist"], rows
+        ):
+            log.info("ANN %s: %d rows outgrew its %d lists, retraining", table, rows, entry["nlist"])
+            nprobe, refine, entry = entry["nprobe"], entry["refine"], None
         if entry is None:
             nlist = ann.default_nlist(rows)
             faiss_index = ann.train(rows, index.dim, get, nlist)
-            entry = {"file": f"{table}.ivfpq", "rows": 0, **ann.AnnParams(nlist, nprobe, refine).as_dict()}
+            entry = {
+                "rows": 0,
+                "trained_rows": rows,
+                **ann.AnnParams(nlist, nprobe, refine).as_dict(),
+            }
         elif entry["rows"] == rows:
             continue
         else:
             faiss_index = index.ann(table)
         ann.add(faiss_index, entry["rows"], rows, index.dim, get)
+        # a new file per version: the manifest names the one that matches its row counts, so a crash before
+        # the manifest is replaced leaves the old pair intact (`write_manifest` removes the superseded file)
+        entry["file"] = f"{table}.{rows}.ivfpq"
         tmp = folder / f".{entry['file']}.{os.getpid()}.tmp"
         try:
             ann.write(faiss_index, str(tmp))
@@ -329,8 +342,13 @@ def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 40)
 
 
 def write_manifest(folder: Path, manifest: dict) -> None:
+    """Replace the manifest (the commit point), then remove ANN files it no longer names."""
     with atomic_output(folder / MANIFEST, "w") as f:
         json.dump(manifest, f, indent=1)
+    named = {entry["file"] for entry in manifest.get("ann", {}).values()}
+    for path in Path(folder).glob("*.ivfpq"):
+        if path.name not in named:
+            path.unlink(missing_ok=True)
 
 
 def add_scenes(
