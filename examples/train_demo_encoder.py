@@ -1,6 +1,6 @@
 """Train the offline demo encoder on procedural rooms and write its weights (+ a JSON beside them).
 
-    python examples/train_demo_encoder.py --seed 0 --out search3d_rec/encoders/weights/demo_encoder.pt
+    python examples/train_demo_encoder.py --seed 0 --out search3d_rec/encoders/weights/demo_encoder.safetensors
 
 The same as `search3d-rec train` (see `search3d_rec.cli.train`).
 """

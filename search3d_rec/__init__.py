@@ -19,6 +19,10 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from search3d_rec.memory import defer_open3d_plotly
+
+defer_open3d_plotly()  # before anything imports open3d (see search3d_rec.memory)
+
 __version__ = "0.1.0"
 
 # public name → module that defines it

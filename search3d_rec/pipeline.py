@@ -18,6 +18,7 @@ import numpy as np
 from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.memory import release_free_heap
 from search3d_rec.progress import Progress, timed
 from search3d_rec.scan import Frame, Mesh, Scan
 
@@ -331,6 +332,7 @@ def run_pipeline(
         gravity = estimate_up(mesh, [info.cam_to_world for info in scan.infos])
     counts["up"], counts["up_source"] = gravity.as_dict()["up"], gravity.source
     recorder.on_geometry(mesh, source, gravity=gravity)
+    release_free_heap()  # see search3d_rec.memory: step boundaries are where little is live
     recorder.on_stage(1, "geometry", timings["1 geometry"], {"vertices": mesh.num_vertices, "source": source})
 
     with timed(timings, "2 objects"):
@@ -343,6 +345,7 @@ def run_pipeline(
     recorder.on_stage(2, "objects", timings["2 objects"], {"objects": hierarchy.num_objects})
     recorder.on_segments(mesh, hierarchy)
     counts["segments"] = hierarchy.num_segments
+    release_free_heap()
     recorder.on_stage(3, "segments", timings["3 segments"], {"segments": hierarchy.num_segments})
 
     counts["sampled frames"] = len(positions)
@@ -361,11 +364,13 @@ def run_pipeline(
         why = f"; {len(unread)} could not be read (first: {unread[0]})" if unread else ""
         raise InputError(f"{scan.source}: no object is visible in any of the {len(positions)} sampled frame(s)"
                          f"{why}; check the images, or sample more frames with a smaller --frame-step")
+    release_free_heap()
     recorder.on_stage(4, "object features", timings["4 object features"], {"objects seen": seen})
 
     with timed(timings, "5 segment features"):
         hierarchy.segment_features = step_segment_features(scan, mesh, [hierarchy], positions, encoder, config,
                                                            on_label_map=recorder.on_segments2d)[0]
+    release_free_heap()
     recorder.on_features(mesh, hierarchy, "segments")
     merges: list = []
     if config.merge:
@@ -382,6 +387,7 @@ def run_pipeline(
         counts["segments after merging"] = hierarchy.num_segments
         recorder.on_segments(mesh, hierarchy, name="segments_merged")
         recorder.on_features(mesh, hierarchy, "segments")
+    release_free_heap()
     recorder.on_stage(5, "segment features", timings["5 segment features"] + timings.get("5b merging", 0.0),
                       {"merges": len(merges), "segments": hierarchy.num_segments})
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from search3d_rec.arrays import normalize_rows
+from search3d_rec.arrays import normalize_rows, single_blas_thread
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
 
@@ -89,17 +89,6 @@ def auto_level(query: str) -> str:
 # thread: a second thread has nothing to gain there, and on a busy machine waiting for it to be scheduled
 # turned a 0.2 ms product into ~30 ms (examples/bench_search_overhead.py).
 SMALL_PRODUCT = 1 << 25
-_blas_controller = None
-
-
-def single_blas_thread():
-    """Context manager limiting BLAS to one thread (threadpoolctl; the controller is built once)."""
-    global _blas_controller
-    if _blas_controller is None:
-        from threadpoolctl import ThreadpoolController
-
-        _blas_controller = ThreadpoolController()
-    return _blas_controller.limit(limits=1, user_api="blas")
 
 
 def top_indices(scores: np.ndarray, top: int) -> np.ndarray:

@@ -393,7 +393,8 @@ def test_training_is_reproducible() -> None:
     """Two runs of the training recipe with one seed give identical weights (tiny towers, one room)."""
     from search3d_rec.cli.training.synthetic_crops import World, build_vocabulary, render_crops
     from search3d_rec.cli.training.train_demo import TrainConfig, train
-    from search3d_rec.encoders.demo import DemoModel, TowerConfig
+    from search3d_rec.encoders.demo import TowerConfig
+    from search3d_rec.encoders.demo_torch import DemoModel
 
     world = World.load()
     vocab = build_vocabulary(world)
@@ -418,6 +419,7 @@ def test_demo_inputs_keep_native_texture_and_shape() -> None:
     """The texture patch is the crop's centre at the camera's resolution (enlarged only when the crop is
     smaller than the patch); the aspect input is log(w / h), clipped; configs without them still load."""
     from search3d_rec.encoders.demo import MAX_LOG_ASPECT, TowerConfig, prepare, texture_patch
+    from search3d_rec.encoders.demo_torch import image_inputs
 
     rng = np.random.default_rng(0)
     wide = rng.integers(0, 256, (40, 200, 3), dtype=np.uint8)
@@ -428,7 +430,7 @@ def test_demo_inputs_keep_native_texture_and_shape() -> None:
     prep = prepare([wide, small, np.zeros((400, 4, 3), np.uint8)], cfg)
     assert prep.image.shape == (3, 32, 32, 3) and prep.patch.shape == (3, 16, 16, 3)
     np.testing.assert_allclose(prep.aspect, [np.log(5), np.log(2), -MAX_LOG_ASPECT])
-    inputs = prep.inputs([0, 2])
+    inputs = image_inputs(prep, [0, 2])
     assert (
         inputs.image.shape == (2, 3, 32, 32)
         and float(inputs.patch.min()) >= -1
@@ -441,26 +443,71 @@ def test_demo_inputs_keep_native_texture_and_shape() -> None:
     assert TowerConfig.from_json(cfg.to_json()) == cfg
 
 
-def test_demo_inference_tower_matches_the_trained_form():
-    """The folded, channels-last tower gives the trained network's embeddings (to float rounding)."""
+def test_demo_inference_paths_match_the_trained_form(tmp_path):
+    """The numpy network (CPU inference, no torch) and the folded, channels-last torch tower (CUDA) give
+    the trained network's embeddings to float rounding, images and texts; a `.pt` state dict of earlier
+    versions loads to the same encoder."""
     import torch
 
-    from search3d_rec.encoders.demo import DemoEncoder, prepare
+    from search3d_rec.encoders.demo import DEFAULT_WEIGHTS, DemoEncoder, prepare
+    from search3d_rec.encoders.demo_numpy import NumpyDemoNet
+    from search3d_rec.encoders.demo_torch import image_inputs, inference_tower, load_checkpoint, pad_ids
 
+    model, vocab, meta = load_checkpoint(DEFAULT_WEIGHTS)
     enc = DemoEncoder(device="cpu")
+    assert isinstance(enc._net, NumpyDemoNet)
     rng = np.random.default_rng(0)
     crops = [
-        rng.integers(0, 255, (int(h), int(w), 3), dtype=np.uint8) for h, w in rng.integers(12, 200, (40, 2))
+        rng.integers(0, 255, (int(h), int(w), 3), dtype=np.uint8) for h, w in rng.integers(3, 200, (40, 2))
     ]
-    inputs = prepare(crops, enc.model.cfg).inputs()
+    crops += [
+        rng.integers(0, 255, (1, 7, 3), dtype=np.uint8),
+        rng.integers(0, 255, (90, 1, 3), dtype=np.uint8),
+    ]
+    inputs = image_inputs(prepare(crops, model.cfg))
+    texts = ["seat of the chair", "wooden", "door of the washing machine", "grey legs of the table"]
     with torch.inference_mode():
-        trained = enc.model.image(inputs)
-        fast = enc._image_tower(inputs)
-    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in enc._image_tower.modules())
+        trained = model.image(inputs)
+        fast = inference_tower(model.image)(inputs)
+        trained_text = model.text(pad_ids([vocab.ids(t) for t in texts]))
     assert torch.allclose(fast, trained, atol=1e-4, rtol=1e-4)
-    emb = enc.encode_images(crops)
     ref = torch.nn.functional.normalize(trained, dim=-1).numpy()
+    emb = enc.encode_images(crops)
     assert np.abs(emb - ref).max() < 1e-5
+    assert np.abs(emb @ ref.T - ref @ ref.T).max() < 1e-5  # so every ranking between them is the same
+    text_ref = torch.nn.functional.normalize(trained_text, dim=-1).numpy()
+    assert np.abs(enc.encode_texts(texts) - text_ref).max() < 1e-5
+    # the torch backend (what --device cuda runs), here on the CPU, encodes alike
+    on_torch = DemoEncoder(device="cpu", backend="torch")
+    assert on_torch.uses_torch and not enc.uses_torch
+    assert np.abs(on_torch.encode_images(crops) - emb).max() < 1e-5
+    assert np.abs(on_torch.encode_texts(texts) - text_ref).max() < 1e-5
+    with pytest.raises(InputError, match="backend"):
+        DemoEncoder(backend="jax")
+    # a checkpoint in the earlier .pt format reads to the same weights
+    old = tmp_path / "old.pt"
+    torch.save(model.state_dict(), old)
+    old.with_suffix(".json").write_text(DEFAULT_WEIGHTS.with_suffix(".json").read_text())
+    assert np.array_equal(DemoEncoder(old, device="cpu").encode_images(crops), emb)
+
+
+def test_the_demo_encoder_runs_without_importing_torch():
+    """A CPU run with the demo encoder never imports torch (about 180 MB and 1.6 s of a run)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from search3d_rec.encoders import get_encoder\n"
+        "import search3d_rec.pipeline, search3d_rec.retrieval, loaders, recorders.rerun\n"
+        "enc = get_encoder('auto', device='cpu')\n"
+        "import numpy as np\n"
+        "enc.encode_images([np.zeros((20, 30, 3), np.uint8)]); enc.encode_texts(['seat of the chair'])\n"
+        "assert enc.name == 'demo', enc.name\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'transformers', 'dash', 'plotly')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_siglip_from_model_equals_the_loaded_checkpoint(tiny_siglip: str) -> None:

@@ -21,7 +21,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("calibrate", help="calibrate an encoder's merge threshold on held-out rooms")
     p.add_argument("--encoder", default="demo")
     p.add_argument(
-        "--weights", type=Path, default=None, help="demo encoder weights (.pt; default: the shipped ones)"
+        "--weights", type=Path, default=None, help="demo encoder weights (.safetensors, or a .pt of earlier versions; default: the shipped ones)"
     )
     p.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS))
     p.add_argument("--kind", default="living_room")

@@ -17,7 +17,7 @@ def add_parser(subparsers) -> None:
 
     p = subparsers.add_parser("train", help="train the offline demo encoder on procedural rooms")
     p.add_argument(
-        "--out", type=Path, default=None, help="weights file to write (.pt; default: the shipped weights)"
+        "--out", type=Path, default=None, help="weights file to write (.safetensors; default: the shipped weights)"
     )
     p.add_argument("--cache", type=Path, default=None, help="npz of rendered crops (reused when present)")
     p.add_argument("--render-only", action="store_true", help="only render (and cache) the training crops")

@@ -25,7 +25,8 @@ def get_encoder(
     spec: str = "auto", device: str = "auto", *, batch_size: int | None = None, **options
 ) -> Encoder:
     """Build the encoder a spec names; `encoder.reason` says why it was chosen (logged for "auto").
-    `batch_size` None keeps each encoder's own default (the small demo network runs best in large batches)."""
+    `batch_size` None keeps each encoder's own default (16 for the demo network: as fast as 64 on a CPU,
+    with a quarter of the activations)."""
     if batch_size is not None:
         options["batch_size"] = batch_size
     kind, _, arg = (spec or "").strip().partition(":")
@@ -73,7 +74,7 @@ def _auto(device: str, batch_size: int | None) -> Encoder:
             why = f"SigLIP weights for {DEFAULT_MODEL} are cached but failed to load ({err})"
     else:
         why = f"SigLIP weights for {DEFAULT_MODEL} not found locally"
-    enc = DemoEncoder(device=device, batch_size=batch_size or 64)
+    enc = DemoEncoder(device=device, batch_size=batch_size or 16)
     return _logged(enc, f"{why}; using the offline demo encoder (closed vocabulary of the synthetic rooms)")
 
 

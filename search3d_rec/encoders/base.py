@@ -14,7 +14,6 @@ from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
-import torch
 
 from search3d_rec.errors import InputError
 
@@ -23,8 +22,11 @@ log = logging.getLogger("search3d_rec")
 DEVICES = ("auto", "cpu", "cuda")
 
 
-def resolve_device(device: str) -> torch.device:
-    """'auto' → CUDA when available else CPU; 'cuda' without CUDA is a usage error."""
+def resolve_device(device: str):
+    """'auto' → CUDA when available else CPU; 'cuda' without CUDA is a usage error. A torch.device
+    (torch is imported here, not at module level: the demo encoder runs without it)."""
+    import torch
+
     if device not in DEVICES:
         raise InputError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
     if device == "auto":
@@ -61,19 +63,31 @@ class Encoder(ABC):
     def __init__(self, *, device: str = "auto", batch_size: int = 32, text_cache_size: int = 4096) -> None:
         if batch_size < 1:
             raise InputError(f"batch size must be ≥ 1, got {batch_size}")
-        self.device = resolve_device(device)
+        if device not in DEVICES:
+            raise InputError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
+        self.device = self._resolve_device(device)
         self.batch_size = int(batch_size)
         self._text_cache: OrderedDict[str, np.ndarray] = OrderedDict()
         self._text_cache_size = int(text_cache_size)
 
     # -- what subclasses provide ------------------------------------------------------------------------
     @abstractmethod
-    def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:
-        """(n, dim) raw embeddings of one batch of RGB uint8 images."""
+    def _embed_images(self, images: list[np.ndarray]):
+        """(n, dim) raw embeddings (torch tensor or numpy array) of one batch of RGB uint8 images."""
 
     @abstractmethod
-    def _embed_texts(self, texts: list[str]) -> torch.Tensor:
-        """(n, dim) raw embeddings of one batch of texts."""
+    def _embed_texts(self, texts: list[str]):
+        """(n, dim) raw embeddings (torch tensor or numpy array) of one batch of texts."""
+
+    def _resolve_device(self, device: str):
+        """Where the model runs: a torch.device by default."""
+        return resolve_device(device)
+
+    def _inference(self):
+        """The context a forward pass runs in (torch's inference mode by default)."""
+        import torch
+
+        return torch.inference_mode()
 
     def check_query(self, text: str) -> None:
         """Raise InputError (one line) for a query this encoder cannot encode."""
@@ -90,7 +104,7 @@ class Encoder(ABC):
         images = list(images)
         check_images(images)
         out = np.zeros((len(images), self.dim), dtype=np.float32)
-        with torch.inference_mode():
+        with self._inference():
             for s in range(0, len(images), self.batch_size):
                 emb = self._embed_images(images[s : s + self.batch_size])
                 out[s : s + len(emb)] = _unit(emb)
@@ -103,7 +117,7 @@ class Encoder(ABC):
             self.check_query(t)
         missing = list(dict.fromkeys(t for t in texts if t not in self._text_cache))
         fresh: dict[str, np.ndarray] = {}
-        with torch.inference_mode():
+        with self._inference():
             for s in range(0, len(missing), self.batch_size):
                 batch = missing[s : s + self.batch_size]
                 fresh.update(zip(batch, _unit(self._embed_texts(batch)), strict=True))
@@ -120,15 +134,18 @@ class Encoder(ABC):
             self._text_cache.popitem(last=False)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(name={self.name!r}, dim={self.dim}, device={self.device.type})"
+        return f"{type(self).__name__}(name={self.name!r}, dim={self.dim}, device={getattr(self.device, 'type', self.device)})"
 
 
-def _unit(emb: torch.Tensor) -> np.ndarray:
-    """Row-wise L2 normalisation in float32, returned as numpy.
+def _unit(emb) -> np.ndarray:
+    """Row-wise L2 normalisation in float32, returned as numpy (from a numpy array or a torch tensor).
 
-    Stays in torch (on the encoder's device, before the copy to the host) rather than using
+    A tensor stays in torch (on the encoder's device, before the copy to the host) rather than using
     `search3d_rec.arrays.normalize_rows`: a model's embedding is never all-zero, and the scene's arrays are
     normalised once more with `normalize_rows` where zero rows matter (fused sums, the scene file)."""
+    if isinstance(emb, np.ndarray):
+        emb = emb.astype(np.float32, copy=False)
+        return (emb / np.maximum(np.linalg.norm(emb, axis=-1, keepdims=True), 1e-12)).astype(np.float32)
     emb = emb.detach().float()
     emb = emb / emb.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     return emb.cpu().numpy().astype(np.float32, copy=False)

@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from search3d_rec.encoders.base import Encoder
 from search3d_rec.errors import InputError
+
+if TYPE_CHECKING:
+    import torch
 
 DEFAULT_MODEL = "google/siglip-so400m-patch14-224"
 _WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin")
@@ -126,6 +129,8 @@ class SiglipEncoder(Encoder):
 
     def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:
         # crops are (h, w, 3); without the format a 3-px-tall crop (3, w, 3) is read as channels-first
+        import torch
+
         inputs = self.processor(images=images, return_tensors="pt", input_data_format="channels_last")
         inputs = {k: v.to(self.device) for k, v in inputs.items() if isinstance(v, torch.Tensor)}
         return _pooled(self.model.get_image_features(**inputs))
@@ -133,6 +138,8 @@ class SiglipEncoder(Encoder):
 
 def _pooled(out: object) -> torch.Tensor:
     """transformers 5.x returns an output object (projected embedding in `.pooler_output`); 4.x a tensor."""
+    import torch
+
     return out if isinstance(out, torch.Tensor) else out.pooler_output
 
 

@@ -18,12 +18,12 @@ Ranking ties go to the lower row (older recording first, then lower id), as in `
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from search3d_rec.arrays import single_blas_thread
 from search3d_rec.errors import InputError
 from search3d_rec.fleet import ann
 from search3d_rec.fleet.store import FleetIndex
@@ -63,14 +63,6 @@ class FleetResult:
     target: str
     hits: list[FleetHit]
     exact: bool  # every row was scored (no ANN involved)
-
-
-@functools.cache
-def _blas():
-    """The process's thread pools, inspected once (inspecting them costs milliseconds)."""
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
 
 
 class FleetSearcher:
@@ -118,7 +110,7 @@ class FleetSearcher:
             return [FleetResult(q, "object", [], True) for q in queries]
         text = normalize(text)[0]
         # One query is a matrix-vector product: BLAS threads only add hand-over (20x slower at 10k rows).
-        with _blas().limit(limits=1, user_api="blas"):
+        with single_blas_thread():
             return [self._one(text[i : i + 1], q, self._target(q, level), top) for i, q in enumerate(queries)]
 
     def _target(self, query: str, level: str) -> str:

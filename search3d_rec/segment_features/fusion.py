@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
+from search3d_rec.memory import release_free_heap
 from search3d_rec.object_features.crops import crop_boxes, cut
 from search3d_rec.object_features.encode import batch_of, encode_crops
 from search3d_rec.object_features.views import project, read_posed_frames, segment_visible
@@ -195,6 +196,7 @@ def fused_sums(
         keys.clear()
         hits.clear()
         pixels = 0
+        release_free_heap()  # the batch's crops and activations (search3d_rec.memory)
 
     for frame, labels in segmented_frames(read_posed_frames(scan, positions), segmenter):
         labels = np.asarray(labels, dtype=np.int32)
@@ -214,5 +216,7 @@ def fused_sums(
         pixels += sum(c.shape[0] * c.shape[1] for c in frame_crops)
         if len(crops) >= batch_size or pixels >= max_pending_pixels:
             flush()
+        else:
+            release_free_heap()  # this frame's projections and crop boxes
     flush()
     return acc

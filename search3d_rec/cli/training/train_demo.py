@@ -34,16 +34,8 @@ from search3d_rec.cli.training.synthetic_crops import (
     caption,
     render_crops_parallel,
 )
-from search3d_rec.encoders.demo import (
-    MAX_LOG_ASPECT,
-    DemoEncoder,
-    DemoModel,
-    ImageInputs,
-    TowerConfig,
-    Vocabulary,
-    pad_ids,
-    prepare,
-)
+from search3d_rec.encoders.demo import MAX_LOG_ASPECT, DemoEncoder, TowerConfig, Vocabulary, prepare
+from search3d_rec.encoders.demo_torch import DemoModel, ImageInputs, image_inputs, pad_ids
 from search3d_rec.errors import InputError
 
 log = logging.getLogger("search3d_rec")
@@ -133,7 +125,7 @@ def train(data: CropSet, world: World, vocab: Vocabulary, tcfg: TrainConfig, mcf
             caps = [caption(rng, world, *data.labels[i]) for i in idx]
             ids = pad_ids([vocab.ids(c) for c, _ in caps])
             attrs = torch.tensor([a for _, a in caps], dtype=torch.long)
-            inputs = augment(prepared.inputs(idx), gen)
+            inputs = augment(image_inputs(prepared, idx), gen)
             inputs.image = inputs.image.contiguous(memory_format=torch.channels_last)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=tcfg.bf16):
                 img = model.image(inputs).float()
@@ -224,11 +216,13 @@ def _part_in_object(encoder, emb: np.ndarray, lab: np.ndarray, mask: np.ndarray,
 
 # -- saving -----------------------------------------------------------------------------------------------
 def save(model: DemoModel, vocab: Vocabulary, out: Path, meta: dict) -> None:
-    """Weights as a float32 state dict (`out`) and vocabulary/config/metrics as JSON beside it, each
-    written under a temporary name and renamed when complete."""
+    """Weights as a float32 state dict (`out`, safetensors) and vocabulary/config/metrics as JSON beside it,
+    each written under a temporary name and renamed when complete."""
+    from safetensors.torch import save
+
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_output(out) as f:
-        torch.save(model.state_dict(), f)
+        f.write(save({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}))
     write_meta(out, {"vocabulary": vocab.to_json(), "config": model.cfg.to_json(), **meta})
 
 
@@ -275,7 +269,7 @@ def build(tcfg: TrainConfig, mcfg: TowerConfig, out: Path, data: CropSet | None 
     common = {"mean": 0.5, "std": 0.5, "resize": "cv2.INTER_AREA square"}
     # The trained weights are kept before the (pipeline-running) calibration, so a failure there loses
     # no training: `examples/calibrate_merge_threshold.py --weights <partial> --write` finishes the job.
-    partial = out.with_name(out.stem + ".partial.pt")
+    partial = out.with_name(out.stem + ".partial.safetensors")
     save(model, vocab, partial, {"training": training, **common})
     t1 = time.time()
     merge = calibrate(DemoEncoder.from_model(model, vocab))
