@@ -505,9 +505,12 @@ def test_the_demo_encoder_runs_without_importing_torch():
         "enc.encode_images([np.zeros((20, 30, 3), np.uint8)]); enc.encode_texts(['seat of the chair'])\n"
         "assert enc.name == 'demo', enc.name\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'transformers', 'dash', 'plotly')))\n"
+        "import open3d\n"  # Open3D's Plotly viewer, deferred by search3d_rec.memory, still works when used
+        "fig = open3d.visualization.get_plotly_fig([open3d.geometry.TriangleMesh.create_box()])\n"
+        "print(type(fig).__name__, 'dash' in sys.modules)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    assert out.stdout.split("\n")[:2] == ["[]", "Figure True"], out.stdout
 
 
 def test_siglip_from_model_equals_the_loaded_checkpoint(tiny_siglip: str) -> None:
