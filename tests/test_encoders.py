@@ -415,6 +415,45 @@ def test_training_is_reproducible() -> None:
     assert not torch.equal(init["image.features.0.0.weight"], a["image.features.0.0.weight"])  # it learned
 
 
+def test_saved_weights_load_into_both_backends(tmp_path) -> None:
+    """`train_demo.save` writes safetensors + JSON that the numpy and the torch backends read back exactly."""
+    from search3d_rec.cli.training.synthetic_crops import World, build_vocabulary
+    from search3d_rec.cli.training.train_demo import save
+    from search3d_rec.encoders.demo import DemoEncoder, TowerConfig
+    from search3d_rec.encoders.demo_torch import DemoModel
+
+    vocab = build_vocabulary(World.load())
+    cfg = TowerConfig(
+        image_size=32,
+        channels=(8, 8, 16, 16),
+        word_dim=16,
+        embed_dim=16,
+        patch_size=16,
+        patch_channels=(8, 8),
+    )
+    torch.manual_seed(0)
+    model = DemoModel(len(vocab), cfg).eval()
+    out = tmp_path / "tiny.safetensors"
+    save(model, vocab, out, {"merge_threshold": 0.4})
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "tiny.json",
+        "tiny.safetensors",
+    ]  # no temporary left
+    rng = np.random.default_rng(0)
+    crops = [
+        rng.integers(0, 255, (int(h), int(w), 3), dtype=np.uint8) for h, w in rng.integers(5, 90, (9, 2))
+    ]
+    on_numpy, on_torch = DemoEncoder(out, device="cpu"), DemoEncoder(out, device="cpu", backend="torch")
+    in_memory = DemoEncoder.from_model(model, vocab)
+    assert on_numpy.merge_threshold == 0.4 and on_numpy.cfg == cfg
+    ref = in_memory.encode_images(crops)
+    assert np.abs(on_numpy.encode_images(crops) - ref).max() < 1e-5
+    assert np.abs(on_torch.encode_images(crops) - ref).max() < 1e-5
+    out.write_bytes(b"not a weights file")
+    with pytest.raises(InputError, match="unreadable demo encoder weights"):
+        DemoEncoder(out, device="cpu")
+
+
 def test_demo_inputs_keep_native_texture_and_shape() -> None:
     """The texture patch is the crop's centre at the camera's resolution (enlarged only when the crop is
     smaller than the patch); the aspect input is log(w / h), clipped; configs without them still load."""

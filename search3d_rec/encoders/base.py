@@ -22,13 +22,17 @@ log = logging.getLogger("search3d_rec")
 DEVICES = ("auto", "cpu", "cuda")
 
 
+def check_device(device: str) -> None:
+    if device not in DEVICES:
+        raise InputError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
+
+
 def resolve_device(device: str):
     """'auto' → CUDA when available else CPU; 'cuda' without CUDA is a usage error. A torch.device
     (torch is imported here, not at module level: the demo encoder runs without it)."""
     import torch
 
-    if device not in DEVICES:
-        raise InputError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
+    check_device(device)
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device == "cuda" and not torch.cuda.is_available():
@@ -63,8 +67,7 @@ class Encoder(ABC):
     def __init__(self, *, device: str = "auto", batch_size: int = 32, text_cache_size: int = 4096) -> None:
         if batch_size < 1:
             raise InputError(f"batch size must be ≥ 1, got {batch_size}")
-        if device not in DEVICES:
-            raise InputError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
+        check_device(device)
         self.device = self._resolve_device(device)
         self.batch_size = int(batch_size)
         self._text_cache: OrderedDict[str, np.ndarray] = OrderedDict()
