@@ -46,7 +46,7 @@ def main() -> None:
     emb = enc.encode_images(list(data.images))
     dt = time.perf_counter() - t0
     res = zero_shot(enc, data, World.load(), emb)
-    print(f"encoder {enc.name} on {enc.device.type}; rooms {args.seeds} at {args.width}x{args.height}")
+    print(f"encoder {enc.name} on {getattr(enc.device, 'type', enc.device)}; rooms {args.seeds} at {args.width}x{args.height}")
     print(f"  {res['n_object_crops']} object crops ({res['n_object_crops_clear']} clear), "
           f"{res['n_part_crops']} part crops ({res['n_part_crops_clear']} clear: the labelled thing covers "
           f"≥ {100 * CLEAR_COVERAGE:.0f} % of the crop)")
