@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from search3d_rec.encoders import get_encoder
+from search3d_rec.encoders.demo import TowerConfig
 from search3d_rec.errors import InputError
 
 CORPUS = [
@@ -22,6 +23,11 @@ CORPUS = [
     "black leather",
     "the lid of the trash can",
 ]
+
+
+TINY_TOWERS = TowerConfig(  # the demo network's shape at a size tests train and save in seconds
+    image_size=32, channels=(8, 8, 16, 16), word_dim=16, embed_dim=16, patch_size=16, patch_channels=(8, 8)
+)
 
 
 # -- a tiny SigLIP built offline ---------------------------------------------------------------------------
@@ -393,21 +399,13 @@ def test_training_is_reproducible() -> None:
     """Two runs of the training recipe with one seed give identical weights (tiny towers, one room)."""
     from search3d_rec.cli.training.synthetic_crops import World, build_vocabulary, render_crops
     from search3d_rec.cli.training.train_demo import TrainConfig, train
-    from search3d_rec.encoders.demo import TowerConfig
     from search3d_rec.encoders.demo_torch import DemoModel
 
     world = World.load()
     vocab = build_vocabulary(world)
     data = render_crops([1000], frames=3, width=160, height=120)
     tcfg = TrainConfig(epochs=1, batch_size=16)
-    mcfg = TowerConfig(
-        image_size=32,
-        channels=(8, 8, 16, 16),
-        word_dim=16,
-        embed_dim=16,
-        patch_size=16,
-        patch_channels=(8, 8),
-    )
+    mcfg = TINY_TOWERS
     a, b = (train(data, world, vocab, tcfg, mcfg).state_dict() for _ in range(2))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     torch.manual_seed(tcfg.seed)
@@ -419,18 +417,11 @@ def test_saved_weights_load_into_both_backends(tmp_path) -> None:
     """`train_demo.save` writes safetensors + JSON that the numpy and the torch backends read back exactly."""
     from search3d_rec.cli.training.synthetic_crops import World, build_vocabulary
     from search3d_rec.cli.training.train_demo import save
-    from search3d_rec.encoders.demo import DemoEncoder, TowerConfig
+    from search3d_rec.encoders.demo import DemoEncoder
     from search3d_rec.encoders.demo_torch import DemoModel
 
     vocab = build_vocabulary(World.load())
-    cfg = TowerConfig(
-        image_size=32,
-        channels=(8, 8, 16, 16),
-        word_dim=16,
-        embed_dim=16,
-        patch_size=16,
-        patch_channels=(8, 8),
-    )
+    cfg = TINY_TOWERS
     torch.manual_seed(0)
     model = DemoModel(len(vocab), cfg).eval()
     out = tmp_path / "tiny.safetensors"
