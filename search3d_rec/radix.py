@@ -97,6 +97,15 @@ def _chunk_offsets(hist: np.ndarray) -> np.ndarray:
     return offsets
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _claim_slot(cursor: np.ndarray, key, shift: int) -> int:
+    """The output position of `key` in this pass: its digit's cursor, which then moves on by one."""
+    d = (key >> np.uint32(shift)) & np.uint32(BUCKETS - 1)
+    t = cursor[d]
+    cursor[d] = t + 1
+    return t
+
+
 @numba.njit(cache=True, nogil=True)
 def _scatter_range(
     keys: np.ndarray,
@@ -109,12 +118,9 @@ def _scatter_range(
     hi: int,
 ) -> None:
     """Move keys[lo:hi] (and their endpoints) to their buckets' cursors, advancing the cursors."""
-    mask = np.uint32(BUCKETS - 1)
     for i in range(lo, hi):
         k = keys[i]
-        d = (k >> np.uint32(shift)) & mask
-        t = cursor[d]
-        cursor[d] = t + 1
+        t = _claim_slot(cursor, k, shift)
         out_keys[t] = k
         out_ends[t] = ends[i]
 
@@ -132,12 +138,9 @@ def _scatter_unpack_range(
     hi: int,
 ) -> None:
     """The last pass, writing the endpoints and float32 weight bits straight to their output arrays."""
-    mask = np.uint32(BUCKETS - 1)
     for i in range(lo, hi):
         k = keys[i]
-        d = (k >> np.uint32(shift)) & mask
-        t = cursor[d]
-        cursor[d] = t + 1
+        t = _claim_slot(cursor, k, shift)
         e = ends[i]
         sa[t] = e >> 32
         sb[t] = e & 0xFFFFFFFF
