@@ -32,6 +32,8 @@ class PipelineConfig:
     encoder: str = "auto"
     objects: str = "geometric"  # geometric | masks:PATH | gt
     segments2d: str = "default"  # default | sam:CKPT
+    segments2d_depth: str = "mesh"  # depth the 2D segmenter sees: mesh (rendered at the pose) | sensor
+    segments2d_depth_stride: int = 2  # px between the rays that render the mesh's depth
     frame_step: int = 5  # every 5th frame is used for features
     max_frames: int | None = None
     frame_cache_mb: float = 128.0  # sampled frames kept in memory between the feature steps (0: re-read)
@@ -255,10 +257,12 @@ def step_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy], 
     exactly each hierarchy's sums.
     """
     from search3d_rec.segment_features import fusion, segments2d
+    from search3d_rec.segment_features.segment_depth import SegmentDepth
 
     segmenter = segments2d.get_segmenter(config.segments2d)
+    depth = SegmentDepth(mesh, config.segments2d_depth, config.segments2d_depth_stride)
     options = dict(rel_tol=config.segment_depth_rel_tol, border=config.segment_border,
-                   expand=config.segment_crop_expand, on_label_map=on_label_map)
+                   expand=config.segment_crop_expand, on_label_map=on_label_map, frame_depths=depth)
     if len(hierarchies) == 1:
         return [fusion.segment_features(scan, mesh, hierarchies[0], positions, encoder, segmenter, **options)]
     ids = np.stack([np.asarray(h.segment_ids, dtype=np.int64) for h in hierarchies], axis=1)

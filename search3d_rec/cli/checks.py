@@ -46,6 +46,9 @@ def check_run_options(args: argparse.Namespace, config) -> list[str]:
         raise InputError("--frame-step must be at least 1")
     if config.max_frames is not None and config.max_frames < 1:
         raise InputError("--max-frames must be at least 1")
+    from search3d_rec.segment_features.segment_depth import SegmentDepth
+
+    SegmentDepth(None, config.segments2d_depth, config.segments2d_depth_stride)  # refuses bad values
     if (args.serve or args.spawn) and not 1 <= args.port <= 65535:
         raise InputError(f"--port must be between 1 and 65535, got {args.port}")
     check_backend(config.objects)

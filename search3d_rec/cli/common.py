@@ -155,6 +155,11 @@ def add_method_options(p: argparse.ArgumentParser) -> None:
     )
     config_option(p, "--objects", "objects", "geometric | views | masks:PATH | gt")
     config_option(p, "--segments2d", "segments2d", "default | sam:CHECKPOINT")
+    config_option(
+        p, "--segments2d-depth", "segments2d_depth",
+        "the depth the 2D segmenter sees: mesh (the scene mesh rendered at each pose; robust to sensor "
+        "noise and holes) | sensor (the frame's depth, small holes filled)", choices=["mesh", "sensor"],
+    )
     config_option(p, "--frame-step", "frame_step", "use every N-th frame for features", type=int)
     config_option(p, "--max-frames", "max_frames", "use at most N input frames", type=int)
     config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)

@@ -35,7 +35,10 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("eval", help="benchmark the method on procedural rooms with ground truth")
     p.add_argument("dataset", choices=["synthetic"], help="which benchmark")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="room seeds (below 1000)")
-    p.add_argument("--kind", default="living_room", help="synthetic room kind")
+    p.add_argument(
+        "--kind", nargs="+", default=["living_room"],
+        help="synthetic room kind(s), or 'all' for the five kinds; AP is pooled over every room",
+    )
     p.add_argument("--frames", type=int, default=None, help="frames per room (default: the kind's)")
     p.add_argument("--encoder", default="demo", help="encoder spec (the demo encoder knows the rooms' words)")
     p.add_argument(
@@ -53,6 +56,24 @@ def synthetic_vocabulary() -> Vocabulary:
     return Vocabulary({o: list(p) for o, p in OBJECT_PARTS.items()}, dict(MATERIAL_ADJECTIVES))
 
 
+def room_kinds(args: argparse.Namespace) -> list[str]:
+    """The room kinds to evaluate (`--kind` may name several, or 'all')."""
+    from loaders.synthetic import ROOM_KINDS
+
+    kinds = [args.kind] if isinstance(args.kind, str) else list(args.kind)
+    if "all" in kinds:
+        return list(ROOM_KINDS)
+    bad = [k for k in kinds if k not in ROOM_KINDS]
+    if bad:
+        raise InputError(f"unknown room kind(s) {', '.join(bad)}; choose from {', '.join(ROOM_KINDS)} or all")
+    return kinds
+
+
+def rooms_of(args: argparse.Namespace) -> list[tuple[str, int]]:
+    """(kind, seed) of every room to evaluate: each kind with each seed."""
+    return [(kind, seed) for kind in room_kinds(args) for seed in args.seeds]
+
+
 def room_uri(kind: str, seed: int, frames: int | None, sensor: str = "clean") -> str:
     """The loader URI of one synthetic room (rendered through the named sensor model unless "clean")."""
     return (
@@ -67,6 +88,8 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     geometry or a sensor model goes to `run_fused`."""
     from loaders import open_scan
 
+    if getattr(args, "sensor", "clean") == "both":
+        return run_sensors(args, encoder)
     if (
         getattr(args, "geometry", "given"),
         getattr(args, "sensor", "clean"),
@@ -76,15 +99,15 @@ def run(args: argparse.Namespace, encoder=None) -> int:
     _check_rooms(args)
     config, vocabulary, encoder, quiet = _setup(args, encoder)
     rooms, gt = [], None
-    for seed in args.seeds:
-        scan = open_scan(room_uri(args.kind, seed, args.frames))
+    for kind, seed in rooms_of(args):
+        scan = open_scan(room_uri(kind, seed, args.frames))
         rooms.append(room_predictions(scan, encoder, config, vocabulary))
         gt = scan.gt
         if not quiet:
             print(f"evaluated {scan.source} in {rooms[-1].seconds:.0f} s", file=sys.stderr)
     summary = summarize(rooms, gt, vocabulary)
     summary["setup"] = {
-        "kind": args.kind,
+        "kind": " ".join(room_kinds(args)),
         "seeds": list(args.seeds),
         "frames": args.frames,
         "encoder": getattr(encoder, "name", args.encoder),
@@ -210,9 +233,9 @@ def add_fused_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--sensor",
-        choices=["clean", "kinect"],
+        choices=["clean", "kinect", "both"],
         default="clean",
-        help="render frames exactly (clean) or through the Kinect-like noise model",
+        help="render frames exactly (clean), through the Kinect-like noise model, or both side by side",
     )
     p.add_argument(
         "--poses",
@@ -228,6 +251,7 @@ def _check_rooms(args: argparse.Namespace) -> None:
     """Seeds outside the demo encoder's training rooms, at least one frame."""
     from loaders.synthetic import TRAIN_SEED_START
 
+    room_kinds(args)  # refuses unknown kinds
     bad = [s for s in args.seeds if not 0 <= s < TRAIN_SEED_START]
     if bad:
         raise InputError(
@@ -273,19 +297,16 @@ def _setup(args: argparse.Namespace, encoder=None):
     return config, synthetic_vocabulary(), encoder, getattr(args, "quiet", False) or args.json
 
 
-def run_fused(args: argparse.Namespace, encoder=None) -> int:
-    """Evaluate on the given and (with --geometry fused) the fused meshes; print both tables or JSON."""
-    geometry = getattr(args, "geometry", "given")
-    sensor, poses = getattr(args, "sensor", "clean"), getattr(args, "poses", "input")
-    if geometry == "given" and poses != "input":
-        raise InputError("--poses kiss-icp only changes the fused geometry; add --geometry fused")
-    _check(args)
+def evaluate_sensor(args: argparse.Namespace, sensor: str, setup_of) -> dict:
+    """{"ours": ..., ["given_mesh": ..., "fusion": ...]} of every room rendered through `sensor`: the given
+    mesh's summary, and with --geometry fused the fused mesh's (then "ours") beside it."""
     from loaders import open_scan
 
-    config, vocabulary, encoder, quiet = _setup(args, encoder)
+    config, vocabulary, encoder, quiet = setup_of
+    geometry, poses = getattr(args, "geometry", "given"), getattr(args, "poses", "input")
     given_rooms, fused_rooms, fusion, gt = [], [], [], None
-    for seed in args.seeds:
-        scan = open_scan(room_uri(args.kind, seed, args.frames, sensor))
+    for kind, seed in rooms_of(args):
+        scan = open_scan(room_uri(kind, seed, args.frames, sensor))
         gt = scan.gt
         given_rooms.append(room_predictions(scan, encoder, config, vocabulary))
         if geometry == "fused":
@@ -297,7 +318,7 @@ def run_fused(args: argparse.Namespace, encoder=None) -> int:
         if not quiet:
             print(f"evaluated {scan.source}", file=sys.stderr)
     setup = {
-        "kind": args.kind,
+        "kind": " ".join(room_kinds(args)),
         "seeds": list(args.seeds),
         "frames": args.frames,
         "sensor": sensor,
@@ -307,53 +328,120 @@ def run_fused(args: argparse.Namespace, encoder=None) -> int:
         "objects": args.objects,
     }
     given = {**summarize(given_rooms, gt, vocabulary), "setup": {**setup, "geometry": "given"}}
-    doc: dict = {"ours": given}
-    if geometry == "fused":
-        fused = {**summarize(fused_rooms, gt, vocabulary), "setup": setup}
-        info = {"rooms": fusion, "voxel": args.voxel, "transfer_distance": TRANSFER_DISTANCE}
-        doc = {"ours": fused, "given_mesh": given, "fusion": info}
+    if geometry != "fused":
+        return {"ours": given}
+    fused = {**summarize(fused_rooms, gt, vocabulary), "setup": setup}
+    info = {"rooms": fusion, "voxel": args.voxel, "transfer_distance": TRANSFER_DISTANCE}
+    return {"ours": fused, "given_mesh": given, "fusion": info}
+
+
+def _check_fused(args: argparse.Namespace) -> None:
+    if getattr(args, "geometry", "given") == "given" and getattr(args, "poses", "input") != "input":
+        raise InputError("--poses kiss-icp only changes the fused geometry; add --geometry fused")
+    _check(args)
+
+
+def run_fused(args: argparse.Namespace, encoder=None) -> int:
+    """Evaluate on the given and (with --geometry fused) the fused meshes; print both tables or JSON."""
+    _check_fused(args)
+    doc = evaluate_sensor(args, getattr(args, "sensor", "clean"), _setup(args, encoder))
     if args.json:
         doc.update(paper=PAPER, paper_source=PAPER_SOURCE)
         print(dumps(doc))
-    elif geometry == "fused":
-        print(format_comparison(given, doc["ours"], doc["fusion"]))
+    elif "fusion" in doc:
+        print(format_comparison(doc["given_mesh"], doc["ours"], doc["fusion"]))
     else:
-        print(format_table(given))
+        print(format_table(doc["ours"]))
     return 0
 
 
-def comparison_rows(given: dict, fused: dict) -> list[tuple[str, str, str, str, str]]:
-    """(section, metric, given, fused, paper) rows in the given table's order; a metric only one
-    geometry has (a retrieval query whose class survives in one mesh only) shows "–" in the other."""
+SENSORS_BOTH = ("clean", "kinect")
+
+
+def sensor_ratios(clean: dict, kinect: dict) -> dict:
+    """Kinect / clean of the headline numbers (part AP50, part AP, oracle AP, object AP50)."""
+    def ratio(a: float, b: float) -> float:
+        return float("nan") if not b or math.isnan(a) or math.isnan(b) else a / b
+
+    return {
+        "part_ap50": ratio(kinect["part"]["ap50"], clean["part"]["ap50"]),
+        "part_ap": ratio(kinect["part"]["ap"], clean["part"]["ap"]),
+        "oracle_ap": ratio(kinect["oracle"]["ap"], clean["oracle"]["ap"]),
+        "object_ap50": ratio(kinect["object"]["ap50"], clean["object"]["ap50"]),
+    }
+
+
+def run_sensors(args: argparse.Namespace, encoder=None) -> int:
+    """`--sensor both`: every room with clean and with Kinect-model frames, the tables side by side and the
+    Kinect / clean ratios of the headline numbers (with --geometry fused: both geometries per sensor)."""
+    _check_fused(args)
+    setup_of = _setup(args, encoder)
+    docs = {sensor: evaluate_sensor(args, sensor, setup_of) for sensor in SENSORS_BOTH}
+    clean, kinect = docs["clean"], docs["kinect"]
+    ratios = {"given": sensor_ratios(clean.get("given_mesh", clean["ours"]), kinect.get("given_mesh", kinect["ours"]))}
+    if "fusion" in kinect:
+        ratios["fused"] = sensor_ratios(clean["ours"], kinect["ours"])
+        # the headline target: the fused Kinect path against the given mesh's clean frames
+        ratios["fused_kinect_vs_given_clean"] = sensor_ratios(clean["given_mesh"], kinect["ours"])
+    if args.json:
+        print(dumps({"sensors": docs, "kinect_vs_clean": ratios, "paper": PAPER, "paper_source": PAPER_SOURCE}))
+        return 0
+    columns = []
+    for sensor in SENSORS_BOTH:
+        doc = docs[sensor]
+        if "fusion" in doc:
+            columns += [(f"given, {sensor}", doc["given_mesh"]), (f"fused, {sensor}", doc["ours"])]
+        else:
+            columns.append((sensor, doc["ours"]))
+    print(format_columns(columns, title_setup=kinect["ours"]["setup"]))
+    lines = []
+    for name, r in ratios.items():
+        label = {"given": "given mesh", "fused": "fused mesh",
+                 "fused_kinect_vs_given_clean": "fused Kinect vs given clean"}[name]
+        lines.append(f"kinect / clean ({label}): part AP50 {_pct(r['part_ap50'])} %, part AP "
+                     f"{_pct(r['part_ap'])} %, oracle AP {_pct(r['oracle_ap'])} %, object AP50 "
+                     f"{_pct(r['object_ap50'])} %")
+    print("\n".join(lines))
+    return 0
+
+
+def comparison_rows(*summaries: dict) -> list[tuple]:
+    """(section, metric, value per summary..., paper) rows in the first table's order; a metric only some
+    summaries have (a retrieval query whose class survives in one mesh only) shows "–" in the others."""
     rows: dict[tuple[str, str], list[str]] = {}
-    for column, summary in enumerate((given, fused)):
+    for column, summary in enumerate(summaries):
         for section, metric, ours, paper in table_rows(summary):
-            rows.setdefault((section, metric), ["–", "–", paper])[column] = ours
+            rows.setdefault((section, metric), ["–"] * len(summaries) + [paper])[column] = ours
     return [(section, metric, *values) for (section, metric), values in rows.items()]
 
 
-def format_comparison(given: dict, fused: dict, fusion: dict | None = None) -> str:
-    """One rich table: given-mesh and fused-mesh numbers (percent) beside the paper's."""
+def format_columns(columns: list[tuple[str, dict]], title_setup: dict | None = None) -> str:
+    """One rich table: a column of numbers (percent) per (name, summary), the paper's beside them."""
     from rich.table import Table
 
-    setup = fused.get("setup", {})
+    setup = title_setup or columns[0][1].get("setup", {})
     title = (
         f"Search3D on synthetic {setup.get('kind', '')} rooms, seeds {setup.get('seeds', '')}, sensor "
         f"{setup.get('sensor', 'clean')}, poses {setup.get('poses', 'input')}, encoder "
         f"{setup.get('encoder', '')}, objects {setup.get('objects', '')} (percent)"
     )
     table = Table(title=title, title_justify="left")
-    for name in ("metric", "given mesh", "fused mesh", PAPER_SOURCE):
+    for name in ("metric", *(n for n, _ in columns), PAPER_SOURCE):
         table.add_column(name, justify="left" if name == "metric" else "right")
     section = None
-    for sec, metric, a, b, paper in comparison_rows(given, fused):
+    for sec, metric, *values in comparison_rows(*(s for _, s in columns)):
         if sec != section:
             if section is not None:
                 table.add_section()
-            table.add_row(f"[bold]{sec}[/bold]", "", "", "")
+            table.add_row(f"[bold]{sec}[/bold]", *[""] * (len(columns) + 1))
             section = sec
-        table.add_row(metric, a, b, paper)
-    lines = [render_table(table, 150)]
+        table.add_row(metric, *values)
+    return render_table(table, 110 + 20 * len(columns))
+
+
+def format_comparison(given: dict, fused: dict, fusion: dict | None = None) -> str:
+    """Given-mesh and fused-mesh numbers (percent) beside the paper's, then the rooms and the fusion."""
+    lines = [format_columns([("given mesh", given), ("fused mesh", fused)], title_setup=fused.get("setup"))]
     for name, s in (("given", given), ("fused", fused)):
         rooms = ", ".join(
             f"{r['name']}: {r['objects']} objects, {r['segments']}→{r['segments after merging']} segments, "

@@ -274,6 +274,11 @@ class GraphSegmenter:
     scale_with_area: bool = True
     name: str = "default"
 
+    @property
+    def uses_depth(self) -> bool:
+        """Whether depth changes the regions (the caller then prepares it: segment_depth.py)."""
+        return self.depth_weight > 0 or self.normal_weight > 0
+
     def edge_weights(
         self,
         color: np.ndarray,
@@ -352,6 +357,7 @@ class SamSegmenter:
     generator: object
     min_area: int = MIN_REGION
     name: str = "sam"
+    uses_depth: bool = False  # colour only
 
     def __call__(
         self, color: np.ndarray, depth: np.ndarray | None = None, K: np.ndarray | None = None
