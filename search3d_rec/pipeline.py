@@ -262,7 +262,7 @@ def step_segment_features(scan: Scan, mesh: Mesh, hierarchies: list[Hierarchy], 
     segmenter = segments2d.get_segmenter(config.segments2d)
     depth = SegmentDepth(mesh, config.segments2d_depth, config.segments2d_depth_stride)
     options = dict(rel_tol=config.segment_depth_rel_tol, border=config.segment_border,
-                   expand=config.segment_crop_expand, on_label_map=on_label_map, frame_depths=depth)
+                   expand=config.segment_crop_expand, on_label_map=on_label_map, segmenter_depth=depth)
     if len(hierarchies) == 1:
         return [fusion.segment_features(scan, mesh, hierarchies[0], positions, encoder, segmenter, **options)]
     ids = np.stack([np.asarray(h.segment_ids, dtype=np.int64) for h in hierarchies], axis=1)

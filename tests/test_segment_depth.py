@@ -68,25 +68,20 @@ def test_fill_holes_fills_from_the_nearest_side_and_leaves_large_holes():
     assert (out_big[20:40, 32:40] == 0).all()  # beyond max_px: left empty
 
 
-def test_the_occluder_the_mesh_lacks_keeps_the_sensor_depth(rooms):
+def test_pixels_the_mesh_misses_take_the_hole_filled_sensor_depth(rooms):
     clean, _ = rooms
     frame = _frame(clean, 4)
-    near = frame.depth.copy()
-    near[50:80, 50:80] = 0.6 * frame.depth[50:80, 50:80]  # something in front of the mesh
-    seg, vis = SegmentDepth(clean.mesh)(dataclasses.replace(frame, depth=near))
-    assert np.allclose(vis[50:80, 50:80], near[50:80, 50:80])
-    inside = np.zeros(vis.shape, bool)
-    inside[100:200, 100:200] = True
-    agree = inside & (frame.depth > 0)
-    # elsewhere the rendered depth (stride 2: a pixel may take its block's depth across an edge)
-    assert np.percentile(np.abs(vis[agree] - frame.depth[agree]), 97) < 0.03
-    assert (seg > 0).mean() > 0.95
+    depth = SegmentDepth(clean.mesh)
+    far = dataclasses.replace(frame, cam_to_world=frame.cam_to_world.copy())
+    far.cam_to_world[:3, 3] += 100.0  # the camera far outside the room: the mesh is nowhere in view
+    assert not depth.render(far.K, far.cam_to_world, far.width, far.height).any()
+    assert np.array_equal(depth(far), fill_holes(frame.depth))
+    assert np.allclose(depth(frame), depth.render(frame.K, frame.cam_to_world, frame.width, frame.height))
 
 
 def test_sensor_source_and_bad_settings():
     frame = Frame(0, 0, np.zeros((8, 8, 3), np.uint8), np.ones((8, 8), np.float32), np.eye(3), np.eye(4))
-    seg, vis = SegmentDepth(None, source="sensor")(frame)
-    assert np.array_equal(seg, frame.depth) and vis is frame.depth
+    assert np.array_equal(SegmentDepth(None, source="sensor")(frame), frame.depth)
     with pytest.raises(InputError, match="depth source"):
         SegmentDepth(None, source="lidar")
     with pytest.raises(InputError, match="stride"):
@@ -104,7 +99,7 @@ def test_on_kinect_frames_mesh_depth_gives_purer_regions_than_sensor_depth(livin
         frame = _frame(kinect, i)
         parts = clean.render_labels(i)["part_instance"]
         purity["sensor"].append(region_purity(segmenter(frame.color, frame.depth, frame.K), parts)[1])
-        purity["mesh"].append(region_purity(segmenter(frame.color, depth(frame)[0], frame.K), parts)[1])
+        purity["mesh"].append(region_purity(segmenter(frame.color, depth(frame), frame.K), parts)[1])
         c = _frame(clean, i)
         purity["clean"].append(region_purity(segmenter(c.color, c.depth, c.K), parts)[1])
     sensor, mesh, exact = (float(np.mean(v)) for v in purity.values())

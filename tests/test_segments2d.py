@@ -275,10 +275,10 @@ def test_segmented_frames_keeps_the_order_and_raises_the_segmenters_error():
 
     fail = False
     out = list(segmented_frames(iter(frames), segmenter, ahead=2))
-    assert [f.index for f, _, _ in out] == list(range(7)) and [int(lab[0, 0]) for _, lab, _ in out] == list(range(1, 8))
+    assert [f.index for f, _ in out] == list(range(7)) and [int(lab[0, 0]) for _, lab in out] == list(range(1, 8))
     fail = True
     seen = []
     with pytest.raises(ValueError, match="frame 5"):
-        for frame, _, _ in segmented_frames(iter(frames), segmenter, ahead=2):
+        for frame, _ in segmented_frames(iter(frames), segmenter, ahead=2):
             seen.append(frame.index)
     assert seen == [0, 1, 2, 3, 4]

@@ -7,7 +7,6 @@ No H×W×D feature map is ever built: a frame is held as its label map plus one 
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -30,8 +29,7 @@ log = logging.getLogger("search3d_rec")
 
 
 OnLabelMap = Callable[[Frame, np.ndarray], None]
-# (depth the 2D segmenter sees, depth of the visibility test) of a frame (segment_depth.py)
-FrameDepths = Callable[[Frame], tuple[np.ndarray, np.ndarray]]
+SegmenterDepth = Callable[[Frame], np.ndarray]  # the depth the 2D segmenter sees (segment_depth.py)
 
 
 def region_boxes(labels: np.ndarray, expand: float = 0.1) -> np.ndarray:
@@ -110,7 +108,7 @@ def segment_features(
     expand: float = 0.1,
     on_label_map: OnLabelMap | None = None,
     batch_size: int | None = None,
-    frame_depths: FrameDepths | None = None,
+    segmenter_depth: SegmenterDepth | None = None,
 ) -> np.ndarray:
     """(S, D) float32 L2-normalised segment features fused over the sampled frames (§5.2–5.4)."""
     seg = np.asarray(hierarchy.segment_ids)
@@ -137,32 +135,29 @@ def segment_features(
         expand,
         on_label_map,
         batch_size,
-        frame_depths=frame_depths,
+        segmenter_depth=segmenter_depth,
     )
     return normalize_rows(acc)
 
 
 def segmented_frames(frames: Iterable[tuple[int, Frame]], segmenter, ahead: int = 2,
-                     depths: FrameDepths | None = None
-                     ) -> Iterator[tuple[Frame, np.ndarray, np.ndarray]]:
-    """(frame, 2D label map, visibility depth) in frame order; the segmenter runs on one worker thread up to
-    `ahead` frames in front of the caller (its compiled kernels and OpenCV release the GIL), so segmenting
-    the next frames overlaps encoding this one. At most `ahead` + 1 frames are held. `depths(frame)` gives
-    the depth the segmenter sees and the visibility depth (default: the frame's own for both), computed
-    here, on the caller's thread."""
+                     depth_of: SegmenterDepth | None = None) -> Iterator[tuple[Frame, np.ndarray]]:
+    """(frame, 2D label map) in frame order; the segmenter runs on one worker thread up to `ahead` frames in
+    front of the caller (its compiled kernels and OpenCV release the GIL), so segmenting the next frames
+    overlaps encoding this one. At most `ahead` + 1 frames are held. `depth_of(frame)` is the depth the
+    segmenter sees (default: the frame's own), computed here, on the caller's thread."""
     uses_depth = getattr(segmenter, "uses_depth", True)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="segments2d") as pool:
         pending: deque = deque()
         for _, frame in frames:
-            seg_depth, vis_depth = (frame.depth, frame.depth) if depths is None else depths(frame)
-            job = pool.submit(segmenter, frame.color, seg_depth if uses_depth else None, frame.K)
-            pending.append((frame, job, vis_depth))
+            depth = (frame.depth if depth_of is None else depth_of(frame)) if uses_depth else None
+            pending.append((frame, pool.submit(segmenter, frame.color, depth, frame.K)))
             if len(pending) > ahead:
-                done, labels, vis = pending.popleft()
-                yield done, labels.result(), vis
+                done, labels = pending.popleft()
+                yield done, labels.result()
         while pending:
-            done, labels, vis = pending.popleft()
-            yield done, labels.result(), vis
+            done, labels = pending.popleft()
+            yield done, labels.result()
 
 
 def fused_sums(
@@ -179,7 +174,7 @@ def fused_sums(
     on_label_map: OnLabelMap | None = None,
     batch_size: int | None = None,
     max_pending_pixels: int = 8_000_000,
-    frame_depths: FrameDepths | None = None,
+    segmenter_depth: SegmenterDepth | None = None,
 ) -> np.ndarray:
     """(n_groups, D) float64 unnormalised sums of the 2D-region features that reach each vertex group
     (`group[i]` of vertex `verts[i]`) over the sampled frames — the fusion loop of `segment_features`;
@@ -188,7 +183,7 @@ def fused_sums(
     Region crops of consecutive frames are pooled into full encoder batches (default: the encoder's batch
     size; held crops are capped at `max_pending_pixels`); each frame keeps only its sparse
     (groups × regions) hit counts until its regions are encoded. The segmenter sees
-    and the visibility test use `frame_depths(frame)` (default: the sensor depth for both)."""
+    `segmenter_depth(frame)` (default: the sensor depth); the visibility test uses the sensor's."""
     acc = np.zeros((n_groups, int(encoder.dim)), dtype=np.float64)
     positions = np.asarray(positions, dtype=np.int64).reshape(-1)
     batch_size = batch_of(encoder, batch_size)
@@ -212,7 +207,7 @@ def fused_sums(
         release_free_heap()  # the batch's crops and activations (search3d_rec.memory)
 
     frames = read_posed_frames(scan, positions)
-    for frame, labels, vis_depth in segmented_frames(frames, segmenter, depths=frame_depths):
+    for frame, labels in segmented_frames(frames, segmenter, depth_of=segmenter_depth):
         labels = np.asarray(labels, dtype=np.int32)
         if labels.shape != frame.depth.shape:
             raise InputError(
@@ -224,8 +219,7 @@ def fused_sums(
             log.info("frame %s: no 2D region, skipped in segment fusion", frame.name or frame.index)
             continue
         frame_crops, boxes = region_crops(frame.color, labels, expand)
-        seen = frame if vis_depth is frame.depth else dataclasses.replace(frame, depth=vis_depth)
-        hits.append(frame_hits(seen, labels, verts, group, n_groups, rel_tol, border))
+        hits.append(frame_hits(frame, labels, verts, group, n_groups, rel_tol, border))
         crops.extend(frame_crops)
         keys.extend((frame.index, *b) for b in boxes)
         pixels += sum(c.shape[0] * c.shape[1] for c in frame_crops)

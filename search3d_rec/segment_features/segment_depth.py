@@ -69,8 +69,6 @@ class SegmentDepth:
     source: DepthSource = "mesh"
     stride: int = 2  # px between rendered rays
     fill_px: int = 16  # widest sensor-depth hole that is filled
-    mesh_visibility: bool = True  # the fusion's visibility test uses the rendered depth (see __call__)
-    occluder_tol: float = 0.25  # relative: a measured depth this much closer than the mesh is an occluder
     _scene: object = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
@@ -106,20 +104,11 @@ class SegmentDepth:
             t = np.repeat(np.repeat(t, self.stride, axis=0), self.stride, axis=1)[:height, :width]
         return np.ascontiguousarray(t)
 
-    def __call__(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
-        """(depth the segmenter sees, depth of the fusion's visibility test) of `frame`.
-
-        With the mesh rendered, visibility uses the rendered depth too, except where the sensor sees
-        something closer than the mesh by more than `occluder_tol` of the rendered depth (an occluder the
-        mesh lacks: a person, a moved object), where the sensor's depth is kept."""
+    def __call__(self, frame: Frame) -> np.ndarray:
+        """The depth the segmenter sees for `frame` (the fusion's visibility test keeps the sensor's: on
+        Kinect-model frames, visibility from the rendered depth changed part AP50 by -1.2 points, noise)."""
         sensor = fill_holes(frame.depth, self.fill_px) if self.fill_px else frame.depth
         if not self.renders or frame.cam_to_world is None:
-            return sensor, frame.depth
+            return sensor
         rendered = self.render(frame.K, frame.cam_to_world, frame.width, frame.height)
-        for_segmenter = np.where(rendered > 0, rendered, sensor).astype(np.float32)
-        if not self.mesh_visibility:
-            return for_segmenter, frame.depth
-        measured = frame.depth
-        occluded = (measured > 0) & (measured < (1.0 - self.occluder_tol) * rendered)
-        visibility = np.where((rendered > 0) & ~occluded, rendered, measured).astype(np.float32)
-        return for_segmenter, visibility
+        return np.where(rendered > 0, rendered, sensor).astype(np.float32)
