@@ -89,3 +89,26 @@ def test_bad_fused_options():
         eval_cli.run(_args(geometry="given", poses="kiss-icp"), encoder=HashEncoder())
     with pytest.raises(InputError, match="voxel"):
         eval_cli.run(_args(voxel=1.0), encoder=HashEncoder())
+
+
+def test_both_sensors_side_by_side(capsys):
+    """`--sensor both`: every room with clean and Kinect-model frames, the Kinect / clean ratios of the
+    headline numbers computed from the two summaries, and the table with one column per sensor."""
+    assert eval_cli.run(_args(geometry="given", sensor="both"), encoder=HashEncoder()) == 0
+    doc = json.loads(capsys.readouterr().out)
+    clean, kinect = doc["sensors"]["clean"]["ours"], doc["sensors"]["kinect"]["ours"]
+    assert clean["setup"]["sensor"] == "clean" and kinect["setup"]["sensor"] == "kinect"
+    ratio = doc["kinect_vs_clean"]["given"]["oracle_ap"]
+    if clean["oracle"]["ap"] > 0:
+        assert ratio == pytest.approx(kinect["oracle"]["ap"] / clean["oracle"]["ap"])
+    assert eval_cli.run(_args(geometry="given", sensor="both", json=False), encoder=HashEncoder()) == 0
+    out = capsys.readouterr().out
+    assert "clean" in out and "kinect" in out and "kinect / clean (given mesh): part AP50" in out
+
+
+def test_room_kinds_all_and_unknown():
+    assert eval_cli.room_kinds(_args(kind=["all"])) == ["living_room", "bedroom", "office", "laundry", "small"]
+    assert eval_cli.rooms_of(_args(kind=["small", "office"], seeds=[1, 2])) == [
+        ("small", 1), ("small", 2), ("office", 1), ("office", 2)]
+    with pytest.raises(InputError, match="unknown room kind"):
+        eval_cli.run(_args(kind=["kitchen"]), encoder=HashEncoder())
