@@ -27,6 +27,11 @@ BUILTIN_MODULES = (
     "loaders.scan_folder.tum",
     "loaders.mcap.reader",
     "loaders.colmap",
+    "loaders.captures.sens",
+    "loaders.captures.record3d",
+    "loaders.captures.arkitscenes",
+    "loaders.captures.scannetpp",
+    "loaders.captures.nerfstudio",
 )
 
 _LOADERS: dict[str, LoaderSpec] = {}

@@ -20,12 +20,15 @@ import numpy as np
 from loaders.codec import imread
 from loaders.codec import reason as decode_reason
 from search3d_rec.errors import FrameReadError, InputError
-from search3d_rec.scan import FrameInfo, Mesh, Scan
+from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan
 
 log = logging.getLogger("search3d_rec")
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png")
 DEFAULT_FPS = 30.0  # stamps are synthesised at this rate for layouts that store none
+# Per-vertex ground truth as the scan-folder exporter writes it (`<name>_gt.npz`).
+GT_ARRAYS = ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name")
+GT_LABELS = ("object_labels", "part_labels", "material_labels", "color_labels")
 
 
 # ---------------------------------------------------------------------------------------------- paths
@@ -298,3 +301,32 @@ def _load_obj(path: Path) -> Mesh:
         c = np.array(colors, dtype=np.float64)
         rgb = np.clip(np.round(c * 255.0 if c.max() <= 1.0 else c), 0, 255).astype(np.uint8)
     return Mesh(np.array(vertices), np.array(faces, dtype=np.int64).reshape(-1, 3), rgb)
+
+
+# ---------------------------------------------------------------------------------------------- beside a scene
+
+
+def find_mesh(folder: Path, preferred: str) -> Mesh | None:
+    """`preferred` in `folder`, else the folder's only `*.ply`, read in file vertex order; None without one."""
+    path = folder / preferred
+    if not path.is_file():
+        path = single_file(folder, "*.ply")
+    return read_mesh(path) if path is not None else None
+
+
+def read_gt(folder: Path, mesh: Mesh) -> GroundTruth | None:
+    """`<name>_gt.npz` (as written by the exporter) when there is exactly one and it fits the mesh."""
+    path = single_file(folder, "*_gt.npz")
+    if path is None:
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        missing = [k for k in GT_ARRAYS + GT_LABELS if k not in z]
+        if missing:
+            raise InputError(f"{path} lacks {', '.join(missing)}; re-export the scan")
+        arrays = {k: z[k].astype(np.int32) for k in GT_ARRAYS}
+        labels = {k: [str(s) for s in z[k].tolist()] for k in GT_LABELS}
+    if any(a.shape != (mesh.num_vertices,) for a in arrays.values()):
+        raise InputError(
+            f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan"
+        )
+    return GroundTruth(**arrays, **labels)

@@ -23,30 +23,31 @@ import numpy as np
 
 from loaders.scan_folder.common import (
     DEFAULT_FPS,
+    GT_ARRAYS,
+    GT_LABELS,
     IMAGE_EXTS,
     FolderReader,
     K_from_4x4,
     Skips,
     as_dir,
     files_by_id,
+    find_mesh,
     folder_scan,
     parse_numbers,
     probe_size,
+    read_gt,
     read_matrix,
-    read_mesh,
     require_frames,
     require_paths,
     select,
-    single_file,
     synthetic_stamp,
 )
 from loaders.spec import LoaderSpec
 from search3d_rec.errors import InputError
-from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan, is_valid_pose, scale_intrinsics
+from search3d_rec.scan import FrameInfo, Scan, is_valid_pose, scale_intrinsics
 
-GT_ARRAYS = ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name")
-GT_LABELS = ("object_labels", "part_labels", "material_labels", "color_labels")
 SCAN_INFO = "scan_info.json"
+__all__ = ["GT_ARRAYS", "GT_LABELS", "SCAN_INFO", "open_scannet", "open_openmask3d"]
 
 
 def _has_frame_dirs(d: Path) -> bool:
@@ -175,8 +176,8 @@ def _open_family(
     require_frames(infos, layout, folder, skips)
     skips.report(layout, folder, len(infos))
 
-    mesh = _find_mesh(folder, mesh_name) if want_mesh else None
-    gt = _read_gt(folder, mesh) if mesh is not None else None
+    mesh = find_mesh(folder, mesh_name) if want_mesh else None
+    gt = read_gt(folder, mesh) if mesh is not None else None
     metadata = {
         "layout": layout,
         "depth_scale": float(depth_scale),
@@ -235,31 +236,6 @@ def _read_scan_info(folder: Path) -> dict:
         return json.loads(path.read_text())
     except (OSError, ValueError) as err:
         raise InputError(f"{path} is not valid JSON ({err}); fix or delete it") from None
-
-
-def _find_mesh(folder: Path, preferred: str) -> Mesh | None:
-    path = folder / preferred
-    if not path.is_file():
-        path = single_file(folder, "*.ply")
-    return read_mesh(path) if path is not None else None
-
-
-def _read_gt(folder: Path, mesh: Mesh) -> GroundTruth | None:
-    """`<name>_gt.npz` (as written by the exporter) when there is exactly one and it fits the mesh."""
-    path = single_file(folder, "*_gt.npz")
-    if path is None:
-        return None
-    with np.load(path, allow_pickle=False) as z:
-        missing = [k for k in GT_ARRAYS + GT_LABELS if k not in z]
-        if missing:
-            raise InputError(f"{path} lacks {', '.join(missing)}; re-export the scan")
-        arrays = {k: z[k].astype(np.int32) for k in GT_ARRAYS}
-        labels = {k: [str(s) for s in z[k].tolist()] for k in GT_LABELS}
-    if any(a.shape != (mesh.num_vertices,) for a in arrays.values()):
-        raise InputError(
-            f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan"
-        )
-    return GroundTruth(**arrays, **labels)
 
 
 LOADERS = (
