@@ -100,6 +100,7 @@ def _camera_up(scan: Scan) -> list[float] | None:
 def format_description(d: dict) -> str:
     """A few lines for a terminal."""
     lines = [f"{d['name']}  ({d['loader'] or 'unknown loader'}: {d['source']})"]
+    lines.extend(_input_lines((d.get("metadata") or {}).get("input")))
     res = "x".join(str(v) for v in d["resolution"]) if d["resolution"] else "-"
     lines.append(f"frames      {d['frames']} at {res}, {d['posed_frames']} posed"
                  + (f" ({d['pose_source']})" if d["pose_source"] else "")
@@ -124,3 +125,26 @@ def format_description(d: dict) -> str:
     else:
         lines.append("ground truth none")
     return "\n".join(lines)
+
+
+def _input_lines(note: dict | None) -> list[str]:
+    """What a capture loader found and converted (`metadata["input"]`), when it says."""
+    if not isinstance(note, dict):
+        return []
+
+    def wh(v) -> str:
+        return "x".join(str(x) for x in v) if isinstance(v, (list, tuple)) and len(v) == 2 else "-"
+
+    lines = [
+        f"format      {note.get('format', '-')}: {note.get('frames_in_file', '-')} frames in the file, "
+        f"{note.get('valid_poses', '-')} with a valid pose",
+        f"images      colour {wh(note.get('color_resolution'))}, depth {wh(note.get('depth_resolution'))}, "
+        f"delivered {wh(note.get('delivered_resolution'))}; depth units: {note.get('depth_units', '-')}",
+        f"camera      {note.get('camera_convention', '-')}; world {note.get('world', '-')}",
+    ]
+    converted = note.get("converted") or []
+    lines.append("converted   " + ("; ".join(converted) if converted else "nothing"))
+    lacks = note.get("lacks") or []
+    if lacks:
+        lines.append("lacks       " + "; ".join(lacks))
+    return lines

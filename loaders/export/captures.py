@@ -369,10 +369,12 @@ def export_nerfstudio(
     world=None,
     per_frame_intrinsics: bool = False,
     image_format: str = "jpg",
+    depth_format: str = "png",
 ) -> Path:
     """A nerfstudio dataset: `transforms.json` (OpenGL camera-to-world `transform_matrix`, `fl_x fl_y cx cy
     w h` at the top level or per frame, `camera_model` OPENCV without distortion), `images/` and
-    `depth/` (uint16 PNG millimetres, nerfstudio's default `depth_unit_scale_factor` 1e-3)."""
+    `depth/` (uint16 PNG millimetres, nerfstudio's default `depth_unit_scale_factor` 1e-3; `depth_format="npy"`
+    writes float32 millimetres, which nerfstudio scales by the same factor)."""
     import cv2
 
     out = Path(out_dir)
@@ -387,10 +389,15 @@ def export_nerfstudio(
             if T is None:
                 continue
             image = f"images/frame_{k + 1:05d}.{image_format}"
-            depth = f"depth/frame_{k + 1:05d}.png"
+            depth = f"depth/frame_{k + 1:05d}.{depth_format}"
             bgr = cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR)
             cv2.imwrite(str(root / image), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95] if image_format == "jpg" else [])
-            cv2.imwrite(str(root / depth), depth_to_mm(_small_depth(frame.depth, _size_of(frame, depth_size))))
+            d = _small_depth(frame.depth, _size_of(frame, depth_size))
+            if depth_format == "npy":
+                with (root / depth).open("wb") as fh:
+                    np.save(fh, (d * 1000.0).astype(np.float32))
+            else:
+                cv2.imwrite(str(root / depth), depth_to_mm(d))
             entry = {"file_path": image, "transform_matrix": (T @ GL_FROM_CV).tolist(), "depth_file_path": depth}
             if per_frame_intrinsics:
                 entry.update(_intrinsics(frame))
