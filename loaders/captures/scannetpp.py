@@ -115,7 +115,6 @@ class VideoFrames:
 
         if self._container is None:
             self._container = av.open(str(self.path))
-            self._container.streams.video[0].thread_type = "AUTO"
         stream = self._container.streams.video[0]
         self._container.seek(int(target), stream=stream, backward=True, any_frame=False)
         self._frames = self._container.decode(stream)
@@ -250,17 +249,23 @@ class DepthBin:
             out_at, pos, inflater, pending = self._state
         else:
             out_at, pos, inflater = next(c for c in reversed(self.checkpoints) if c[0] <= start)
-            inflater, pending = inflater.copy(), b""
+            inflater, pending = inflater.copy(), bytearray()
+        if out_at < start and len(pending) < start - out_at:  # frames before this one are not kept
+            out_at += len(pending)
+            pending = bytearray()
         while out_at + len(pending) < end and pos < self.size_bytes:
-            data = self._pread(64 * 1024, pos)
+            data = self._pread(256 * 1024, pos)
             pos += len(data)
             try:
                 pending += inflater.decompress(data)
             except zlib.error as err:
                 raise FrameReadError(f"{self.path.name}: depth frame {k} is damaged ({err})") from None
+            if out_at + len(pending) < start:
+                out_at += len(pending)
+                pending = bytearray()
         if out_at + len(pending) < end:
             raise FrameReadError(f"{self.path.name}: depth frame {k} is past the end of the stream")
-        flat = np.frombuffer(pending[start - out_at : end - out_at], "<f4").copy()
+        flat = np.frombuffer(bytes(pending[start - out_at : end - out_at]), "<f4").copy()
         self._state = (end, pos, inflater, pending[end - out_at :])
         return flat
 
