@@ -34,7 +34,7 @@ def test_base_inputs_are_clean(corpus, tmp_path):
     from corpus.harness import call_cli
 
     base = corpus[0] / "_base"
-    for name in ("folder", "folder_jpg", "folder_mesh", "log.mcap", "log_jpeg.mcap"):
+    for name in ("folder", "folder_jpg", "folder_mesh", "log.mcap", "log_jpeg.mcap", "capture.sens", "capture.r3d"):
         code, _, err = call_cli(["--quiet", "inspect", str(base / name)], tmp_path)
         assert code == 0 and not err.strip(), (name, err)
     assert (base / "scene.s3d").stat().st_size > 0

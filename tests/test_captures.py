@@ -101,8 +101,11 @@ def test_sens_detected_by_content_not_name(room, tmp_path):
     path = export_sens(room, tmp_path / "scan.sens", include_mesh=False)
     renamed = path.rename(tmp_path / "capture.bin")
     assert find_loader(str(renamed)).name == "sens"
-    (tmp_path / "fake.sens").write_bytes(b"\x04\x00\x00\x00" + b"\xff" * 60)  # version 4, then garbage
-    assert not detect_sens(str(tmp_path / "fake.sens"))
+    (tmp_path / "fake.bin").write_bytes(b"\x04\x00\x00\x00" + b"\xff" * 60)  # version 4, then garbage
+    assert not detect_sens(str(tmp_path / "fake.bin"))
+    (tmp_path / "fake.sens").write_bytes(b"\x04\x00\x00\x00" + b"\xff" * 60)  # named .sens: its own error
+    with pytest.raises(InputError, match="damaged"):
+        open_scan(str(tmp_path / "fake.sens"))
 
 
 # ---------------------------------------------------------------------------------------------- .r3d
@@ -159,9 +162,12 @@ def test_r3d_missing_and_damaged_members(room, tmp_path, caplog):
 def test_r3d_detected_by_zip_members(room, tmp_path):
     path = export_r3d(room, tmp_path / "a.r3d")
     assert find_loader(str(path.rename(tmp_path / "capture.zip"))).name == "r3d"
-    with zipfile.ZipFile(tmp_path / "other.r3d", "w") as z:
+    with zipfile.ZipFile(tmp_path / "other.zip", "w") as z:
         z.writestr("readme.txt", "hello")
-    assert not find_loader_is(tmp_path / "other.r3d", "r3d")
+    assert not find_loader_is(tmp_path / "other.zip", "r3d")
+    (tmp_path / "broken.r3d").write_bytes(b"PK\x03\x04" + bytes(100))  # named .r3d: its own error
+    with pytest.raises(InputError, match="zip"):
+        open_scan(str(tmp_path / "broken.r3d"))
     with zipfile.ZipFile(tmp_path / "nometa.r3d", "w") as z:
         z.writestr("metadata", "{not json")
         z.writestr("rgbd/0.jpg", b"")

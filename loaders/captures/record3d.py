@@ -52,11 +52,15 @@ _MEMBER = re.compile(r"^rgbd/(\d+)\.(jpg|jpeg|png|depth|conf)$")
 
 
 def detect_r3d(uri: str) -> bool:
+    """A zip with `metadata` and `rgbd/` members, whatever its name; a file named `.r3d` is claimed too, so
+    that a damaged one gets this loader's error."""
     path = local_path(uri)
-    if path is None:
+    if path is None or not path.is_file():
         return False
     names = zip_names(path)
-    return bool(names) and "metadata" in names and any(n.startswith("rgbd/") for n in names)
+    if names and "metadata" in names and any(n.startswith("rgbd/") for n in names):
+        return True
+    return path.suffix.lower() == ".r3d"
 
 
 def _positive_int(meta: dict, key: str, path: Path) -> int:

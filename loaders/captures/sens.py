@@ -146,7 +146,8 @@ def index_frames(fh, header: SensHeader, file_size: int) -> tuple[list[SensFrame
 
 
 def detect_sens(uri: str) -> bool:
-    """A ScanNet .sens file by its content: version 4, a short printable sensor name, known compressions."""
+    """A ScanNet .sens file by its content (version 4, a short printable sensor name, known compressions),
+    whatever its name; a file named `.sens` is claimed too, so that a damaged one gets this loader's error."""
     path = local_path(uri)
     if path is None or not path.is_file():
         return False
@@ -154,8 +155,8 @@ def detect_sens(uri: str) -> bool:
         with path.open("rb") as fh:
             header = read_header(fh, path)
     except (InputError, OSError):
-        return False
-    return header.sensor.isprintable()
+        return path.suffix.lower() == ".sens"
+    return header.sensor.isprintable() or path.suffix.lower() == ".sens"
 
 
 class SensPixels:

@@ -79,6 +79,8 @@ def build_base(root: Path) -> dict[str, Path]:
         "mcap_jpeg": root / "log_jpeg.mcap",
         "nav_mcap": root / "nav_only.mcap",
         "scene": root / "scene.s3d",
+        "sens": root / "capture.sens",
+        "r3d": root / "capture.r3d",
     }
     export_scan_folder(scan, base["folder"], include_mesh=False, color_format="png")
     export_scan_folder(scan, base["folder_jpg"], include_mesh=False, color_format="jpg", jpeg_quality=90)
@@ -86,8 +88,17 @@ def build_base(root: Path) -> dict[str, Path]:
     export_mcap(scan, base["mcap"])
     export_mcap(scan, base["mcap_jpeg"], compressed=True)
     write_nav_only_log(base["nav_mcap"])
+    write_captures(scan, base)
     build_scene(base["folder"], base["scene"])
     return base
+
+
+def write_captures(scan, base: dict[str, Path]) -> None:
+    """The base room as a ScanNet .sens and a Record3D .r3d (no mesh beside them: TSDF fusion)."""
+    from loaders.export.captures import Z_UP_TO_Y_UP, export_r3d, export_sens
+
+    export_sens(scan, base["sens"], include_mesh=False)
+    export_r3d(scan, base["r3d"], world=Z_UP_TO_Y_UP)
 
 
 def build_scene(folder: Path, out: Path) -> None:
@@ -195,6 +206,19 @@ def write_nav_only_log(out: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- damage
+
+
+def r3d_without(path: Path, member: str, replacement: bytes | None = None) -> None:
+    """Rewrite an .r3d zip without one member (or with other bytes in it)."""
+    with zipfile.ZipFile(path) as z:
+        items = [(info, z.read(info.filename)) for info in z.infolist()]
+    with zipfile.ZipFile(path, "w") as z:
+        for info, data in items:
+            if info.filename == member:
+                if replacement is None:
+                    continue
+                data = replacement
+            z.writestr(info, data)
 
 
 def copy_input(src: Path, dst: Path) -> Path:

@@ -20,6 +20,7 @@ if __package__ in (None, ""):  # run as a script: make the `corpus` package impo
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from corpus import inputs as inp  # noqa: E402
+from corpus.cases_captures import capture_cases  # noqa: E402
 from corpus.cases_inputs import input_cases  # noqa: E402
 from corpus.cases_outputs import output_cases  # noqa: E402
 from corpus.setups import Case, dead_pid  # noqa: E402
@@ -27,7 +28,7 @@ from corpus.setups import Case, dead_pid  # noqa: E402
 
 def cases(dead_pid: int) -> list[Case]:
     """Every case of the corpus (files are made by `make_corpus`)."""
-    return output_cases(f".run.rrd.{dead_pid}.partial") + input_cases()
+    return output_cases(f".run.rrd.{dead_pid}.partial") + input_cases() + capture_cases()
 
 
 def make_corpus(root: Path) -> list[Case]:
