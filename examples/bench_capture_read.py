@@ -1,6 +1,6 @@
 """Reading speed of the capture loaders: frames per second delivered (decoded, registered, fitted) per format.
 
-    python examples/bench_capture_read.py [--frames 120] [--width 640] [--height 480] [--dir DIR]
+    python examples/bench_capture_read.py [--frames 120] [--width 640] [--height 480] [--room KIND] [--dir DIR]
 
 A procedural room is rendered once (`--frames` / 4 distinct views, repeated) and written in every format by
 `loaders.export.captures`; then each file is opened (indexing time) and every frame is read in order, and
@@ -23,6 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--room", default="living_room", help="the procedural room kind (default: living_room)")
     ap.add_argument("--dir", help="where to write the files (default: a temporary folder, removed)")
     args = ap.parse_args(argv)
 
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     views = max(1, args.frames // 4)
-    room = open_scan(f"synthetic:living_room?seed=0&frames={views}&width={args.width}&height={args.height}")
+    room = open_scan(f"synthetic:{args.room}?seed=0&frames={views}&width={args.width}&height={args.height}")
     room = room.with_frame_cache(range(len(room)), 1 << 40)
     repeated = [room.infos[k % views] for k in range(args.frames)]
     scan = room.with_infos(repeated)

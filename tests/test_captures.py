@@ -380,3 +380,38 @@ def test_writers_leave_no_partial_output(room, tmp_path):
     with pytest.raises(InputError):
         export_scannetpp_iphone(room, tmp_path / "x", depth_format="bogus")
     assert not (tmp_path / "x" / "iphone").exists()
+
+
+def test_export_and_bench_examples_run(tmp_path, monkeypatch, capsys):
+    import runpy
+    import sys
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    out = tmp_path / "ns"
+    monkeypatch.setattr(sys, "argv", ["export_capture.py", "synthetic:small?frames=2&width=48&height=36",
+                                      str(out), "--format", "nerfstudio", "--y-up", "--depth-size", "24x18"])
+    with pytest.raises(SystemExit) as done:
+        runpy.run_path(str(examples / "export_capture.py"), run_name="__main__")
+    assert done.value.code == 0 and "OpenGL → OpenCV" in capsys.readouterr().out
+    assert len(open_scan(str(out))) == 2
+    monkeypatch.setattr(sys, "argv", ["bench_capture_read.py", "--frames", "4", "--width", "64", "--height", "48",
+                                      "--room", "small"])
+    with pytest.raises(SystemExit) as done:
+        runpy.run_path(str(examples / "bench_capture_read.py"), run_name="__main__")
+    text = capsys.readouterr().out
+    assert done.value.code == 0 and text.count("\n") >= 8 and ".sens" in text and "nerfstudio" in text
+
+
+def test_inspect_says_what_a_capture_holds_and_what_was_converted(room, tmp_path, capsys):
+    from search3d_rec.cli import main
+
+    path = export_r3d(room, tmp_path / "room.r3d", world=Z_UP_TO_Y_UP, depth_size=(32, 24))
+    assert main(["--quiet", "inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    for words in ("Record3D .r3d: 6 frames in the file, 6 with a valid pose", "colour 64x48, depth 32x24",
+                  "float32 metres", "OpenGL camera", "OpenGL → OpenCV", "lacks       mesh"):
+        assert words in out, (words, out)
+    assert main(["--quiet", "inspect", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["metadata"]["input"]["delivered_resolution"] == [64, 48]
