@@ -415,3 +415,30 @@ def test_inspect_says_what_a_capture_holds_and_what_was_converted(room, tmp_path
     assert main(["--quiet", "inspect", str(path), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["metadata"]["input"]["delivered_resolution"] == [64, 48]
+
+
+def test_sens_reads_scannets_own_annotation_beside_it(room, tmp_path):
+    """`<scene>.aggregation.json` + `_vh_clean_2.0.010000.segs.json` written as ScanNet lays them out."""
+    path = export_sens(room, tmp_path / "scene0002_00.sens")
+    (tmp_path / "scene0002_00_gt.npz").unlink()
+    gt = room.gt
+    structure = gt.object_instance < 0
+    seg = np.where(structure, 10_000 + gt.object_class, gt.object_instance + 1)
+    (tmp_path / "scene0002_00_vh_clean_2.0.010000.segs.json").write_text(
+        json.dumps({"sceneId": "scene0002_00", "segIndices": seg.tolist()})
+    )
+    groups = []
+    for k, s in enumerate(np.unique(seg)):
+        v = int(np.flatnonzero(seg == s)[0])
+        groups.append({"id": k, "objectId": k, "label": gt.object_labels[gt.object_class[v]], "segments": [int(s)]})
+    (tmp_path / "scene0002_00.aggregation.json").write_text(json.dumps({"segGroups": groups}))
+    scan = open_scan(str(path))
+    assert scan.gt is not None and scan.gt.part_labels == []
+    read = scan.gt
+    assert set(read.object_labels) == {gt.object_labels[c] for c in np.unique(gt.object_class)}
+    names = np.array(read.object_labels)[read.object_class]
+    np.testing.assert_array_equal(names, np.array(gt.object_labels)[gt.object_class])
+    np.testing.assert_array_equal(read.object_instance < 0, structure)
+    for i in np.unique(gt.object_instance[~structure]):  # one read object per true object, and only it
+        assert np.unique(read.object_instance[gt.object_instance == i]).size == 1
+    assert np.unique(read.object_instance[~structure]).size == np.unique(gt.object_instance[~structure]).size

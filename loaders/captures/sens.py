@@ -14,7 +14,8 @@ the frame count its header claims keeps the frames that are whole and says how m
 
 Delivered like the ScanNet folder loader: at the depth resolution (`size=depth`), the colour K scaled per
 axis (`intrinsics=color`, the Search3D practice) or the depth K (`intrinsics=depth`); `<scene>_vh_clean_2.ply`
-and the exporter's `<name>_gt.npz` beside the file are the mesh and the ground truth.
+beside the file is the mesh, and the exporter's `<name>_gt.npz` or ScanNet's own annotation
+(`.aggregation.json` + `_vh_clean_2.0.010000.segs.json`) its ground truth.
 """
 
 from __future__ import annotations
@@ -289,7 +290,7 @@ def open_sens(
     notes.resized("depth", header.depth_wh, " (nearest)")
     scene = file.stem
     mesh = find_mesh(file.parent, f"{scene}_vh_clean_2.ply") if load_mesh else None
-    gt = read_gt(file.parent, mesh) if mesh is not None else None
+    gt = read_gt(file.parent, mesh, scene) if mesh is not None else None
     if mesh is None:
         notes.lacks.append("mesh (TSDF fusion of the frames)")
     if gt is None:

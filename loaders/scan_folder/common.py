@@ -314,11 +314,12 @@ def find_mesh(folder: Path, preferred: str) -> Mesh | None:
     return read_mesh(path) if path is not None else None
 
 
-def read_gt(folder: Path, mesh: Mesh) -> GroundTruth | None:
-    """`<name>_gt.npz` (as written by the exporter) when there is exactly one and it fits the mesh."""
+def read_gt(folder: Path, mesh: Mesh, scene: str | None = None) -> GroundTruth | None:
+    """`<name>_gt.npz` (as written by the exporter) when there is exactly one and it fits the mesh, else
+    ScanNet's own annotation of `scene` (`read_scannet_gt`) when it lies in the folder."""
     path = single_file(folder, "*_gt.npz")
     if path is None:
-        return None
+        return read_scannet_gt(folder, scene or folder.name, mesh)
     with np.load(path, allow_pickle=False) as z:
         missing = [k for k in GT_ARRAYS + GT_LABELS if k not in z]
         if missing:
@@ -330,3 +331,50 @@ def read_gt(folder: Path, mesh: Mesh) -> GroundTruth | None:
             f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan"
         )
     return GroundTruth(**arrays, **labels)
+
+
+SCANNET_STRUCTURE = ("wall", "floor", "ceiling")
+
+
+def read_scannet_gt(folder: Path, scene: str, mesh: Mesh) -> GroundTruth | None:
+    """ScanNet's object annotation of `<scene>_vh_clean_2.ply`: `<scene>_vh_clean_2.0.010000.segs.json`
+    (`segIndices`, one segment id per vertex) and `<scene>.aggregation.json` (or `_vh_clean.aggregation.json`;
+    `segGroups` of `objectId`, `label`, `segments`). Objects are the groups (walls, floors and ceilings keep
+    their class but belong to no object); ScanNet has no parts, materials or colours (all −1)."""
+    import json
+
+    segs_path = folder / f"{scene}_vh_clean_2.0.010000.segs.json"
+    agg_path = next((p for p in (folder / f"{scene}.aggregation.json", folder / f"{scene}_vh_clean.aggregation.json")
+                     if p.is_file()), None)
+    if not segs_path.is_file() or agg_path is None:
+        return None
+    try:
+        seg = np.asarray(json.loads(segs_path.read_text())["segIndices"], dtype=np.int64)
+        groups = json.loads(agg_path.read_text())["segGroups"]
+        entries = [(int(g.get("objectId", g.get("id"))), str(g["label"]), [int(s) for s in g["segments"]])
+                   for g in groups]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"cannot read ScanNet's annotation {segs_path.name} / {agg_path.name} ({err})") from None
+    if seg.shape != (mesh.num_vertices,):
+        raise InputError(
+            f"{segs_path.name} has {seg.size} entries but the mesh has {mesh.num_vertices} vertices; "
+            "they are not of the same scan"
+        )
+    labels = sorted({label for _, label, _ in entries})
+    index = {label: k for k, label in enumerate(labels)}
+    ids, inverse = np.unique(seg, return_inverse=True)
+    seg_object = np.full(ids.size, -1, np.int32)
+    seg_class = np.full(ids.size, -1, np.int32)
+    position = {int(v): k for k, v in enumerate(ids)}
+    for object_id, label, segments in entries:
+        for s in segments:
+            k = position.get(s)
+            if k is None:
+                continue
+            seg_class[k] = index[label]
+            seg_object[k] = -1 if label.lower() in SCANNET_STRUCTURE else object_id
+    none = np.full(mesh.num_vertices, -1, np.int32)
+    return GroundTruth(
+        seg_object[inverse], none.copy(), seg_class[inverse], none.copy(), none.copy(), none.copy(),
+        object_labels=labels, part_labels=[], material_labels=[], color_labels=[],
+    )

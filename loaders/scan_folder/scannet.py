@@ -11,7 +11,8 @@ Colour is resized to the depth resolution and its K scaled per axis. Invalid pos
 `-inf` rows) and frames missing a file are skipped and counted. The mesh (`<scene>_vh_clean_2.ply`,
 `<scene>.ply`, or the single `*.ply` of the folder) is read in file vertex order. Folders written by
 `loaders.export.scan_folder.export_scan_folder` also carry `scan_info.json` (name, timestamps) and `<name>_gt.npz`
-(per-vertex ground truth), which are read back when present.
+(per-vertex ground truth), which are read back when present; without it, ScanNet's own object annotation
+(`<scene>.aggregation.json` + `<scene>_vh_clean_2.0.010000.segs.json`) is the ground truth.
 """
 
 from __future__ import annotations
