@@ -442,3 +442,28 @@ def test_sens_reads_scannets_own_annotation_beside_it(room, tmp_path):
     for i in np.unique(gt.object_instance[~structure]):  # one read object per true object, and only it
         assert np.unique(read.object_instance[gt.object_instance == i]).size == 1
     assert np.unique(read.object_instance[~structure]).size == np.unique(gt.object_instance[~structure]).size
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["sens", "r3d", "arkitscenes", "scannetpp", "nerfstudio"])
+def test_run_on_each_format_finds_objects_floor_down(tmp_path, fmt, capsys):
+    """`search3d-rec run FILE --query ...` on each format: exit 0, objects, the floor found below."""
+    from search3d_rec.cli import main
+
+    room = open_scan("synthetic:living_room?seed=0&width=160&height=120&frames=30")
+    paths = {
+        "sens": lambda: export_sens(room, tmp_path / "scene.sens", include_mesh=False, depth_size=(80, 60)),
+        "r3d": lambda: export_r3d(room, tmp_path / "room.r3d", world=Z_UP_TO_Y_UP, depth_size=(80, 60)),
+        "arkitscenes": lambda: export_arkitscenes(room, tmp_path / "ark"),
+        "scannetpp": lambda: export_scannetpp_iphone(room, tmp_path / "spp", depth_size=(80, 60)),
+        "nerfstudio": lambda: export_nerfstudio(room, tmp_path / "ns", world=Z_UP_TO_Y_UP),
+    }
+    path = paths[fmt]()
+    code = main(["--quiet", "run", str(path), "--query", "wooden", "--encoder", "demo", "--out",
+                 str(tmp_path / "run.rrd"), "--scene-out", str(tmp_path / "scene.s3d"), "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    summary = doc["summary"]
+    assert summary["objects"] >= 3 and doc["queries"][0]["hits"]
+    world_up = (Z_UP_TO_Y_UP if fmt in ("r3d", "nerfstudio") else I4)[:3, 2]
+    assert np.dot(summary["up"], world_up) > 0.99 and summary["up_source"] in ("floor", "z-up input")

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of MCAP bytes and scan-folder files: whatever the damage, the CLI answers with exit
+"""Property-based fuzzing of MCAP bytes, scan-folder files and capture files (.sens, .r3d): whatever the damage, the CLI answers with exit
 0 or 2 (never 1), at most one stderr line, no traceback, and leaves no file behind after a failure.
 
 The default run tries a few examples per property (derandomised, so it is repeatable); set
@@ -123,5 +123,29 @@ def test_fuzzed_scan_folder_run(base, files, d):
         for rel in files:
             (folder / rel).write_bytes(_damaged((folder / rel).read_bytes(), d))
         _check(["run", "folder", "--encoder", "demo", "--out", "run.rrd", "--scene-out", "scene.s3d"], work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+@FUZZ
+@given(d=damage, which=st.sampled_from(["sens", "r3d"]))
+def test_fuzzed_capture_inspect(base, d, which):
+    work = _workdir()
+    try:
+        name = base[which].name
+        (work / name).write_bytes(_damaged(base[which].read_bytes(), d))
+        _check(["inspect", name], work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+@RUN_FUZZ
+@given(d=damage, which=st.sampled_from(["sens", "r3d"]))
+def test_fuzzed_capture_run(base, d, which):
+    work = _workdir()
+    try:
+        name = base[which].name
+        (work / name).write_bytes(_damaged(base[which].read_bytes(), d))
+        _check(["run", name, "--encoder", "demo", "--out", "run.rrd", "--scene-out", "scene.s3d"], work)
     finally:
         shutil.rmtree(work, ignore_errors=True)

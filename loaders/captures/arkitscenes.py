@@ -206,11 +206,14 @@ def open_arkitscenes(
         infos.append(FrameInfo(position[s], int(round(t * 1e9)), delivered_K(K, pin_wh, out_wh), T, out_wh[0],
                                out_wh[1], name=s))
         paths[s] = (colors[s], depths[s], confs.get(s))
-    if not infos:
-        raise InputError(f"{folder} has no usable frame: {skips.summary() or 'no frame'}")
-    skips.report("arkitscenes", folder, len(infos))
+    said = [skips.summary()] if skips.count else []
     if bad_lines:
-        log.warning("arkitscenes %s: skipped %d unreadable line(s) of %s", folder.name, bad_lines, TRAJ)
+        said.append(f"{bad_lines} unreadable line(s) of {TRAJ} left out")
+    if not infos:
+        raise InputError(f"{folder} has no usable frame: {'; '.join(said) or 'no frame'}")
+    if said:
+        log.warning("arkitscenes %s: skipped %d of %d frame(s): %s", folder.name, skips.count,
+                    skips.count + len(infos), "; ".join(said))
 
     notes = InputNotes(
         "ARKitScenes raw (lowres_wide, lowres_depth, lowres_wide.traj)",
