@@ -222,6 +222,11 @@ class ZipMembers:
         except (zipfile.BadZipFile, OSError, ValueError) as err:
             raise InputError(f"{path} is not a readable zip archive ({err}); the file may be damaged") from None
 
+    def __del__(self) -> None:
+        z = getattr(self, "_zip", None)
+        if z is not None:
+            z.close()
+
     def read(self, name: str) -> bytes:
         with self._lock:
             try:

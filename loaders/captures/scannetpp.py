@@ -110,6 +110,11 @@ class VideoFrames:
     def __len__(self) -> int:
         return len(self.pts)
 
+    def __del__(self) -> None:
+        container = getattr(self, "_container", None)
+        if container is not None:
+            container.close()
+
     def _open(self, target: int) -> None:
         import av
 
@@ -178,6 +183,11 @@ class DepthBin:
         self.wh = tuple(depth_size) if depth_size is not None else _shape_of(pixels, color_wh, path)
         self.frame_bytes = self.wh[0] * self.wh[1] * 4
         self.count = len(self.blocks) if self.blocks is not None else total // self.frame_bytes
+
+    def __del__(self) -> None:
+        fh = getattr(self, "_fh", None)
+        if fh is not None:
+            fh.close()
 
     def _pread(self, n: int, offset: int) -> bytes:
         return os.pread(self._fh.fileno(), n, offset)

@@ -173,6 +173,11 @@ class SensPixels:
         self.reduce = jpeg_reduction(header.color_wh, size) if header.color_type == 2 else 1
         self._fh = path.open("rb")  # kept open; positioned reads need no shared seek state
 
+    def __del__(self) -> None:
+        fh = getattr(self, "_fh", None)
+        if fh is not None:
+            fh.close()
+
     def __call__(self, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
         entry = self.frames.get(info.name)
         if entry is None:
