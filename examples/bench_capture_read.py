@@ -6,7 +6,8 @@ A procedural room is rendered once (`--frames` / 4 distinct views, repeated) and
 `loaders.export.captures`; then each file is opened (indexing time) and every frame is read in order, and
 every 5th frame (what `run` samples by default). Colour is 640×480 in every format; depth is at the
 sensor's usual resolution for the iPhone formats (256×192 for .r3d and ScanNet++, upsampled when read) and
-at the colour's for the others.
+at the colour's for the others. `CPU ms/frame` is the process's CPU time per frame read in order (on a busy
+machine the better guide to the rate on a free core: 1000 / it).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         ("nerfstudio (JPEG, PNG depth)", lambda: export_nerfstudio(scan, root / "ns")),
     ]
     print(f"{args.frames} frames, colour {args.width}x{args.height}")
-    print(f"{'format':<50} {'file MB':>8} {'open s':>7} {'all fps':>8} {'every 5th fps':>14}")
+    print(f"{'format':<50} {'file MB':>8} {'open s':>7} {'all fps':>8} {'CPU ms/frame':>13} {'every 5th fps':>14}")
     try:
         for label, write in writers:
             path = write()
@@ -64,15 +65,16 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             loaded = open_scan(str(path))
             opened = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             n = sum(1 for _ in loaded.iter_frames())
             fps_all = n / (time.perf_counter() - t0)
+            cpu_ms = 1000 * (time.process_time() - c0) / n
             positions = list(range(0, len(loaded), 5))
             fresh = open_scan(str(path))
             t0 = time.perf_counter()
             m = sum(1 for _ in fresh.iter_frames(positions))
             fps_step = m / (time.perf_counter() - t0)
-            print(f"{label:<50} {size / 1e6:8.1f} {opened:7.2f} {fps_all:8.1f} {fps_step:14.1f}")
+            print(f"{label:<50} {size / 1e6:8.1f} {opened:7.2f} {fps_all:8.1f} {cpu_ms:13.2f} {fps_step:14.1f}")
     finally:
         if not args.dir:
             shutil.rmtree(root, ignore_errors=True)

@@ -45,7 +45,8 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
     """The positional input and the options that pick and configure its loader."""
     p.add_argument(
         "input",
-        help="a scan folder, an .mcap file or rosbag2 folder, a COLMAP model, or 'synthetic[:kind?seed=..]'",
+        help="a scan folder, a capture (.sens, .r3d, ARKitScenes or ScanNet++ folder, transforms.json), an .mcap "
+        "file or rosbag2 folder, a COLMAP model, or 'synthetic[:kind?seed=..]'",
     )
     p.add_argument("--loader", help="force a loader by name instead of detecting it from the input")
     p.add_argument("--rgb-topic", dest="rgb_topic", help="MCAP: colour image topic")
