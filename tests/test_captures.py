@@ -467,3 +467,13 @@ def test_run_on_each_format_finds_objects_floor_down(tmp_path, fmt, capsys):
     assert summary["objects"] >= 3 and doc["queries"][0]["hits"]
     world_up = (Z_UP_TO_Y_UP if fmt in ("r3d", "nerfstudio") else I4)[:3, 2]
     assert np.dot(summary["up"], world_up) > 0.99 and summary["up_source"] in ("floor", "z-up input")
+
+
+@pytest.mark.parametrize("option", [{"size": 640}, {"size": "0x0"}, {"max_frames": "abc"}, {"stride": 0},
+                                    {"fps": 0}, {"intrinsics": "both"}])
+def test_hostile_options_are_input_errors(room, tmp_path, option):
+    path = tmp_path / "s.sens"
+    if not path.exists():
+        export_sens(room, path, include_mesh=False)
+    with pytest.raises(InputError):
+        open_scan(str(path), **option)

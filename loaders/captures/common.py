@@ -81,7 +81,7 @@ def invert_rigid(T: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- sizes
 
 
-def parse_size(size, color_wh: tuple[int, int], depth_wh: tuple[int, int]) -> tuple[int, int]:
+def parse_size(size, color_wh: tuple[int, int], depth_wh: tuple[int, int], what: str = "size") -> tuple[int, int]:
     """The delivered (W, H): `"auto"` (colour reduced to ≤ 640 px on its long side, never below depth),
     `"color"`, `"depth"`, or an explicit `"WxH"` / (W, H)."""
     if isinstance(size, str) and size.strip().lower() in ("auto", "color", "colour", "depth"):
@@ -95,13 +95,13 @@ def parse_size(size, color_wh: tuple[int, int], depth_wh: tuple[int, int]) -> tu
             return tuple(color_wh)
         scale = max(AUTO_MAX_SIDE, max(depth_wh)) / long_side
         return int(round(color_wh[0] * scale)), int(round(color_wh[1] * scale))
-    parts = re.split(r"[,x\s]+", size.strip("()[] ")) if isinstance(size, str) else list(size)
     try:
+        parts = re.split(r"[,x\s]+", size.strip("()[] ")) if isinstance(size, str) else list(size)
         w, h = (int(float(p)) for p in parts)
-    except (TypeError, ValueError):
-        raise InputError(f"size must be auto, color, depth or WxH (e.g. 640x480), got {size!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{what} must be auto, color, depth or WxH (e.g. 640x480), got {size!r}") from None
     if w < 8 or h < 8 or w > 16384 or h > 16384:
-        raise InputError(f"size {w}x{h} is out of range; use 8..16384 pixels per side")
+        raise InputError(f"{what} {w}x{h} is out of range; use 8..16384 pixels per side")
     return w, h
 
 

@@ -442,7 +442,7 @@ def open_scannetpp(
     color_wh = (video.width, video.height)
     dsize = None
     if depth_size is not None:
-        dsize = parse_size(str(depth_size), color_wh, color_wh)
+        dsize = parse_size(str(depth_size), color_wh, color_wh, "depth_size")
     depth = DepthBin(folder / "depth.bin", color_wh, dsize, len(video))
     check_aspect(color_wh, depth.wh, str(folder))
     out_wh = parse_size(size, color_wh, depth.wh)

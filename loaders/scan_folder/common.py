@@ -228,16 +228,22 @@ class Skips:
 
 def select(ids: list, stride: int = 1, max_frames: int | None = None) -> list:
     """Every `stride`-th candidate id (before validity checks; `max_frames` is applied by the caller)."""
-    stride = int(stride)
+    try:
+        stride = int(stride)
+        count = None if max_frames is None else int(max_frames)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"stride and max_frames must be whole numbers, got {stride!r} and {max_frames!r}") from None
     if stride < 1:
         raise InputError(f"stride must be >= 1, got {stride}")
-    if max_frames is not None and int(max_frames) < 1:
+    if count is not None and count < 1:
         raise InputError(f"max_frames must be >= 1, got {max_frames}")
     return ids[::stride]
 
 
 def synthetic_stamp(frame_id: int, fps: float) -> int:
     """Nanosecond stamp for a layout without timestamps: frame id at `fps`."""
+    if not float(fps) > 0:
+        raise InputError(f"fps must be a positive number of frames per second, got {fps!r}")
     return int(round(frame_id * 1e9 / float(fps)))
 
 
