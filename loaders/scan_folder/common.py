@@ -20,12 +20,15 @@ import numpy as np
 from loaders.codec import imread
 from loaders.codec import reason as decode_reason
 from search3d_rec.errors import FrameReadError, InputError
-from search3d_rec.scan import FrameInfo, Mesh, Scan
+from search3d_rec.scan import FrameInfo, GroundTruth, Mesh, Scan
 
 log = logging.getLogger("search3d_rec")
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png")
 DEFAULT_FPS = 30.0  # stamps are synthesised at this rate for layouts that store none
+# Per-vertex ground truth as the scan-folder exporter writes it (`<name>_gt.npz`).
+GT_ARRAYS = ("object_instance", "part_instance", "object_class", "part_class", "material", "color_name")
+GT_LABELS = ("object_labels", "part_labels", "material_labels", "color_labels")
 
 
 # ---------------------------------------------------------------------------------------------- paths
@@ -225,16 +228,22 @@ class Skips:
 
 def select(ids: list, stride: int = 1, max_frames: int | None = None) -> list:
     """Every `stride`-th candidate id (before validity checks; `max_frames` is applied by the caller)."""
-    stride = int(stride)
+    try:
+        stride = int(stride)
+        count = None if max_frames is None else int(max_frames)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"stride and max_frames must be whole numbers, got {stride!r} and {max_frames!r}") from None
     if stride < 1:
         raise InputError(f"stride must be >= 1, got {stride}")
-    if max_frames is not None and int(max_frames) < 1:
+    if count is not None and count < 1:
         raise InputError(f"max_frames must be >= 1, got {max_frames}")
     return ids[::stride]
 
 
 def synthetic_stamp(frame_id: int, fps: float) -> int:
     """Nanosecond stamp for a layout without timestamps: frame id at `fps`."""
+    if not float(fps) > 0:
+        raise InputError(f"fps must be a positive number of frames per second, got {fps!r}")
     return int(round(frame_id * 1e9 / float(fps)))
 
 
@@ -298,3 +307,80 @@ def _load_obj(path: Path) -> Mesh:
         c = np.array(colors, dtype=np.float64)
         rgb = np.clip(np.round(c * 255.0 if c.max() <= 1.0 else c), 0, 255).astype(np.uint8)
     return Mesh(np.array(vertices), np.array(faces, dtype=np.int64).reshape(-1, 3), rgb)
+
+
+# ---------------------------------------------------------------------------------------------- beside a scene
+
+
+def find_mesh(folder: Path, preferred: str) -> Mesh | None:
+    """`preferred` in `folder`, else the folder's only `*.ply`, read in file vertex order; None without one."""
+    path = folder / preferred
+    if not path.is_file():
+        path = single_file(folder, "*.ply")
+    return read_mesh(path) if path is not None else None
+
+
+def read_gt(folder: Path, mesh: Mesh, scene: str | None = None) -> GroundTruth | None:
+    """`<name>_gt.npz` (as written by the exporter) when there is exactly one and it fits the mesh, else
+    ScanNet's own annotation of `scene` (`read_scannet_gt`) when it lies in the folder."""
+    path = single_file(folder, "*_gt.npz")
+    if path is None:
+        return read_scannet_gt(folder, scene or folder.name, mesh)
+    with np.load(path, allow_pickle=False) as z:
+        missing = [k for k in GT_ARRAYS + GT_LABELS if k not in z]
+        if missing:
+            raise InputError(f"{path} lacks {', '.join(missing)}; re-export the scan")
+        arrays = {k: z[k].astype(np.int32) for k in GT_ARRAYS}
+        labels = {k: [str(s) for s in z[k].tolist()] for k in GT_LABELS}
+    if any(a.shape != (mesh.num_vertices,) for a in arrays.values()):
+        raise InputError(
+            f"{path} does not have one entry per mesh vertex ({mesh.num_vertices}); re-export the scan"
+        )
+    return GroundTruth(**arrays, **labels)
+
+
+SCANNET_STRUCTURE = ("wall", "floor", "ceiling")
+
+
+def read_scannet_gt(folder: Path, scene: str, mesh: Mesh) -> GroundTruth | None:
+    """ScanNet's object annotation of `<scene>_vh_clean_2.ply`: `<scene>_vh_clean_2.0.010000.segs.json`
+    (`segIndices`, one segment id per vertex) and `<scene>.aggregation.json` (or `_vh_clean.aggregation.json`;
+    `segGroups` of `objectId`, `label`, `segments`). Objects are the groups (walls, floors and ceilings keep
+    their class but belong to no object); ScanNet has no parts, materials or colours (all −1)."""
+    import json
+
+    segs_path = folder / f"{scene}_vh_clean_2.0.010000.segs.json"
+    agg_path = next((p for p in (folder / f"{scene}.aggregation.json", folder / f"{scene}_vh_clean.aggregation.json")
+                     if p.is_file()), None)
+    if not segs_path.is_file() or agg_path is None:
+        return None
+    try:
+        seg = np.asarray(json.loads(segs_path.read_text())["segIndices"], dtype=np.int64)
+        groups = json.loads(agg_path.read_text())["segGroups"]
+        entries = [(int(g.get("objectId", g.get("id"))), str(g["label"]), [int(s) for s in g["segments"]])
+                   for g in groups]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"cannot read ScanNet's annotation {segs_path.name} / {agg_path.name} ({err})") from None
+    if seg.shape != (mesh.num_vertices,):
+        raise InputError(
+            f"{segs_path.name} has {seg.size} entries but the mesh has {mesh.num_vertices} vertices; "
+            "they are not of the same scan"
+        )
+    labels = sorted({label for _, label, _ in entries})
+    index = {label: k for k, label in enumerate(labels)}
+    ids, inverse = np.unique(seg, return_inverse=True)
+    seg_object = np.full(ids.size, -1, np.int32)
+    seg_class = np.full(ids.size, -1, np.int32)
+    position = {int(v): k for k, v in enumerate(ids)}
+    for object_id, label, segments in entries:
+        for s in segments:
+            k = position.get(s)
+            if k is None:
+                continue
+            seg_class[k] = index[label]
+            seg_object[k] = -1 if label.lower() in SCANNET_STRUCTURE else object_id
+    none = np.full(mesh.num_vertices, -1, np.int32)
+    return GroundTruth(
+        seg_object[inverse], none.copy(), seg_class[inverse], none.copy(), none.copy(), none.copy(),
+        object_labels=labels, part_labels=[], material_labels=[], color_labels=[],
+    )
