@@ -9,7 +9,7 @@ rooms: 30–60 cm drift against 1 cm at 6 m), voxel 0.04 m — set explicitly, b
 lower adaptive threshold (initial 0.3 m, min motion 0.02 m) instead of the LiDAR defaults.
 
 Scans with a LiDAR are posed from it instead when `estimate_poses` is given a `LidarSource` (the sweeps
-and the LiDAR → camera mount; an MCAP log provides one, `loaders.mcap.lidar.scan_lidar`): KISS-ICP runs
+and the LiDAR → camera mount; an MCAP log provides one, `loaders.robotlog.lidar.scan_lidar`): KISS-ICP runs
 on the sweeps with `LIDAR_SETTINGS` (max range 25 m, voxel 0.1 m set explicitly, deskew only when the
 cloud has per-point times), and each camera pose is the LiDAR pose interpolated at the camera stamp
 (lerp + slerp, never extrapolated) composed with the LiDAR → camera transform. This module reads no
@@ -126,7 +126,7 @@ def estimate_poses(
 ) -> Scan:
     """The scan with KISS-ICP poses; frames with too few depth points are skipped and counted.
 
-    With a `lidar` source (`loaders.mcap.lidar.scan_lidar` gives one for MCAP logs with a PointCloud2
+    With a `lidar` source (`loaders.robotlog.lidar.scan_lidar` gives one for MCAP logs with a PointCloud2
     topic) the poses come from LiDAR odometry (`lidar_poses`), else from the depth images. Either way the
     first frame keeps its input pose when it has one (else `initial_pose`, else identity / the first
     LiDAR sweep's frame). A scan its loader already posed from its LiDAR is returned as it is."""

@@ -14,9 +14,10 @@ from loaders.export.rig import BASE_TO_CAMERA_LINK, BASE_TO_LIDAR, CAMERA_LINK_T
 from loaders.export.ros2_messages import Ros2LogWriter, ros_camera_info, ros_image, ros_pointcloud2
 from loaders.kiss_icp import LIDAR_POSE_SOURCE, absolute_trajectory_error, estimate_poses
 from loaders.mcap.describe import describe_mcap
-from loaders.mcap.lidar import lidar_poses_for_scan, scan_lidar
-from loaders.mcap.pointcloud import pointcloud2_points, pointcloud2_xyz
+from loaders.mcap.lidar import lidar_poses_for_scan
 from loaders.mcap.reader import open_mcap
+from loaders.robotlog.lidar import scan_lidar
+from loaders.robotlog.pointcloud import pointcloud2_points, pointcloud2_xyz
 from search3d_rec.errors import InputError
 
 START_NS = 1_700_000_000 * 1_000_000_000  # export_mcap's default first stamp

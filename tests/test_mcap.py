@@ -18,16 +18,16 @@ from loaders.export.ros2_messages import (
     ros_tf,
     ros_transform,
 )
-from loaders.mcap.decode import (
+from loaders.mcap.describe import describe_mcap
+from loaders.mcap.reader import open_mcap
+from loaders.robotlog.decode import (
     decode_compressed,
     decode_compressed_depth,
     decode_raw,
     parse_compressed_format,
     rvl_decode,
 )
-from loaders.mcap.describe import describe_mcap
-from loaders.mcap.reader import open_mcap
-from loaders.mcap.topics import associate, namespace
+from loaders.robotlog.topics import associate, namespace
 from loaders.tf_tree import make_transform
 from search3d_rec.atomic import atomic_output
 from search3d_rec.errors import InputError
@@ -549,7 +549,7 @@ def test_rectified_topic_uses_P_and_calibration_size_is_scaled(tmp_path):
 def test_pointcloud2_xyz():
     from types import SimpleNamespace
 
-    from loaders.mcap.pointcloud import pointcloud2_xyz
+    from loaders.robotlog.pointcloud import pointcloud2_xyz
 
     pts = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("i", "<u1"), ("pad", "V3")])
     pts["x"], pts["y"], pts["z"] = [1, 2, np.nan], [4, 5, 6], [7, 8, 9]
@@ -569,7 +569,7 @@ def test_pointcloud2_xyz():
     ],
 )
 def test_undistort_maps_sample_the_distorted_image(model, D):
-    from loaders.mcap.undistort import undistort_maps
+    from loaders.robotlog.undistort import undistort_maps
 
     newK = K * [[0.8], [0.8], [1]]
     map_x, map_y = undistort_maps(K, np.array(D), model, (W, H), newK)
@@ -701,7 +701,7 @@ def test_scan_pickles_and_reads_from_threads(tmp_path):
 
 
 def test_cdr_header_fast_path_both_byte_orders():
-    from loaders.mcap.decode import cdr_header
+    from loaders.robotlog.decode import cdr_header
 
     for order, kind in (("<", 1), (">", 0)):
         frame = b"/cam_optical\x00"

@@ -8,7 +8,7 @@ import struct
 import cv2
 import numpy as np
 
-from loaders.mcap.decode import COMPRESSED_DEPTH_HEADER
+from loaders.robotlog.decode import COMPRESSED_DEPTH_HEADER
 from search3d_rec.errors import InputError
 
 # --- ROS 2 message definitions (rosbag2 "ros2msg" concatenation) -------------------------------
@@ -66,7 +66,7 @@ def inverse_depth_quantise(depth_m: np.ndarray, depth_max: float = 10.0, z0: flo
 
 
 def rvl_encode(values: np.ndarray) -> bytes:
-    """RVL-encode uint16 values (row-major), the inverse of `loaders.mcap.decode.rvl_decode`."""
+    """RVL-encode uint16 values (row-major), the inverse of `loaders.robotlog.decode.rvl_decode`."""
     v = np.asarray(values, dtype=np.uint16).ravel()
     if v.size == 0:
         return b""

@@ -8,8 +8,8 @@ import os
 import struct
 import threading
 
-from loaders.mcap.decode import MessageDecoders
-from loaders.mcap.index import LogIndex, MsgRef
+from loaders.mcap.decoders import MessageDecoders
+from loaders.robotlog.index import LogIndex, MsgRef
 
 
 class MessageReader:
@@ -66,7 +66,7 @@ class MessageReader:
 
     def decode(self, ref: MsgRef):
         record = self._record(ref)
-        _, schema, encoding = self._index.channels[ref.file][record.channel_id]
+        _, schema, encoding = self._index.extra["channels"][ref.file][record.channel_id]
         with self._lock:
             decoders = self._decoders.setdefault(ref.file, MessageDecoders())
         return decoders.decode(schema, encoding, record.data)

@@ -78,7 +78,7 @@ def open_input(args: argparse.Namespace):
     scan = open_scan(args.input, loader=args.loader, **loader_options(args))
     if args.poses == "kiss-icp":
         from loaders.kiss_icp import estimate_poses
-        from loaders.mcap.lidar import scan_lidar
+        from loaders.robotlog.lidar import scan_lidar
 
         scan = estimate_poses(scan, lidar=scan_lidar(scan))
     return scan

@@ -10,10 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from loaders.kiss_icp import LIDAR_POSE_SOURCE
-from loaders.mcap.decode import (
-    CameraModel,
-)
-from loaders.mcap.index import IMAGE_KINDS, LogIndex, MsgRef, TopicInfo
+from loaders.robotlog.decode import CameraModel
+from loaders.robotlog.index import IMAGE_KINDS, LogIndex, MsgRef, TopicInfo
 from loaders.tf_tree import TfBuffer, TfLookupError, clean_frame
 from loaders.timesync import associate as associate_stamps
 from search3d_rec.errors import InputError

@@ -1,7 +1,7 @@
-"""Decoding for robot-log messages: image encodings, JPEG/PNG, compressedDepth (PNG and RVL), the fields
-of image / calibration / transform / pose messages (ROS 2 and Foxglove), and the per-file message
-decoders. Pure functions over bytes, decoded messages and numpy arrays (PointCloud2 in `pointcloud`, lens
-undistortion and depth registration in `undistort`).
+"""Decoding for robot-log messages, whatever container they came in (MCAP, rosbag2, ROS 1 bag): image
+encodings, JPEG/PNG, compressedDepth (PNG and RVL), and the fields of image / calibration / transform /
+pose messages (ROS 1, ROS 2 and Foxglove). Pure functions over bytes, decoded messages and numpy arrays
+(PointCloud2 in `pointcloud`, lens undistortion and depth registration in `undistort`).
 
 Colour comes out as (H, W, 3) uint8 RGB; depth as (H, W) float32 metres with 0 = invalid.
 """
@@ -270,6 +270,13 @@ class CameraModel:
         return any(abs(d) > 0 for d in self.D)
 
 
+def ros1_header(data: bytes) -> tuple[int, str]:
+    """(stamp ns, frame_id) of a ROS 1 message that starts with std_msgs/Header (seq, stamp, frame_id),
+    without decoding the rest."""
+    _, sec, nsec, n = struct.unpack_from("<IIII", data, 0)
+    return sec * 1_000_000_000 + nsec, bytes(data[16 : 16 + n]).decode("utf-8", "replace")
+
+
 def cdr_header(data: bytes) -> tuple[int, str]:
     """(stamp ns, frame_id) of a CDR message that starts with std_msgs/Header (or foxglove_msgs time +
     frame_id), without decoding the rest."""
@@ -357,28 +364,3 @@ def pose_of(msg) -> tuple[int, str, str, np.ndarray]:
     p, q = pose.position, pose.orientation
     T = make_transform([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
     return stamp_ns(msg), msg.header.frame_id, clean_frame(getattr(msg, "child_frame_id", "")), T
-
-
-# --- messages ----------------------------------------------------------------------------------
-
-
-class MessageDecoders:
-    """ROS 2 (CDR) and protobuf message decoders for one file (schema ids are per file), cached per schema."""
-
-    def __init__(self) -> None:
-        from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
-        from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
-
-        self._factories = (Ros2Decoders(), ProtobufDecoders())
-        self._cache: dict[int, object] = {}
-
-    def decode(self, schema, message_encoding: str, data: bytes):
-        fn = self._cache.get(schema.id)
-        if fn is None:
-            fn = next(
-                (d for fac in self._factories if (d := fac.decoder_for(message_encoding, schema))), None
-            )
-            if fn is None:
-                raise ValueError(f"no decoder for {schema.name} ({message_encoding})")
-            self._cache[schema.id] = fn
-        return fn(data)
