@@ -26,6 +26,7 @@ BUILTIN_MODULES = (
     "loaders.scan_folder.redwood",
     "loaders.scan_folder.tum",
     "loaders.mcap.reader",
+    "loaders.rosbag.reader",
     "loaders.colmap",
 )
 

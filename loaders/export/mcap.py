@@ -109,7 +109,7 @@ def export_mcap(
         )
     spec = (lidar if isinstance(lidar, LidarSpec) else LidarSpec()) if lidar else None
     stamps = frame_stamps(scan, start_ns, fps)
-    options = _Options(
+    options = RosOptions(
         compressed,
         compressed_depth,
         depth_encoding,
@@ -129,7 +129,7 @@ def export_mcap(
 
 
 @dataclass(frozen=True)
-class _Options:
+class RosOptions:
     compressed: bool
     compressed_depth: str | None
     depth_encoding: str
@@ -143,7 +143,7 @@ class _Options:
     lidar: LidarSpec | None = None
 
 
-def _depth_payload(depth: np.ndarray, o: _Options) -> tuple[str, object, str]:
+def _depth_payload(depth: np.ndarray, o: RosOptions) -> tuple[str, object, str]:
     """('compressed', data, format) or ('raw', pixels, encoding) for one depth image."""
     if o.compressed_depth:
         data, fmt = encode_compressed_depth(depth, o.depth_encoding, o.compressed_depth, o.depth_max, o.z0)
@@ -153,8 +153,15 @@ def _depth_payload(depth: np.ndarray, o: _Options) -> tuple[str, object, str]:
     return "raw", np.where(depth > 0, depth, np.nan).astype(np.float32), "32FC1"
 
 
-def _write_ros2(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options) -> None:
+def _write_ros2(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: RosOptions) -> None:
     log = Ros2LogWriter(f)
+    write_ros2_messages(scan, stamps, log, o)
+    log.finish()
+
+
+def write_ros2_messages(scan: Scan, stamps: dict[int, int], log, o: RosOptions) -> None:
+    """The ROS 2 profile's messages (as plain dicts) through `log.write(topic, type, message, log_time)`:
+    what every ROS container writer (MCAP, rosbag2, ROS 1 bag) records for a scan."""
     color_topic = "/camera/color/image_raw" + ("/compressed" if o.compressed else "")
     depth_base = "/camera/aligned_depth_to_color"
     depth_topic = depth_base + "/image_raw" + ("/compressedDepth" if o.compressed_depth else "")
@@ -214,10 +221,9 @@ def _write_ros2(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options) ->
             ros_camera_info(d_stamp, OPTICAL, frame.K, w, h),
             d_stamp + o.latency_ns,
         )
-    log.finish()
 
 
-def _write_foxglove(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: _Options) -> None:
+def _write_foxglove(scan: Scan, stamps: dict[int, int], f: BinaryIO, o: RosOptions) -> None:
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform

@@ -43,7 +43,13 @@ def detect(path: str) -> bool:
     p = Path(path)
     if p.is_dir():
         return (p / "metadata.yaml").is_file() and any(p.glob("*.mcap"))
-    return p.suffix.lower() == ".mcap"
+    if p.suffix.lower() == ".mcap":
+        return True
+    try:
+        with open(p, "rb") as f:
+            return f.read(len(MAGIC)) == MAGIC
+    except OSError:
+        return False
 
 
 # --- the index ---------------------------------------------------------------------------------

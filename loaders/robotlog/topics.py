@@ -180,8 +180,8 @@ def _pose_tree(index: LogIndex, camera: str, options: dict) -> tuple[TfBuffer, s
         for stamp, parent, child, T in index.poses[pose_topic]:
             tf.add_matrix(parent or "world", child or body_default, stamp, T)
     world = clean_frame(options.get("world_frame") or "") or None
-    if len(tf) == 0 and world is None:
-        return tf, None, ""
+    if world is None and all(static for _, _, static, _ in tf.edges()):
+        return tf, None, ""  # only sensor mounts (or no TF at all): the frames have no poses
     root = tf.root_of(camera)
     if world is None:
         if camera not in tf or not tf.is_dynamic_path(camera):

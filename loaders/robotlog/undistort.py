@@ -18,9 +18,25 @@ def undistort_maps(K: np.ndarray, D: np.ndarray, model: str, size: tuple[int, in
         return cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), new_K, size, cv2.CV_32FC1)
     if model in ("plumb_bob", "rational_polynomial", ""):
         return cv2.initUndistortRectifyMap(K, D, None, new_K, size, cv2.CV_32FC1)
+    if model == "inverse_brown_conrady":  # librealsense: the polynomial maps distorted → undistorted
+        return _inverse_brown_conrady_maps(K, D, size, new_K)
     raise InputError(
-        f"unsupported distortion model {model!r}; supported: plumb_bob, rational_polynomial, equidistant"
+        f"unsupported distortion model {model!r}; supported: plumb_bob, rational_polynomial, equidistant, "
+        "inverse_brown_conrady"
     )
+
+
+def _inverse_brown_conrady_maps(K: np.ndarray, D: np.ndarray, size: tuple[int, int], new_K: np.ndarray):
+    """Maps for a camera whose Brown polynomial takes distorted normalised points to undistorted ones
+    (librealsense's "Inverse Brown Conrady"): the distorted point of each output pixel is the one the
+    polynomial sends onto it, which `cv2.undistortPoints` solves for (it inverts that very polynomial)."""
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    x = (u - new_K[0, 2]) / new_K[0, 0]
+    y = (v - new_K[1, 2]) / new_K[1, 1]
+    pixels = np.stack([K[0, 0] * x + K[0, 2], K[1, 1] * y + K[1, 2]], -1).reshape(-1, 1, 2)
+    distorted = cv2.undistortPoints(pixels, K, np.asarray(D, np.float64)[:5], P=K).reshape(h, w, 2)
+    return distorted[..., 0].astype(np.float32), distorted[..., 1].astype(np.float32)
 
 
 def remap(image: np.ndarray, maps, nearest: bool) -> np.ndarray:
