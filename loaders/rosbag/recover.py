@@ -48,7 +48,7 @@ def reindex_ros1(path: Path, why: str):
         cid = header.get_uint32("conn")
         if cid in connections:
             return
-        inner = Header.read(io.BytesIO(data))
+        inner = Header.read(io.BytesIO(len(data).to_bytes(4, "little") + data))  # the fields, length-prefixed
         connections[cid] = Connection(
             cid,
             header.get_string("topic"),
@@ -82,12 +82,11 @@ def reindex_ros1(path: Path, why: str):
         if op == RecordType.CHUNK:
             compression = header.get_string("compression")
             raw = bio.read(available)
-            if available < length and compression != "none":
-                lost_chunks += 1
-                truncated_at = start
-                break
+            decompress = decompressors.get(compression)
+            if available < length and compression in PARTIAL:
+                decompress = PARTIAL[compression]  # the complete blocks before the cut
             try:
-                data = decompressors[compression](raw)
+                data = decompress(raw)
             except Exception:
                 lost_chunks += 1
                 if available < length:
@@ -96,7 +95,7 @@ def reindex_ros1(path: Path, why: str):
                 continue
             complete = _walk_chunk(data, start, connection, indexes)
             cut_records += complete[1]
-            reader.chunks[start] = Chunk(available, datapos, decompressors[compression])
+            reader.chunks[start] = Chunk(available, datapos, decompress)
             if available < length:
                 truncated_at = start
                 break
@@ -121,6 +120,21 @@ def reindex_ros1(path: Path, why: str):
     if cut_records:
         notes.append(f"{cut_records} incomplete record(s) at the end of a chunk were skipped")
     return reader, notes
+
+
+def _lz4_partial(raw: bytes) -> bytes:
+    import lz4.frame
+
+    return lz4.frame.LZ4FrameDecompressor().decompress(raw)
+
+
+def _bz2_partial(raw: bytes) -> bytes:
+    import bz2
+
+    return bz2.BZ2Decompressor().decompress(raw)
+
+
+PARTIAL = {"lz4": _lz4_partial, "bz2": _bz2_partial, "none": lambda raw: raw}
 
 
 def _walk_chunk(data: bytes, chunk_pos: int, connection, indexes) -> tuple[int, int]:

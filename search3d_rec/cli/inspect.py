@@ -31,24 +31,42 @@ def run(args: argparse.Namespace) -> int:
         return 0
     description = describe_scan(scan, per_frame=args.json)
     description["runnable"] = True
-    if scan.loader == "mcap":
-        from loaders.mcap.describe import describe_mcap
+    from search3d_rec.cli.log_overview import LOG_INDEXERS, describe_robot_log
 
-        description["mcap"] = describe_mcap(args.input, **loader_options(args))
+    if scan.loader in LOG_INDEXERS:
+        description["mcap"] = describe_robot_log(args.input, scan.loader, loader_options(args))
     if args.json:
         print(dumps(description))
     else:
         print(format_description(description))
         if "mcap" in description:
             print(format_mcap(description["mcap"]))
+        print(format_conventions(description.get("metadata") or {}))
     return 0
+
+
+def format_conventions(meta: dict) -> str:
+    """Resolutions, depth units, camera convention and what the loader converted (when it says)."""
+    from search3d_rec.cli.console import one_line
+
+    lines = []
+    if meta.get("color_resolution") or meta.get("depth_resolution"):
+        res = ["x".join(map(str, meta[k])) if meta.get(k) else "-" for k in ("color_resolution", "depth_resolution")]
+        lines.append(f"colour / depth  {res[0]} / {res[1]}")
+    if meta.get("depth_units"):
+        lines.append(f"depth units  {one_line(str(meta['depth_units']))}")
+    if meta.get("camera_convention"):
+        lines.append(f"camera       {one_line(str(meta['camera_convention']))}")
+    for item in meta.get("converted") or []:
+        lines.append(f"converted    {one_line(str(item))}")
+    return "\n".join(lines)
 
 
 def format_mcap(d: dict) -> str:
     """The MCAP topics table and the auto-detected topic choice."""
     from search3d_rec.cli.console import one_line
 
-    lines = ["MCAP topics:"]
+    lines = [f"{d.get('container', 'mcap')} topics:"]
     for topic in d.get("topics", []):
         lines.append(
             f"  {one_line(topic.get('topic'), 80)}  {one_line(topic.get('type'), 60)}  {topic.get('count')} msgs"

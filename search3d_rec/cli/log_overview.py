@@ -1,14 +1,32 @@
 """`inspect` on a robot log that `run` cannot use (no camera, no depth, ...): still show what is there.
 
-A ROS 2 log with only /odom, /tf and /amcl_pose is a valid log, just not one the method can run on, so
+A ROS log with only /odom, /tf and /amcl_pose is a valid log, just not one the method can run on, so
 `inspect` prints its topic table (types, counts, rates), its TF frames and one line saying why `run` would
-refuse it, and exits 0; `--json` carries the same with `"runnable": false` and the reason.
+refuse it, and exits 0; `--json` carries the same with `"runnable": false` and the reason. This holds for
+every robot-log container (MCAP, rosbag2 sqlite3, ROS 1 bags).
 """
 
 from __future__ import annotations
 
 from search3d_rec.cli.console import one_line
 from search3d_rec.errors import InputError
+
+# robot-log loader → the function that indexes such a log (module, name)
+LOG_INDEXERS = {
+    "mcap": ("loaders.mcap.index", "index_for"),
+    "rosbag2": ("loaders.rosbag.reader", "index_for_rosbag2"),
+    "rosbag1": ("loaders.rosbag.reader", "index_for_rosbag1"),
+}
+
+
+def describe_robot_log(uri: str, loader: str, options: dict) -> dict:
+    """`loaders.robotlog.describe.describe_log` of a robot log opened by the named loader."""
+    from importlib import import_module
+
+    from loaders.robotlog.describe import describe_log
+
+    module, name = LOG_INDEXERS[loader]
+    return describe_log(getattr(import_module(module), name)(uri), uri, **options)
 
 
 def unrunnable_log(uri: str, loader: str | None, options: dict, err: InputError) -> dict | None:
@@ -19,19 +37,17 @@ def unrunnable_log(uri: str, loader: str | None, options: dict, err: InputError)
         spec = find_loader(str(uri), loader)
     except InputError:
         return None
-    if spec.name != "mcap":
+    if spec.name not in LOG_INDEXERS:
         return None
-    from loaders.mcap.describe import describe_mcap
-
     try:
-        description = describe_mcap(uri, **options)
+        description = describe_robot_log(uri, spec.name, options)
     except InputError:
         return None
     if not description.get("topics"):
         return None  # nothing readable at all: the loader's error says why
     return {
         "input": str(uri),
-        "loader": "mcap",
+        "loader": spec.name,
         "runnable": False,
         "reason": one_line(str(err)),
         "mcap": description,
@@ -40,20 +56,20 @@ def unrunnable_log(uri: str, loader: str | None, options: dict, err: InputError)
 
 def format_overview(d: dict) -> str:
     """Topic table, TF frames and the reason `run` would refuse the log."""
-    mcap = d["mcap"]
+    log = d["mcap"]
     lines = [
-        f"{one_line(d['input'], 120)}  (mcap: {mcap.get('messages', 0)} messages, "
-        f"{mcap.get('duration_s', 0.0):.1f} s)",
-        "MCAP topics:",
+        f"{one_line(d['input'], 120)}  ({d['loader']}: {log.get('messages', 0)} messages, "
+        f"{log.get('duration_s', 0.0):.1f} s)",
+        "topics:",
     ]
-    for topic in mcap.get("topics", []):
+    for topic in log.get("topics", []):
         lines.append(
             f"  {one_line(topic.get('topic'), 80)}  {one_line(topic.get('type'), 60)}  {topic.get('count')} msgs"
             f"  {topic.get('rate_hz') or 0:.1f} Hz"
         )
-    frames = mcap.get("tf_frames") or []
+    frames = log.get("tf_frames") or []
     lines.append("TF frames: " + (", ".join(one_line(f, 60) for f in frames) or "none"))
-    if mcap.get("damage"):
-        lines.append(f"damage: {one_line(mcap['damage'])}")
+    if log.get("damage"):
+        lines.append(f"damage: {one_line(log['damage'])}")
     lines.append(f"runnable: no — {d['reason']}")
     return "\n".join(lines)

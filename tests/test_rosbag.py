@@ -1,0 +1,277 @@
+"""rosbag2 sqlite3 (.db3, folders) and ROS 1 bags through the shared robot-log layer: round trips written
+by rosbags' own writers, a RealSense Viewer layout written message by message with rosbags' typestore,
+detection by content, damaged files, and the image-less bag's topic list."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import sqlite3
+
+import numpy as np
+import pytest
+from roundtrip import ROOM, camera_centre_error, proposal_quality
+
+from loaders import find_loader, open_scan
+from loaders.export.rosbag import export_rosbag
+from search3d_rec.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def room():
+    return open_scan(ROOM)
+
+
+@pytest.fixture(scope="module")
+def bags(room, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bags")
+    return {
+        "db3": export_rosbag(room, out / "room.db3"),
+        "rosbag2": export_rosbag(room, out / "room_rb2"),
+        "bag": export_rosbag(room, out / "room.bag"),
+    }
+
+
+@pytest.mark.parametrize("kind", ["db3", "rosbag2", "bag"])
+def test_round_trip_frames_poses_pixels(room, bags, kind):
+    scan = open_scan(str(bags[kind]))
+    assert scan.loader == ("rosbag1" if kind == "bag" else "rosbag2")
+    assert len(scan) == len(room) and scan.pose_source.startswith("tf")
+    assert camera_centre_error(room, scan) < 1e-3
+    for a, b in zip(room.infos, scan.infos, strict=True):
+        assert np.allclose(a.cam_to_world, b.cam_to_world, atol=1e-6) and np.allclose(a.K, b.K)
+    for k in (0, len(room) - 1):
+        np.testing.assert_array_equal(room[k].color, scan[k].color)
+        assert np.abs(room[k].depth - scan[k].depth).max() <= 0.0005 + 1e-6  # millimetre rounding
+
+
+@pytest.mark.parametrize(
+    "kind, options",
+    [("db3", dict(compressed=True, compressed_depth="png")), ("bag", dict(compressed=True, compressed_depth="rvl"))],
+)
+def test_compressed_images_in_bags(room, tmp_path, kind, options):
+    path = export_rosbag(room, tmp_path / f"room.{kind}", **options)
+    scan = open_scan(str(path))
+    assert len(scan) == len(room)
+    frame = scan[3]
+    assert np.abs(frame.color.astype(int) - room[3].color).mean() < 6  # JPEG
+    assert np.abs(frame.depth - room[3].depth).max() <= 0.0005 + 1e-6
+
+
+def test_same_objects_as_the_direct_run(room, bags):
+    """Recall / precision against the ground truth within 0.02 of the direct run, on every bag format."""
+    direct = proposal_quality(room.with_mesh(None), room)
+    assert direct[0] > 0.5
+    for kind, path in bags.items():
+        got = proposal_quality(open_scan(str(path)), room)
+        assert abs(got[0] - direct[0]) <= 0.02 and abs(got[1] - direct[1]) <= 0.02, (kind, got, direct)
+
+
+def test_detection_by_content(bags, tmp_path):
+    for kind, name in (("db3", "rosbag2"), ("bag", "rosbag1")):
+        renamed = tmp_path / f"renamed_{kind}.dat"
+        shutil.copy(bags[kind], renamed)
+        assert find_loader(str(renamed)).name == name
+    assert find_loader(str(bags["rosbag2"])).name == "rosbag2"
+    fake = tmp_path / "fake.bag"
+    fake.write_bytes(b"not a bag at all\n" * 10)
+    with pytest.raises(InputError, match="not a ROS 1 bag"):
+        open_scan(str(fake))
+
+
+def test_inspect_reports_units_conventions_and_container(bags):
+    from loaders.robotlog.describe import describe_log
+    from loaders.rosbag.reader import index_for_rosbag1
+
+    d = describe_log(index_for_rosbag1(bags["bag"]), bags["bag"])
+    chosen = d["chosen"]
+    assert d["container"] == "rosbag1" and chosen["frames"] == 12
+    assert chosen["depth_units"].startswith("0.001 m") and "optical" in chosen["camera_convention"]
+    assert chosen["color_resolution"] == [160, 120] and chosen["depth_resolution"] == [160, 120]
+
+
+# --- a RealSense Viewer recording, written message by message ---------------------------------------
+
+RS_W, RS_H, RS_DW, RS_DH = 160, 120, 80, 60
+BASELINE = 0.015  # colour 15 mm to the right of depth, as on a D435
+UNITS = 0.0001  # 0.1 mm depth units (a D405-style setting): raw 15000 = 1.5 m
+
+
+def write_realsense_bag(path, frames=3, units=UNITS, distortion="Brown Conrady"):
+    """The topic layout librealsense's recorder writes (ros_writer.cpp), with rosbags' ROS 1 writer."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+
+    def header(stamp_ns):
+        return Header(seq=0, stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id="")
+
+    def info(w, h, f):
+        K = np.array([f, 0, (w - 1) / 2, 0, f, (h - 1) / 2, 0, 0, 1], np.float64)
+        roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        return T["sensor_msgs/msg/CameraInfo"](
+            header=header(0), height=h, width=w, distortion_model=distortion, D=np.zeros(5), K=K,
+            R=np.zeros(9), P=np.zeros(12), binning_x=0, binning_y=0, roi=roi,
+        )
+
+    def transform(x):
+        V, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+        return T["geometry_msgs/msg/Transform"](translation=V(x=x, y=0.0, z=0.0), rotation=Q(x=0.0, y=0.0, z=0.0, w=1.0))
+
+    depth = np.full((RS_DH, RS_DW), round(1.5 / units), np.uint16)
+    color = np.zeros((RS_H, RS_W, 3), np.uint8)
+    color[:, RS_W // 2 :] = (200, 40, 40)
+    with Writer(path) as w:
+        def conn(topic, typ):
+            return w.add_connection(topic, typ, typestore=ts)
+
+        c = {
+            "version": conn("/file_version", "std_msgs/msg/UInt32"),
+            "units": conn("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32"),
+            "d_info": conn("/device_0/sensor_0/Depth_0/info/camera_info", "sensor_msgs/msg/CameraInfo"),
+            "c_info": conn("/device_0/sensor_1/Color_0/info/camera_info", "sensor_msgs/msg/CameraInfo"),
+            "d_tf": conn("/device_0/sensor_0/Depth_0/tf/0", "geometry_msgs/msg/Transform"),
+            "c_tf": conn("/device_0/sensor_1/Color_0/tf/0", "geometry_msgs/msg/Transform"),
+            "depth": conn("/device_0/sensor_0/Depth_0/image/data", "sensor_msgs/msg/Image"),
+            "color": conn("/device_0/sensor_1/Color_0/image/data", "sensor_msgs/msg/Image"),
+            "meta": conn("/device_0/sensor_0/Depth_0/image/metadata", "diagnostic_msgs/msg/KeyValue"),
+        }
+
+        def put(key, msg, t):
+            w.write(c[key], t, ts.serialize_ros1(msg, c[key].msgtype))
+
+        put("version", T["std_msgs/msg/UInt32"](data=3), 0)
+        put("units", T["std_msgs/msg/Float32"](data=units), 0)
+        put("d_info", info(RS_DW, RS_DH, 50.0), 0)
+        put("c_info", info(RS_W, RS_H, 100.0), 0)
+        put("d_tf", transform(0.0), 0)
+        # extrinsics stream → reference (depth): a point in colour coordinates is 15 mm further right in depth's
+        put("c_tf", transform(BASELINE), 0)
+        for k in range(frames):
+            t = 1_000_000 + k * 33_333_333
+            image = T["sensor_msgs/msg/Image"]
+            put("depth", image(header=header(t), height=RS_DH, width=RS_DW, encoding="mono16", is_bigendian=0,
+                               step=RS_DW * 2, data=depth.view(np.uint8).ravel()), t)
+            put("color", image(header=header(t + 2_000_000), height=RS_H, width=RS_W, encoding="rgb8",
+                               is_bigendian=0, step=RS_W * 3, data=color.ravel()), t + 2_000_000)
+            put("meta", T["diagnostic_msgs/msg/KeyValue"](key="frame_counter", value=str(k)), t)
+    return path
+
+
+def test_realsense_bag_opens_without_flags(tmp_path, caplog):
+    path = write_realsense_bag(tmp_path / "d435.bag")
+    with caplog.at_level(logging.WARNING, logger="search3d_rec"):
+        scan = open_scan(str(path))
+    assert scan.loader == "rosbag1" and len(scan) == 3
+    meta = scan.metadata
+    assert meta["rgb_topic"] == "/device_0/sensor_1/Color_0/image/data"
+    assert meta["depth_topic"] == "/device_0/sensor_0/Depth_0/image/data"
+    assert meta["depth_aligned"] is False and meta["camera_frame"] == "device_0/sensor_1/Color_0"
+    assert any("depth units 0.0001" in c for c in meta["converted"])
+    assert all(info.cam_to_world is None for info in scan.infos)  # no motion stream: unposed, KISS-ICP can pose it
+    assert any("no poses" in r.message for r in caplog.records)
+    frame = scan[0]
+    assert frame.depth.shape == (RS_DH, RS_DW) and frame.color.shape == (RS_DH, RS_DW, 3)
+    valid = frame.depth[frame.depth > 0]
+    assert valid.size > 0.8 * frame.depth.size and np.allclose(valid, 1.5, atol=1e-4)  # 15000 × 0.1 mm
+    # registered into colour: the depth camera sits 15 mm left, i.e. 0.5 px at 1.5 m with f = 50 px;
+    # a plane stays a plane, and the principal point and focal length are colour's, scaled to 80 × 60
+    assert np.allclose(scan.infos[0].K[0, 0], 50.0) and np.allclose(scan.infos[0].K[0, 2], 39.75)
+
+
+def test_realsense_inverse_brown_conrady_is_accepted(tmp_path):
+    scan = open_scan(str(write_realsense_bag(tmp_path / "d455.bag", frames=2, units=0.001,
+                                             distortion="Inverse Brown Conrady")))
+    assert len(scan) == 2 and np.allclose(scan[1].depth[scan[1].depth > 0], 1.5)
+
+
+# --- damaged files ---------------------------------------------------------------------------------
+
+
+def test_bag_cut_mid_chunk_reads_what_is_there(bags, tmp_path, caplog):
+    data = bags["bag"].read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    with caplog.at_level(logging.WARNING, logger="search3d_rec"):
+        scan = open_scan(str(cut))
+    assert 3 <= len(scan) < 12 and sum(1 for _ in scan) == len(scan)
+    damage = [r.message for r in caplog.records if "damaged log" in r.message]
+    assert len(damage) == 1 and "cut off" in damage[0] and "re-indexed" in damage[0]
+
+
+def test_lz4_bag_cut_keeps_complete_blocks(room, tmp_path):
+    path = export_rosbag(room, tmp_path / "room_lz4.bag", ros1_compression="lz4")
+    data = path.read_bytes()
+    cut = tmp_path / "cut_lz4.bag"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    scan = open_scan(str(cut))
+    assert 3 <= len(scan) < 12
+    np.testing.assert_array_equal(scan[0].color, room[0].color)
+
+
+def test_bag_with_nothing_readable_is_one_line(bags, tmp_path):
+    cut = tmp_path / "head.bag"
+    cut.write_bytes(bags["bag"].read_bytes()[:5000])
+    with pytest.raises(InputError, match="damaged and no message could be read"):
+        open_scan(str(cut))
+
+
+def test_corrupt_db3_is_read_row_by_row(bags, tmp_path, caplog):
+    raw = bytearray(bags["db3"].read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 8192] = np.random.default_rng(0).integers(0, 256, 8192, dtype=np.uint8).tobytes()
+    bad = tmp_path / "corrupt.db3"
+    bad.write_bytes(bytes(raw))
+    with caplog.at_level(logging.WARNING, logger="search3d_rec"):
+        scan = open_scan(str(bad))
+    assert 8 <= len(scan) <= 12 and sum(1 for _ in scan) == len(scan)
+    damage = [r.message for r in caplog.records if "damaged log" in r.message]
+    assert len(damage) == 1 and "row by row" in damage[0]
+
+
+def test_truncated_db3_is_one_line(bags, tmp_path):
+    bad = tmp_path / "half.db3"
+    bad.write_bytes(bags["db3"].read_bytes()[: bags["db3"].stat().st_size // 2])
+    with pytest.raises(InputError, match="not a readable rosbag2 sqlite3 database"):
+        open_scan(str(bad))
+
+
+def test_locked_db3_reads_the_committed_messages(bags, tmp_path, caplog):
+    locked = tmp_path / "locked.db3"
+    shutil.copy(bags["db3"], locked)
+    writer = sqlite3.connect(locked, isolation_level=None)
+    try:
+        writer.execute("BEGIN EXCLUSIVE")
+        writer.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (1, 5, x'00')")
+        with caplog.at_level(logging.WARNING, logger="search3d_rec"):
+            scan = open_scan(str(locked))
+        assert len(scan) == 12 and scan[5].depth.shape == (120, 160)
+    finally:
+        writer.execute("ROLLBACK")
+        writer.close()
+    damage = [r.message for r in caplog.records if "damaged log" in r.message]
+    assert len(damage) == 1 and "locked" in damage[0]
+
+
+# --- a bag without images ----------------------------------------------------------------------------
+
+
+def test_inspect_of_an_image_less_bag_lists_its_topics(tmp_path, capsys):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from search3d_rec.cli import main
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    path = tmp_path / "nav"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        odom = w.add_connection("/odom_speed", "std_msgs/msg/Float32", typestore=ts)
+        for k in range(5):
+            w.write(odom, 10 + k, ts.serialize_cdr(T["std_msgs/msg/Float32"](data=float(k)), odom.msgtype))
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "/odom_speed" in out and "std_msgs/msg/Float32" in out and "runnable: no" in out
