@@ -27,6 +27,7 @@ BUILTIN_MODULES = (
     "loaders.scan_folder.tum",
     "loaders.mcap.reader",
     "loaders.rosbag.reader",
+    "loaders.rrd.reader",
     "loaders.colmap",
 )
 

@@ -35,12 +35,20 @@ def run(args: argparse.Namespace) -> int:
 
     if scan.loader in LOG_INDEXERS:
         description["mcap"] = describe_robot_log(args.input, scan.loader, loader_options(args))
+    if scan.loader == "rrd":
+        from loaders.rrd.reader import describe_rrd
+
+        description["rrd"] = describe_rrd(args.input)
     if args.json:
         print(dumps(description))
     else:
         print(format_description(description))
         if "mcap" in description:
             print(format_mcap(description["mcap"]))
+        if "rrd" in description:
+            from search3d_rec.cli.log_overview import format_rrd
+
+            print(format_rrd(description["rrd"]))
         print(format_conventions(description.get("metadata") or {}))
     return 0
 

@@ -37,6 +37,8 @@ def unrunnable_log(uri: str, loader: str | None, options: dict, err: InputError)
         spec = find_loader(str(uri), loader)
     except InputError:
         return None
+    if spec.name == "rrd":
+        return _unrunnable_rrd(uri, err)
     if spec.name not in LOG_INDEXERS:
         return None
     try:
@@ -54,8 +56,36 @@ def unrunnable_log(uri: str, loader: str | None, options: dict, err: InputError)
     }
 
 
+def _unrunnable_rrd(uri: str, err: InputError) -> dict | None:
+    from loaders.rrd.reader import describe_rrd
+
+    try:
+        description = describe_rrd(uri)
+    except InputError:
+        return None
+    return {"input": str(uri), "loader": "rrd", "runnable": False, "reason": one_line(str(err)), "rrd": description}
+
+
+def format_rrd(r: dict) -> str:
+    """A recording's camera candidates and timelines."""
+    lines = [f"timelines: {', '.join(f'{k} ({v})' for k, v in r.get('timelines', {}).items()) or 'none'}"]
+    cams = r.get("cameras") or []
+    lines.append("cameras (--opt camera=…):" if cams else "cameras: none (a Pinhole with a colour and a depth image below it)")
+    for c in cams:
+        lines.append(
+            f"  {one_line(c['camera'], 80)}  colour {one_line(c['color'], 60)}  depth {one_line(c['depth'], 60)}"
+            f"  timelines {', '.join(c['timelines']) or 'none'}"
+        )
+    if r.get("damage"):
+        lines.append(f"damage: {one_line(r['damage'])}")
+    return "\n".join(lines)
+
+
 def format_overview(d: dict) -> str:
     """Topic table, TF frames and the reason `run` would refuse the log."""
+    if "rrd" in d:
+        return "\n".join([f"{one_line(d['input'], 120)}  (rrd: {d['rrd'].get('chunks', 0)} chunks)",
+                          format_rrd(d["rrd"]), f"runnable: no — {d['reason']}"])
     log = d["mcap"]
     lines = [
         f"{one_line(d['input'], 120)}  ({d['loader']}: {log.get('messages', 0)} messages, "
