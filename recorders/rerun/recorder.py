@@ -71,6 +71,7 @@ class RerunRecorder(CameraLogging, MergeLogging):
         depth: str = "png",
         merge_every: int = 24,
         partial: str | os.PathLike | None = None,
+        stdout: bool = False,
     ) -> None:
         """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
 
@@ -100,7 +101,7 @@ class RerunRecorder(CameraLogging, MergeLogging):
         self._notes: list[str] = []
 
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port, partial=partial)
+        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port, partial=partial, stdout=stdout)
         self.rec.log(P.ROOT, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.rec.log(P.CAMERA, rr.TransformAxes3D(0.15), static=True)
 
@@ -349,6 +350,18 @@ class RerunRecorder(CameraLogging, MergeLogging):
         self._ensure_scene(mesh)
         self._at(stage=6, query=index)
         log_query(self.rec, result, mesh, hierarchy, self.rotation)
+
+    # ------------------------------------------------------------------ a saved scene
+
+    def record_scene(self, mesh: Mesh, hierarchy: Hierarchy, source: str, notes: dict[str, Any] | None = None) -> None:
+        """A scene file's content as a run records it: the mesh, objects, segments and both feature layers
+        (query-ready: every colour layer of the run except the merge replay and the heatmaps)."""
+        self._info.update(notes or {})
+        self.on_geometry(mesh, source)
+        self.on_objects(mesh, hierarchy.object_ids)
+        self.on_segments(mesh, hierarchy)
+        self.on_features(mesh, hierarchy, "objects")
+        self.on_features(mesh, hierarchy, "segments")
 
     # ------------------------------------------------------------------ summary and close
 

@@ -32,11 +32,18 @@ class Sinks:
         port: int = 9876,
         blueprint: rrb.Blueprint | None = None,
         partial: str | os.PathLike | None = None,
+        stdout: bool = False,
     ) -> None:
         """`partial`: write to this temporary file and leave renaming it to the caller (who commits all of
-        a command's outputs together); by default `finish()` renames it."""
+        a command's outputs together); by default `finish()` renames it. `stdout`: write the recording to
+        standard output (a Rerun data-loader plugin), and nowhere else."""
+        if stdout:
+            self.out = self.partial = self.viewer = self.server = None
+            self.rename = False
+            rec.stdout(default_blueprint=blueprint)
+            return
         if out is None and not serve and not spawn:
-            raise ValueError("RerunRecorder needs an output file, serve=True or spawn=True")
+            raise ValueError("RerunRecorder needs an output file, serve=True, spawn=True or stdout=True")
         self.out = Path(out) if out is not None else None
         self.rename = partial is None
         if partial is not None:
