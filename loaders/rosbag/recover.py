@@ -112,14 +112,20 @@ def reindex_ros1(path: Path, why: str):
         )
     reader.connections = [c._replace(msgcount=len(indexes[c.id])) for c in connections.values()]
     reader.indexes = {c.id: sorted(IndexData(*e) for e in indexes[c.id]) for c in connections.values()}
-    notes = [f"{path.name}: its index is unusable ({why}); re-indexed from the chunks"]
+    notes = [f"index unusable ({_plain(why)}), re-indexed from its chunks"]
     if truncated_at is not None:
-        notes.append(f"{path.name} is cut off at byte {size} (the record at byte {truncated_at} is incomplete)")
+        notes.append(f"cut off at byte {size} (the record at byte {truncated_at} is incomplete)")
     if lost_chunks:
         notes.append(f"{lost_chunks} chunk(s) could not be decompressed and were skipped")
     if cut_records:
         notes.append(f"{cut_records} incomplete record(s) at the end of a chunk were skipped")
     return reader, notes
+
+
+def _plain(text: str) -> str:
+    """rosbags' error text without its tuple punctuation, short."""
+    text = text.replace("('", "").replace("',)", "").replace('("', "").replace('",)', "")
+    return " ".join(text.split())[:80]
 
 
 def _lz4_partial(raw: bytes) -> bytes:

@@ -205,8 +205,7 @@ def _note_open_writer(index: LogIndex, path: Path) -> None:
         side = path.with_name(path.name + suffix)
         if side.is_file() and side.stat().st_size > 0:
             index.damage.notes.append(
-                f"{path.name} is locked or was not closed ({side.name}, {side.stat().st_size} bytes, beside "
-                "it): only its committed messages are read"
+                f"{path.name} locked or not closed ({side.name} beside it): only its committed messages are read"
             )
 
 
@@ -276,10 +275,7 @@ def _salvage_sqlite(index: LogIndex, file_i: int, reader, store, why: str) -> No
             continue
         cid, log_time, data = got
         _add_sqlite(index, conns[cid], int(log_time), data, MsgRef(file_i, -1, row, int(log_time), 0), store)
-    index.damage.notes.append(
-        f"{index.files[file_i].name}: the database is damaged ({why}); read row by row, {bad} unreadable "
-        "row(s) skipped"
-    )
+    index.damage.notes.append(f"database damaged ({why[:60]}): read row by row, {bad} unreadable row(s) skipped")
 
 
 # --- random access ------------------------------------------------------------------------------------

@@ -280,6 +280,8 @@ class RrdPixels:
             raise FrameReadError(f"frame {info.index} is not in this recording's index")
         with self._lock:
             try:
+                for number in sorted({fp.color.chunk, fp.depth.chunk}):  # forward, so one pass serves both
+                    self._batch(number)
                 color = decode_color(self.color_arch, self._batch(fp.color.chunk), fp.color.row)
                 depth = decode_depth(self.depth_arch, self._batch(fp.depth.chunk), fp.depth.row, fp.meter)
             except FrameReadError:

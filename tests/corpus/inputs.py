@@ -78,6 +78,9 @@ def build_base(root: Path) -> dict[str, Path]:
         "mcap": root / "log.mcap",
         "mcap_jpeg": root / "log_jpeg.mcap",
         "nav_mcap": root / "nav_only.mcap",
+        "bag": root / "log.bag",
+        "db3": root / "log.db3",
+        "rrd": root / "log.rrd",
         "scene": root / "scene.s3d",
     }
     export_scan_folder(scan, base["folder"], include_mesh=False, color_format="png")
@@ -85,6 +88,12 @@ def build_base(root: Path) -> dict[str, Path]:
     export_scan_folder(scan, base["folder_mesh"], include_mesh=True, color_format="png")
     export_mcap(scan, base["mcap"])
     export_mcap(scan, base["mcap_jpeg"], compressed=True)
+    from loaders.export.rosbag import export_rosbag
+    from loaders.export.rrd import export_rrd
+
+    export_rosbag(scan, base["bag"])
+    export_rosbag(scan, base["db3"])
+    export_rrd(scan, base["rrd"], timelines=("frame",))
     write_nav_only_log(base["nav_mcap"])
     build_scene(base["folder"], base["scene"])
     return base
@@ -212,6 +221,34 @@ def png_crc_error(path: Path) -> None:
     at = data.index(b"IDAT") + 4 + 2
     data[at] ^= 0xFF
     path.write_bytes(bytes(data))
+
+
+def corrupt_middle(path: Path, size: int = 8192) -> None:
+    """Overwrite `size` bytes in the middle of a file with seeded noise (a damaged disk page)."""
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + size] = np.random.default_rng(0).integers(0, 256, size, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+
+
+def with_hot_journal(path: Path) -> None:
+    """The database as a writer left it when it was killed mid-transaction: a hot -journal beside it."""
+    import shutil
+    import sqlite3
+
+    work = path.with_name(path.name + ".live")
+    shutil.copy(path, work)
+    con = sqlite3.connect(work, isolation_level=None)
+    try:
+        con.execute("PRAGMA cache_size=1")
+        con.execute("BEGIN EXCLUSIVE")
+        con.execute("INSERT INTO messages(topic_id, timestamp, data) VALUES (1, 5, x'00')")
+        shutil.copy(work.with_name(work.name + "-journal"), path.with_name(path.name + "-journal"))
+    finally:
+        con.execute("ROLLBACK")
+        con.close()
+        work.unlink(missing_ok=True)
+        work.with_name(work.name + "-journal").unlink(missing_ok=True)
 
 
 def truncate_file(path: Path, fraction: float) -> None:
