@@ -170,7 +170,7 @@ def open_sqlite(path: Path):
         reader.open()
     except ReaderError as err:
         raise InputError(
-            f"{path.name} is not a readable rosbag2 sqlite3 database ({_short(err)}); re-copy the "
+            f"{path.name} is not a readable rosbag2 sqlite3 database ({_short(err).replace(str(path), path.name)}); re-copy the "
             "recording, or run `sqlite3 FILE .recover` on a copy"
         ) from None
     return reader

@@ -88,17 +88,19 @@ def build_index(path: Path) -> RrdIndex:
     from rerun.chunk import RrdReader
 
     try:
-        with warnings.catch_warnings():  # "no footer": informational, the stream is read either way
-            warnings.simplefilter("ignore")
+        with warnings.catch_warnings(record=True) as said:  # the SDK's warnings become the damage note
+            warnings.simplefilter("always")
             reader = RrdReader(str(path))
             recordings = reader.recordings()
             stream = reader.stream()
     except Exception as err:  # the SDK's own words: not an rrd, a newer/older format, cut off
         raise InputError(
-            f"Rerun {_sdk()} cannot read {path.name} ({' '.join(str(err).split())[:160]}): the recording is cut "
+            f"Rerun {_sdk()} cannot read {path.name} ({_said(err, path)}): the recording is cut "
             "off or damaged, or from another Rerun version (`rerun rrd verify` / `rerun rrd migrate` say which)"
         ) from None
     index = RrdIndex(path)
+    if any("footer" in str(w.message) for w in said):
+        index.damage = "no footer (the recording was not closed, or its end is cut off); every complete message was read"
     if recordings:
         index.application_id, index.recording_id = recordings[0].application_id, recordings[0].recording_id
     try:
@@ -127,11 +129,17 @@ def build_index(path: Path) -> RrdIndex:
     except Exception as err:
         if not index.rows:
             raise InputError(
-                f"{path.name} could not be read by Rerun ({' '.join(str(err).split())[:160]}); the recording is "
+                f"{path.name} could not be read by Rerun ({_said(err, path)}); the recording is "
                 "damaged or cut off — `rerun rrd verify` says more"
             ) from None
-        index.damage = f"the stream ends after {index.chunks} chunk(s): {' '.join(str(err).split())[:160]}"
+        index.damage += ("; " if index.damage else "") + f"the stream ends after {index.chunks} chunk(s): {_said(err, path)}"
     return index
+
+
+def _said(err: Exception, path: Path) -> str:
+    """The SDK's error, on one line, without the machine's path."""
+    text = " ".join(str(err).split()).replace(str(path), path.name).replace(f" at {path.name}", "")
+    return text[:140]
 
 
 def _first(value):

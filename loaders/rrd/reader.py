@@ -16,6 +16,7 @@ from __future__ import annotations
 import bisect
 import logging
 import threading
+import warnings
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -263,7 +264,9 @@ class RrdPixels:
         from rerun.chunk import RrdReader
 
         if self._stream is None or number < self._position:
-            self._stream, self._position = iter(RrdReader(str(self.path)).stream()), -1
+            with warnings.catch_warnings():  # "no footer": already reported when the file was indexed
+                warnings.simplefilter("ignore")
+                self._stream, self._position = iter(RrdReader(str(self.path)).stream()), -1
         for chunk in self._stream:
             self._position += 1
             if self._position == number:

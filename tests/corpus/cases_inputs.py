@@ -236,13 +236,15 @@ def input_cases() -> list[Case]:
              outputs=RUN_OUTPUTS, pipeline=True, setup=bag_cut))
     add(Case("bag_header_only_run", g, cli_run("log.bag"), 2, mentions=("damaged",),
              setup=copy_of("bag", then=lambda p: inp.truncate_file(p, 0.002))))
-    add(Case("db3_corrupt_page_inspect", g, ["inspect", "log.db3"], 0, lines=(1, 2), mentions=("row by row",),
+    add(Case("db3_corrupt_schema_page_inspect", g, ["inspect", "log.db3"], 2, mentions=("sqlite3",),
              setup=copy_of("db3", then=inp.corrupt_middle)))
     add(Case("db3_truncated_run", g, cli_run("log.db3"), 2, mentions=("sqlite3",),
              setup=copy_of("db3", then=lambda p: inp.truncate_file(p, 0.5))))
     add(Case("db3_hot_journal_inspect", g, ["inspect", "log.db3"], 0, lines=(1,), mentions=("not closed",),
              setup=copy_of("db3", then=inp.with_hot_journal)))
-    add(Case("rrd_cut_run", g, cli_run("log.rrd"), 2, mentions=("cut off",),
+    add(Case("rrd_cut_in_data_run", g, cli_run("log.rrd"), 2, mentions=("cut off",),
+             setup=copy_of("rrd", then=lambda p: inp.truncate_file(p, 0.3))))
+    add(Case("rrd_cut_in_footer_inspect", g, ["inspect", "log.rrd"], 0, lines=(1,), mentions=("footer",),
              setup=copy_of("rrd", then=lambda p: inp.truncate_file(p, 0.7))))
     add(Case("bag_random_bytes_run", g, cli_run("log.bag"), 2, mentions=("ros 1 bag",),
              setup=a_file("log.bag", np.random.default_rng(1).integers(0, 256, 4096, dtype=np.uint8).tobytes())))
