@@ -45,15 +45,16 @@ def add_input_arguments(p: argparse.ArgumentParser) -> None:
     """The positional input and the options that pick and configure its loader."""
     p.add_argument(
         "input",
-        help="a scan folder, an .mcap file or rosbag2 folder, a COLMAP model, or 'synthetic[:kind?seed=..]'",
+        help="a scan folder, a robot log (.mcap, .db3, .bag, rosbag2 folder), a Rerun .rrd, a COLMAP model, "
+        "or 'synthetic[:kind?seed=..]'",
     )
     p.add_argument("--loader", help="force a loader by name instead of detecting it from the input")
-    p.add_argument("--rgb-topic", dest="rgb_topic", help="MCAP: colour image topic")
-    p.add_argument("--depth-topic", dest="depth_topic", help="MCAP: depth image topic")
-    p.add_argument("--camera-info-topic", dest="camera_info_topic", help="MCAP: camera info topic")
-    p.add_argument("--world-frame", dest="world_frame", help="MCAP: TF frame to express poses in")
+    p.add_argument("--rgb-topic", dest="rgb_topic", help="robot logs: colour image topic")
+    p.add_argument("--depth-topic", dest="depth_topic", help="robot logs: depth image topic")
+    p.add_argument("--camera-info-topic", dest="camera_info_topic", help="robot logs: camera info topic")
+    p.add_argument("--world-frame", dest="world_frame", help="robot logs: TF frame to express poses in")
     p.add_argument(
-        "--pose-topic", dest="pose_topic", help="MCAP: PoseStamped/Odometry topic when there is no TF"
+        "--pose-topic", dest="pose_topic", help="robot logs: PoseStamped/Odometry topic when there is no TF"
     )
     p.add_argument(
         "--poses",

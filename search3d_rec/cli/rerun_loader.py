@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             scene.mesh,
             scene.hierarchy,
             "scene file",
-            {"scene file": path, "encoder": scene.encoder_name,
+            {"scene file": Path(path).name, "encoder": scene.encoder_name,
              "objects": scene.hierarchy.num_objects, "segments": scene.hierarchy.num_segments},
         )
     sys.stdout.flush()
