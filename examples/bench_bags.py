@@ -1,4 +1,5 @@
-"""Reading speed of the bag loaders (rosbag2 sqlite3 `.db3`, ROS 1 `.bag`) and of `.rrd` input at 640×480.
+"""Reading speed of the bag loaders (rosbag2 sqlite3 `.db3`, ROS 1 `.bag`) and of `.rrd` input at 640×480
+(MCAP with the same content as a reference: every robot log shares one decoder).
 
     python examples/bench_bags.py --frames 300 --out-dir bench_bags/
 
@@ -28,6 +29,7 @@ VARIANTS = {
     "bag jpeg+png": ("room_jpeg.bag", dict(fmt="bag", compressed=True, compressed_depth="png")),
     "bag raw lz4": ("room_lz4.bag", dict(fmt="bag", ros1_compression="lz4")),
     "rrd jpeg+u16": ("room.rrd", dict(fmt="rrd")),
+    "mcap jpeg+png": ("room_jpeg.mcap", dict(fmt="mcap", compressed=True, compressed_depth="png")),  # reference
 }
 
 
@@ -80,6 +82,10 @@ def main() -> None:
             pass
         elif fmt == "rrd":
             export_rrd(scan, path, timelines=("frame",))
+        elif fmt == "mcap":
+            from loaders.export.mcap import export_mcap
+
+            export_mcap(scan, path, **options)
         else:
             export_rosbag(scan, path, fmt, **options)
         write_s = time.perf_counter() - t

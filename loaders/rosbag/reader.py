@@ -29,7 +29,7 @@ def detect_rosbag2(path: str) -> bool:
         meta = p / "metadata.yaml"
         if meta.is_file() and "sqlite3" in meta.read_text(errors="replace"):
             return True
-        return any(f.suffix == ".db3" or _sqlite_bag(f) for f in p.iterdir() if f.is_file())
+        return any(p.glob("*.db3"))
     return p.suffix.lower() == ".db3" or _sqlite_bag(p)
 
 

@@ -249,6 +249,8 @@ class RrdPixels:
         self._stream = None
         self._position = -1
         self._cache: dict[int, object] = {}
+        self._needed: set[int] | None = None
+        self._cache_bytes = 0
         self._lock = threading.Lock()
 
     def __getstate__(self) -> dict:
@@ -258,22 +260,32 @@ class RrdPixels:
         self.__dict__.update(state)
         self._reset()
 
+    CACHE_BYTES = 256 << 20  # decoded chunks kept: colour and depth rows of a frame sit in different chunks
+
     def _batch(self, number: int):
-        if number in self._cache:
-            return self._cache[number]
+        """The record batch of chunk `number`. Walking forward, every chunk that holds a frame's image is
+        kept (least recently used out first beyond CACHE_BYTES), so reading in order is one pass."""
         from rerun.chunk import RrdReader
 
+        if number in self._cache:
+            self._cache[number] = self._cache.pop(number)  # most recently used last
+            return self._cache[number]
+        if self._needed is None:
+            self._needed = {r.chunk for fp in self.frames.values() for r in (fp.color, fp.depth)}
         if self._stream is None or number < self._position:
             with warnings.catch_warnings():  # "no footer": already reported when the file was indexed
                 warnings.simplefilter("ignore")
                 self._stream, self._position = iter(RrdReader(str(self.path)).stream()), -1
         for chunk in self._stream:
             self._position += 1
+            if self._position not in self._needed:
+                continue
+            batch = chunk.to_record_batch()
+            self._cache[self._position] = batch
+            self._cache_bytes += batch.nbytes
+            while len(self._cache) > 2 and self._cache_bytes > self.CACHE_BYTES:
+                self._cache_bytes -= self._cache.pop(next(iter(self._cache))).nbytes
             if self._position == number:
-                batch = chunk.to_record_batch()
-                if len(self._cache) >= 4:
-                    self._cache.pop(next(iter(self._cache)))
-                self._cache[number] = batch
                 return batch
         raise FrameReadError(f"chunk {number} is missing from {self.path.name} (the file changed?)")
 
