@@ -53,9 +53,30 @@ def has_magic(path: Path, magic: bytes) -> bool:
 # --- types ---------------------------------------------------------------------------------------
 
 
-def typestore_for(connections, ros1: bool):
+_STORES: dict[tuple, object] = {}  # one typestore per bag file and process (its deserializers are compiled once)
+
+
+def typestore_for(connections, ros1: bool, key: object = None):
     """A rosbags typestore with the bag's own message definitions (ROS 1 bags and rosbag2 schema ≥ 4
-    embed them), falling back to the distribution's standard types (Noetic, Humble) for the rest."""
+    embed them), falling back to the distribution's standard types (Noetic, Humble) for the rest;
+    reused for the same `key` (the file) within a process."""
+    cache_key = (key, ros1, os.getpid())
+    if key is not None and cache_key in _STORES:
+        return _STORES[cache_key]
+    store = _typestore(connections, ros1)
+    if key is not None:
+        if len(_STORES) >= 8:
+            _STORES.pop(next(iter(_STORES)))
+        _STORES[cache_key] = store
+    return store
+
+
+def _file_key(path: Path) -> tuple:
+    st = path.stat()
+    return (str(path), st.st_size, st.st_mtime_ns)
+
+
+def _typestore(connections, ros1: bool):
     from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
     default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
@@ -131,7 +152,7 @@ def index_ros1(path: Path) -> LogIndex:
     index = LogIndex(files=[path], container="rosbag1", messages=BagMessages)
     index.damage.notes += notes
     try:
-        store = typestore_for(reader.connections, ros1=True)
+        store = typestore_for(reader.connections, ros1=True, key=_file_key(path))
         conns = {c.id: c for c in reader.connections}
         entries = sorted((e.chunk_pos, e.offset, e.time, cid) for cid, es in reader.indexes.items() for e in es)
         cache: dict = {}
@@ -187,7 +208,7 @@ def index_sqlite(files: list[Path]) -> LogIndex:
         _note_open_writer(index, path)
         reader = open_sqlite(path)
         try:
-            store = typestore_for(reader.connections, ros1=False)
+            store = typestore_for(reader.connections, ros1=False, key=_file_key(path))
             index.extra.setdefault("types", {}).update({c.id: c.msgtype for c in reader.connections})
             _walk_sqlite(index, file_i, reader, store)
         finally:
@@ -309,10 +330,10 @@ class BagMessages:
             path = self._index.files[file_i]
             if self._index.container == "rosbag1":
                 reader, _ = open_ros1(path)
-                self._stores[file_i] = typestore_for(reader.connections, ros1=True)
+                self._stores[file_i] = typestore_for(reader.connections, ros1=True, key=_file_key(path))
             else:
                 reader = open_sqlite(path)
-                self._stores[file_i] = typestore_for(reader.connections, ros1=False)
+                self._stores[file_i] = typestore_for(reader.connections, ros1=False, key=_file_key(path))
             self._readers[file_i] = reader
         return self._readers[file_i]
 
