@@ -101,3 +101,36 @@ def test_headless_viewer_shows_objects_and_merging(tmp_path):
 
     hues, share = _coloured(merging, HIGHLIGHT)
     assert hues >= 1 and share >= 0.01, (hues, share)  # the merged pair stands out from the dimmed rest
+
+
+def test_rerun_opens_a_scene_file_through_the_plugin(tmp_path, monkeypatch):
+    """`rerun scene.s3d`: the viewer runs `rerun-loader-search3d` (the installed one, else a shim for this
+    checkout) and shows the scene's objects with the run's blueprint."""
+    import contextlib
+    import io
+    import shutil
+    import stat
+    import sys
+    from pathlib import Path
+
+    from search3d_rec.cli import main
+
+    if rerun_executable() is None:
+        pytest.skip("no rerun executable in this environment")
+    scene = tmp_path / "scene.s3d"
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = main(["--quiet", "run", "synthetic:small?seed=1&frames=10&width=160&height=120", "--encoder", "demo",
+                     "--out", "", "--scene-out", str(scene)])
+    assert code == 0
+    if shutil.which("rerun-loader-search3d") is None:
+        bin_dir = tmp_path / "bin"
+        bin_dir.mkdir()
+        shim = bin_dir / "rerun-loader-search3d"
+        root = Path(__file__).resolve().parents[1]
+        shim.write_text(f'#!/bin/sh\nPYTHONPATH="{root}" exec "{sys.executable}" -m search3d_rec.cli.rerun_loader "$@"\n')
+        shim.chmod(shim.stat().st_mode | stat.S_IEXEC)
+        monkeypatch.setenv("PATH", f"{bin_dir}:{os.environ.get('PATH', '')}")
+    (objects,) = render_gallery(scene, tmp_path / "shots", [Shot("objects", "objects.png", view="objects")],
+                                max_size=640, settle=6.0)
+    hues, share = _coloured(objects)
+    assert hues >= 2 and share >= 0.03, (hues, share)  # object colours from the scene's layers
