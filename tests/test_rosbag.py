@@ -275,3 +275,57 @@ def test_inspect_of_an_image_less_bag_lists_its_topics(tmp_path, capsys):
     assert main(["inspect", str(path)]) == 0
     out = capsys.readouterr().out
     assert "/odom_speed" in out and "std_msgs/msg/Float32" in out and "runnable: no" in out
+
+
+def test_tum_style_ros1_bag_old_tf_leading_slashes_unaligned_float_depth(room, tmp_path):
+    """A ROS 1 bag as TUM RGB-D ships them: `tf/tfMessage` on /tf (ROS 1 had no /tf_static), frame ids with
+    a leading '/', 32FC1 depth in its own optical frame (registered into colour through TF)."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from loaders.export.ros2_messages import ros_camera_info, ros_image, ros_transform
+    from loaders.export.rosbag import build_message
+    from loaders.tf_tree import make_transform
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf/msg/tfMessage"))
+    rgb_to_depth = make_transform([0.025, 0.0, 0.0], [0, 0, 0, 1])  # depth optical frame 2.5 cm to the right
+    path = tmp_path / "rgbd_dataset_freiburg1_xyz.bag"
+    with Writer(path) as w:
+        conns = {}
+
+        def put(topic, typ, msg, t):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, typ, typestore=ts)
+            w.write(conns[topic], t, ts.serialize_ros1(build_message(ts, typ, msg), typ))
+
+        for k, frame in enumerate(room.iter_frames(range(4))):
+            t = 1_305_031_102 * 10**9 + k * 33_000_000
+            tfs = [ros_transform(t, "/world", "/openni_rgb_optical_frame", frame.cam_to_world),
+                   ros_transform(t, "/openni_rgb_optical_frame", "/openni_depth_optical_frame", rgb_to_depth)]
+            put("/tf", "tf/msg/tfMessage", {"transforms": tfs}, t)
+            h, w_ = frame.depth.shape
+            put("/camera/rgb/camera_info", "sensor_msgs/msg/CameraInfo",
+                ros_camera_info(t, "/openni_rgb_optical_frame", frame.K, w_, h), t)
+            put("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo",
+                ros_camera_info(t, "/openni_depth_optical_frame", frame.K, w_, h), t)
+            put("/camera/rgb/image_color", "sensor_msgs/msg/Image",
+                ros_image(t, "/openni_rgb_optical_frame", frame.color, "rgb8"), t)
+            # the depth image the depth camera 2.5 cm to the right saw is not at hand: a flat 2 m wall
+            wall = np.full((h, w_), 2.0, np.float32)
+            td = t + (5_000_000 if k == 3 else 0)  # the last depth comes after the last TF sample
+            put("/camera/depth/image", "sensor_msgs/msg/Image",
+                ros_image(td, "/openni_depth_optical_frame", wall, "32FC1"), td)
+    scan = open_scan(str(path))
+    # the last depth image is 5 ms after the last TF sample: skipped and counted, never extrapolated
+    assert scan.loader == "rosbag1" and len(scan) == 3
+    assert scan.metadata["skipped"] == {"no TF from depth to colour": 1}
+    assert scan.metadata["world_frame"] == "world" and scan.metadata["depth_aligned"] is False
+    assert np.allclose(scan.infos[2].cam_to_world, room.infos[2].cam_to_world, atol=1e-6)
+    depth = scan[1].depth
+    # registered into colour: still 2 m (a pure sideways shift), and the wall's left edge moved by
+    # f·b/z = K[0,0]·0.025/2 px into the image (the depth camera sees further right)
+    shift = room.infos[0].K[0, 0] * 0.025 / 2.0
+    assert np.allclose(depth[depth > 0], 2.0, atol=1e-5)
+    first_valid = int(np.argmax(depth[depth.shape[0] // 2] > 0))
+    assert abs(first_valid - shift) <= 1.5, (first_valid, shift)
