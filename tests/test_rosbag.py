@@ -67,12 +67,18 @@ def test_same_objects_as_the_direct_run(room, bags):
         assert abs(got[0] - direct[0]) <= 0.02 and abs(got[1] - direct[1]) <= 0.02, (kind, got, direct)
 
 
-def test_detection_by_content(bags, tmp_path):
+def test_detection_by_content(room, bags, tmp_path):
     for kind, name in (("db3", "rosbag2"), ("bag", "rosbag1")):
         renamed = tmp_path / f"renamed_{kind}.dat"
         shutil.copy(bags[kind], renamed)
         assert find_loader(str(renamed)).name == name
     assert find_loader(str(bags["rosbag2"])).name == "rosbag2"
+    from loaders.export.mcap import export_mcap
+
+    log = export_mcap(room.with_infos(room.infos[:2]), tmp_path / "log.mcap")
+    renamed = tmp_path / "log.data"
+    shutil.copy(log, renamed)
+    assert find_loader(str(renamed)).name == "mcap"
     fake = tmp_path / "fake.bag"
     fake.write_bytes(b"not a bag at all\n" * 10)
     with pytest.raises(InputError, match="not a ROS 1 bag"):
