@@ -99,7 +99,8 @@ def test_inspect_reports_units_conventions_and_container(bags):
 # --- a RealSense Viewer recording, written message by message ---------------------------------------
 
 RS_W, RS_H, RS_DW, RS_DH = 160, 120, 80, 60
-BASELINE = 0.015  # colour 15 mm to the right of depth, as on a D435
+BASELINE = 0.15  # colour 15 cm to the right of depth (10× a D435's, so the shift is 5 px at 1.5 m)
+BAND = (30, 50)  # depth columns that see the wall
 UNITS = 0.0001  # 0.1 mm depth units (a D405-style setting): raw 15000 = 1.5 m
 
 
@@ -127,7 +128,8 @@ def write_realsense_bag(path, frames=3, units=UNITS, distortion="Brown Conrady")
         V, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
         return T["geometry_msgs/msg/Transform"](translation=V(x=x, y=0.0, z=0.0), rotation=Q(x=0.0, y=0.0, z=0.0, w=1.0))
 
-    depth = np.full((RS_DH, RS_DW), round(1.5 / units), np.uint16)
+    depth = np.zeros((RS_DH, RS_DW), np.uint16)
+    depth[:, BAND[0] : BAND[1]] = round(1.5 / units)
     color = np.zeros((RS_H, RS_W, 3), np.uint8)
     color[:, RS_W // 2 :] = (200, 40, 40)
     with Writer(path) as w:
@@ -153,9 +155,9 @@ def write_realsense_bag(path, frames=3, units=UNITS, distortion="Brown Conrady")
         put("units", T["std_msgs/msg/Float32"](data=units), 0)
         put("d_info", info(RS_DW, RS_DH, 50.0), 0)
         put("c_info", info(RS_W, RS_H, 100.0), 0)
-        put("d_tf", transform(0.0), 0)
-        # extrinsics stream → reference (depth): a point in colour coordinates is 15 mm further right in depth's
-        put("c_tf", transform(BASELINE), 0)
+        put("d_tf", transform(0.0), 0)  # depth is its group's reference
+        # librealsense's extrinsics reference → stream: p_colour = p_depth + t, colour BASELINE to the right
+        put("c_tf", transform(-BASELINE), 0)
         for k in range(frames):
             t = 1_000_000 + k * 33_333_333
             image = T["sensor_msgs/msg/Image"]
@@ -182,10 +184,13 @@ def test_realsense_bag_opens_without_flags(tmp_path, caplog):
     frame = scan[0]
     assert frame.depth.shape == (RS_DH, RS_DW) and frame.color.shape == (RS_DH, RS_DW, 3)
     valid = frame.depth[frame.depth > 0]
-    assert valid.size > 0.8 * frame.depth.size and np.allclose(valid, 1.5, atol=1e-4)  # 15000 × 0.1 mm
-    # registered into colour: the depth camera sits 15 mm left, i.e. 0.5 px at 1.5 m with f = 50 px;
-    # a plane stays a plane, and the principal point and focal length are colour's, scaled to 80 × 60
-    assert np.allclose(scan.infos[0].K[0, 0], 50.0) and np.allclose(scan.infos[0].K[0, 2], 39.75)
+    assert np.allclose(valid, 1.5, atol=1e-4)  # 15000 × 0.1 mm
+    # registered into colour (K: colour's, scaled to 80 × 60): seen from 15 cm further right the band moves
+    # left by f·b/z = 50 · 0.15 / 1.5 = 5 px (and −0.25 px for colour's principal point, 39.75 vs 39.5)
+    K = scan.infos[0].K
+    assert np.allclose(K[0, 0], 50.0) and np.allclose(K[0, 2], 39.75)
+    cols = np.flatnonzero(frame.depth[RS_DH // 2] > 0)
+    assert abs(cols[0] - (BAND[0] - 5.25)) <= 1 and abs(cols[-1] + 1 - (BAND[1] - 5.25)) <= 1.5, cols  # ±1 px splat
 
 
 def test_realsense_inverse_brown_conrady_is_accepted(tmp_path):

@@ -3,8 +3,9 @@
 librealsense writes one stream per `/device_<d>/sensor_<s>/<Stream>_<i>/` prefix: `image/data`
 (sensor_msgs/Image; depth `mono16` in the sensor's depth units, no frame id), `info/camera_info`
 (K and D from its intrinsics, the distortion named by librealsense — "Brown Conrady", "Inverse Brown
-Conrady", …; no P) and `tf/<group>` (geometry_msgs/Transform: the stream's extrinsics to the reference of
-its extrinsics group, points stream → reference), and each sensor's options on
+Conrady", …; no P) and `tf/<group>` (geometry_msgs/Transform: the extrinsics from its extrinsics group's
+reference stream to it, p_stream = R·p_ref + t, as `device::get_extrinsics` returns them), and each
+sensor's options on
 `/device_<d>/sensor_<s>/option/<name>/value` (std_msgs/Float32; "Depth Units" in metres per unit).
 Here each stream becomes a TF frame (`device_0/sensor_1/Color_0`) whose static edge to its group's
 reference is the extrinsic, so that unaligned depth is registered into colour like any ROS camera pair;
@@ -19,6 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from loaders.robotlog.index import LogIndex
+from loaders.tf_tree import make_transform
 
 STREAM = re.compile(r"^/(device_\d+)/(sensor_\d+)/([A-Za-z]+_\d+)/")
 EXTRINSIC = re.compile(r"^/(device_\d+)/(sensor_\d+)/([A-Za-z]+_\d+)/tf/(?:ref_)?(\d+)$")
@@ -83,7 +85,10 @@ def apply_realsense(index: LogIndex) -> None:
                 for stamp, model in index.camera_infos[topic]
             ]
     for (device, sensor, stream), (group, t, q) in sorted(store["extrinsics"].items()):
-        index.tf.add(f"{device}/extrinsics_{group}", f"{device}/{sensor}/{stream}", 0, t, q, static=True)
+        # librealsense records reference → stream (p_stream = R p_ref + t); TF wants the stream's pose in
+        # the reference (T_ref_stream), so each stream hangs below its group's reference frame
+        T_ref_stream = np.linalg.inv(make_transform(t, q))
+        index.tf.add_matrix(f"{device}/extrinsics_{group}", f"{device}/{sensor}/{stream}", 0, T_ref_stream, static=True)
     if store["extrinsics"]:
         converted.append("stream extrinsics (tf/N) as static TF edges to their group's reference")
     index.conversions += converted
