@@ -26,6 +26,8 @@ BUILTIN_MODULES = (
     "loaders.scan_folder.redwood",
     "loaders.scan_folder.tum",
     "loaders.mcap.reader",
+    "loaders.rosbag.reader",
+    "loaders.rrd.reader",
     "loaders.colmap",
     "loaders.captures.sens",
     "loaders.captures.record3d",
