@@ -107,8 +107,13 @@ class SegmentDepth:
     def __call__(self, frame: Frame) -> np.ndarray:
         """The depth the segmenter sees for `frame` (the fusion's visibility test keeps the sensor's: on
         Kinect-model frames, visibility from the rendered depth changed part AP50 by -1.2 points, noise)."""
-        sensor = fill_holes(frame.depth, self.fill_px) if self.fill_px else frame.depth
         if not self.renders or frame.cam_to_world is None:
-            return sensor
+            return self.filled(frame.depth)
         rendered = self.render(frame.K, frame.cam_to_world, frame.width, frame.height)
-        return np.where(rendered > 0, rendered, sensor).astype(np.float32)
+        missed = rendered <= 0
+        if not missed.any():
+            return rendered
+        return np.where(missed, self.filled(frame.depth), rendered).astype(np.float32)
+
+    def filled(self, depth: np.ndarray) -> np.ndarray:
+        return fill_holes(depth, self.fill_px) if self.fill_px else depth
