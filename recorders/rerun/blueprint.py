@@ -60,14 +60,46 @@ def scene_view(name: str, layer: str, extra: list[str], frame: SceneFrame | None
     )
 
 
-def default_blueprint(frame: SceneFrame | None = None, *, ground_truth: bool = False) -> rrb.Blueprint:
-    """The layout sent with the recording (the viewer's default; users can still rearrange it)."""
-    objects = rrb.Horizontal(
+def objects_tab(frame: SceneFrame | None) -> rrb.Horizontal:
+    """Objects in their colours with labelled boxes, the cameras, and the input's description."""
+    return rrb.Horizontal(
         scene_view("objects", P.OBJECTS_LAYER, [f"+ {P.OBJECT_BOXES}", *CAMERA_3D], frame),
         rrb.TextDocumentView(name="input", origin=P.INPUT),
         column_shares=[4, 1],
         name="objects",
     )
+
+
+def query_tab(frame: SceneFrame | None) -> rrb.Horizontal:
+    """The current query's heatmap and hit boxes beside its ranking, scores and heatmap legend."""
+    return rrb.Horizontal(
+        scene_view("query", P.HEATMAP_LAYER, [f"+ {P.QUERY_RESULTS}"], frame),
+        rrb.Vertical(
+            rrb.TextDocumentView(name="ranking", origin=P.QUERY_RANKING),
+            rrb.BarChartView(name="scores", origin=P.QUERY_SCORES),
+            rrb.TextDocumentView(name="heatmap legend", origin=P.QUERY_LEGEND),
+            row_shares=[3, 2, 1],
+        ),
+        column_shares=[3, 2],
+        name="query",
+    )
+
+
+def live_query_blueprint(frame: SceneFrame | None = None) -> rrb.Blueprint:
+    """The layout of a live question-and-answer session: the query tab first, then the objects and the
+    segments; the time panel on `query`, following the newest answer (scrub back through earlier ones)."""
+    segments = scene_view("segments", P.SEGMENTS_LAYER, [], frame)
+    return rrb.Blueprint(
+        rrb.Tabs(query_tab(frame), objects_tab(frame), segments, active_tab=0),
+        rrb.TimePanel(timeline=P.QUERY, state="collapsed", play_state="following"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def default_blueprint(frame: SceneFrame | None = None, *, ground_truth: bool = False) -> rrb.Blueprint:
+    """The layout sent with the recording (the viewer's default; users can still rearrange it)."""
+    objects = objects_tab(frame)
     merging = rrb.Horizontal(
         scene_view("merge state", P.SEGMENTS_LAYER, [f"+ {P.MERGE_LINES}/**"], frame),
         rrb.TextLogView(name="merge log", origin=P.MERGE_LOG),
@@ -79,17 +111,7 @@ def default_blueprint(frame: SceneFrame | None = None, *, ground_truth: bool = F
         scene_view("segment features", P.SEGMENT_FEATURES_LAYER, [], frame),
         name="features",
     )
-    query = rrb.Horizontal(
-        scene_view("query", P.HEATMAP_LAYER, [f"+ {P.QUERY_RESULTS}"], frame),
-        rrb.Vertical(
-            rrb.TextDocumentView(name="ranking", origin=P.QUERY_RANKING),
-            rrb.BarChartView(name="scores", origin=P.QUERY_SCORES),
-            rrb.TextDocumentView(name="heatmap legend", origin=P.QUERY_LEGEND),
-            row_shares=[3, 2, 1],
-        ),
-        column_shares=[3, 2],
-        name="query",
-    )
+    query = query_tab(frame)
     camera = rrb.Horizontal(
         rrb.Spatial2DView(
             name="camera",

@@ -71,10 +71,12 @@ class RerunRecorder(CameraLogging, MergeLogging):
         depth: str = "png",
         merge_every: int = 24,
         partial: str | os.PathLike | None = None,
+        connect: str | None = None,
     ) -> None:
         """`depth`: "png" (16-bit millimetres, lossless to 1 mm), "raw" (float32) or "none".
 
-        `partial`: write the file there and leave renaming it to the caller (see `Sinks`).
+        `partial`: write the file there and leave renaming it to the caller (see `Sinks`); `connect`: also
+        stream to the viewer or proxy at that `rerun+http://HOST:PORT/proxy` address.
 
         `merge_every`: log the per-vertex colours of the merge state on every k-th merge (and the last);
         the merged pair, its line and its log line are logged on every merge.
@@ -100,7 +102,9 @@ class RerunRecorder(CameraLogging, MergeLogging):
         self._notes: list[str] = []
 
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.sinks = Sinks(self.rec, out, serve=serve, spawn=spawn, port=port, partial=partial)
+        self.sinks = Sinks(
+            self.rec, out, serve=serve, spawn=spawn, port=port, partial=partial, connect=connect
+        )
         self.rec.log(P.ROOT, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.rec.log(P.CAMERA, rr.TransformAxes3D(0.15), static=True)
 

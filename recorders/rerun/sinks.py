@@ -1,4 +1,5 @@
-"""Where a recording goes: a file written under a temporary name, a loopback gRPC server, a spawned viewer.
+"""Where a recording goes: a file written under a temporary name, a loopback gRPC server, a spawned viewer,
+or a viewer (or gRPC proxy) already running at a `rerun+http://` address.
 
 The file sink writes `.<name>.<pid>.partial` next to the requested path; `finish()` renames it into place
 only after the stream was flushed and disconnected, so a reader never sees a half-written `.rrd`.
@@ -32,11 +33,13 @@ class Sinks:
         port: int = 9876,
         blueprint: rrb.Blueprint | None = None,
         partial: str | os.PathLike | None = None,
+        connect: str | None = None,
     ) -> None:
         """`partial`: write to this temporary file and leave renaming it to the caller (who commits all of
-        a command's outputs together); by default `finish()` renames it."""
-        if out is None and not serve and not spawn:
-            raise ValueError("RerunRecorder needs an output file, serve=True or spawn=True")
+        a command's outputs together); by default `finish()` renames it. `connect`: also stream to the viewer
+        or proxy at this `rerun+http://HOST:PORT/proxy` address."""
+        if out is None and not serve and not spawn and not connect:
+            raise ValueError("RerunRecorder needs an output file, serve=True, spawn=True or connect=URL")
         self.out = Path(out) if out is not None else None
         self.rename = partial is None
         if partial is not None:
@@ -57,6 +60,8 @@ class Sinks:
             if not serve:
                 wait_for_port(port)
                 sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+        if connect:
+            sinks.append(rr.GrpcSink(connect))
         rec.set_sinks(*sinks, default_blueprint=blueprint)
 
     @property

@@ -1,4 +1,7 @@
-"""`search3d-rec query`: answer text queries on a saved scene file (no images needed)."""
+"""`search3d-rec query`: answer text queries on a saved scene file (no images needed).
+
+`--interactive` keeps the scene and the encoder loaded and answers question after question at a prompt
+(`cli.live`), each answer streamed to a live viewer (`--spawn`, `--connect URL`) and/or to `--out`."""
 
 from __future__ import annotations
 
@@ -7,14 +10,16 @@ import contextlib
 import os
 
 from search3d_rec.cli.common import DEVICES, LEVELS, MODES, config_option, pipeline_config, print_results
+from search3d_rec.cli.live import add_live_options, check_live_options, interactive_session
 from search3d_rec.errors import InputError
 
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("query", help="answer text queries on a saved scene file (no images needed)")
     p.add_argument("scene", help="a .s3d scene file written by `run`")
-    p.add_argument("--query", action="append", default=[], required=True, help="a text query (repeatable)")
+    p.add_argument("--query", action="append", default=[], help="a text query (repeatable)")
     p.add_argument("--out", default="", help="Rerun recording of the answers")
+    add_live_options(p)
     p.add_argument("--encoder", default=None, help="encoder spec (default: the one the scene was built with)")
     config_option(p, "--device", "device", "where the encoder runs", choices=DEVICES)
     config_option(p, "--level", "level", "query level", choices=LEVELS)
@@ -32,7 +37,10 @@ def run(args: argparse.Namespace) -> int:
 
     config = pipeline_config(args, encoder="auto")
     check_top(config.top)
+    if not args.query and not args.interactive:
+        raise InputError("give at least one --query, or --interactive to ask questions at a prompt")
     check_queries(args.query)
+    check_live_options(args)
     plan = OutputPlan({"--out": args.out}, inputs=[args.scene])
     if not os.path.exists(args.scene):
         raise InputError(
@@ -43,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     check_encoder(scene, encoder)
     for q in args.query:
         encoder.check_query(q)
+    if args.interactive:
+        return interactive_session(args, config, scene, encoder, plan=plan, queries=args.query)
     recorder = None
     with plan:
         if args.out:

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import sys
 import time
+import uuid
 
 from search3d_rec.cli.common import (
     LEVELS,
@@ -20,6 +21,8 @@ from search3d_rec.cli.common import (
     print_results,
     result_json,
 )
+from search3d_rec.cli.live import CONNECT_HELP, add_live_options, check_viewer_url
+from search3d_rec.errors import InputError
 
 
 def add_parser(subparsers) -> None:
@@ -31,7 +34,9 @@ def add_parser(subparsers) -> None:
     view = p.add_mutually_exclusive_group()
     view.add_argument("--spawn", action="store_true", help="open the Rerun viewer")
     view.add_argument("--serve", action="store_true", help="serve the recording on 127.0.0.1 for a viewer")
-    p.add_argument("--port", type=int, default=9876, help="port for --serve")
+    view.add_argument("--connect", metavar="URL", default="", help=CONNECT_HELP)
+    p.add_argument("--port", type=int, default=9876, help="port for --serve and --spawn")
+    add_live_options(p, spawn=False)
     add_method_options(p)
     p.add_argument(
         "--geometry",
@@ -62,9 +67,14 @@ def run(args: argparse.Namespace) -> int:
     # parse → validate options and outputs → open inputs → run; the outputs are committed together at the end
     config = pipeline_config(args)
     extra_inputs = check_run_options(args, config)
+    if args.connect:
+        check_viewer_url(args.connect)
+    if args.interactive and args.serve:
+        raise InputError("--serve ends with the pipeline; with --interactive use --spawn or --connect URL")
     plan = OutputPlan({"--out": args.out, "--scene-out": args.scene_out}, inputs=[args.input, *extra_inputs])
     check_loader_options(args.input, args.loader, loader_options(args))
     started = time.perf_counter()
+    recording_id = str(uuid.uuid4()) if args.interactive else None  # the session continues this recording
     encoder = prepare_encoder(config, args.query)  # fail fast on an unusable encoder or query
     recorder = None
     with plan:
@@ -73,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
             scan = scan.with_mesh(None)
             scan.gt = None  # per-vertex labels of the set-aside mesh
         check_against_input(config, scan)
-        if args.out or args.spawn or args.serve:
+        if args.out or args.spawn or args.serve or args.connect:
             from recorders.rerun import RerunRecorder
 
             recorder = RerunRecorder(
@@ -82,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
                 spawn=args.spawn,
                 port=args.port,
                 partial=plan.partial("--out"),
+                connect=args.connect or None,
+                recording_id=recording_id,
             )
         with recorder or contextlib.nullcontext():  # the recorder closes on success, aborts on failure
             with Progress(enabled=not args.quiet) as progress:
@@ -101,6 +113,15 @@ def run(args: argparse.Namespace) -> int:
         print_results(result.query_results, False)
     if not args.json and not args.quiet:
         print(format_summary(result, args, time.perf_counter() - started))
+    if args.interactive:  # the run's files are complete; the session answers in the same viewer
+        from search3d_rec.cli.live import interactive_session
+        from search3d_rec.gravity import estimate_up
+
+        gravity = estimate_up(result.mesh, [info.cam_to_world for info in result.scan.infos])
+        return interactive_session(
+            args, config, result, encoder, gravity=gravity, name=result.scan.name, recording_id=recording_id,
+            first_index=len(args.query),
+        )
     if args.serve:
         print("serving on 127.0.0.1 — press Ctrl+C to stop", file=sys.stderr)
         try:
