@@ -23,3 +23,19 @@ def redwood_dir() -> Path:
     if not (path / "trajectory.log").exists():
         pytest.skip(f"sample data not found at {path} (set S3D_DATA)")
     return path
+
+
+SMALL_ROOM = "synthetic:small?seed=1&frames=10"
+
+
+@pytest.fixture(scope="session")
+def small_scene(tmp_path_factory) -> dict[str, Path]:
+    """A small procedural room built once with the demo encoder: {"scene": .s3d, "recording": .rrd}."""
+    from search3d_rec.cli import main
+
+    out = tmp_path_factory.mktemp("small_scene")
+    paths = {"scene": out / "small.s3d", "recording": out / "small.rrd"}
+    argv = ["--quiet", "run", SMALL_ROOM, "--encoder", "demo", "--out", str(paths["recording"]),
+            "--scene-out", str(paths["scene"])]
+    assert main(argv) == 0
+    return paths
