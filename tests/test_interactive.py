@@ -198,7 +198,7 @@ def test_run_interactive_answers_after_the_pipeline(tmp_path):
     from conftest import SMALL_ROOM
 
     scene = tmp_path / "r.s3d"
-    proc = subprocess.run([sys.executable, "-m", "search3d_rec.cli", "--quiet", "run", SMALL_ROOM, "--encoder", "demo",
+    proc = subprocess.run([sys.executable, "-m", "search3d_rec.cli", "run", SMALL_ROOM, "--encoder", "demo",
                            "--query", "wooden", "--out", "", "--scene-out", str(scene), "--interactive"],
                           input="chair\n", capture_output=True, text=True, env=_env(), timeout=300)
     assert proc.returncode == 0, proc.stderr
