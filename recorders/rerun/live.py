@@ -10,9 +10,11 @@ stream for viewers that connect later (a reloaded page sees every answer again).
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +27,19 @@ from recorders.rerun.sinks import viewer_command, wait_for_port
 from search3d_rec.gravity import Gravity
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Mesh
+
+
+def viewer_binary() -> str:
+    """The viewer executable of the installed rerun-sdk (the binary itself rather than the `rerun` script
+    that starts it, so that stopping it stops the viewer)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        binary = Path(spec.origin).with_name("rerun")
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return str(binary)
+    return viewer_command(0, connect=False)[0]
 
 
 class LiveQueryRecorder(RerunRecorder):
@@ -51,8 +66,7 @@ class LiveQueryRecorder(RerunRecorder):
 
     def answer(self, index: int, result, mesh: Mesh, hierarchy: Hierarchy) -> None:
         """One answer at `query` = `index` (the fixed query entities: it replaces the previous one)."""
-        self.on_query(index, result, mesh, hierarchy)
-        self.rec.flush()  # a live viewer shows the answer now, not at the next batch tick
+        self.on_query(index, result, mesh, hierarchy)  # network sinks are flushed every few ms by the SDK
 
     def summary(self) -> str:
         """The session's own summary: what was asked, and the recorder's cost per event."""
@@ -72,7 +86,7 @@ class WebViewerServer:
         self, *, host: str = "127.0.0.1", grpc_port: int = 9877, web_port: int = 9090, allow_origin: str = ""
     ) -> None:
         self.host, self.grpc_port, self.web_port = host, int(grpc_port), int(web_port)
-        exe = viewer_command(self.grpc_port, connect=False)[0]
+        exe = viewer_binary()
         argv = [
             exe, "--serve-web", "--bind", host, "--port", str(self.grpc_port),
             "--web-viewer-port", str(self.web_port), "--server-memory-limit", "512MiB",
@@ -105,6 +119,12 @@ class WebViewerServer:
                 if time.monotonic() > deadline:
                     raise
 
+    def _signal(self, sig: int) -> None:
+        try:
+            os.killpg(self.process.pid, sig)  # the group id is the viewer's pid (start_new_session)
+        except ProcessLookupError:
+            pass
+
     @property
     def grpc_url(self) -> str:
         """Where the session streams to (always through loopback: the proxy runs on this machine)."""
@@ -115,13 +135,13 @@ class WebViewerServer:
         return f"http://127.0.0.1:{self.web_port}"
 
     def stop(self) -> None:
-        """End the viewer process (by its own id) and wait for it."""
+        """End the viewer: its own process group (started here, in a session of its own), then wait."""
         if self.process.poll() is None:
-            self.process.terminate()
+            self._signal(signal.SIGTERM)
             try:
                 self.process.wait(timeout=5)
             except subprocess.TimeoutExpired:
-                self.process.kill()
+                self._signal(signal.SIGKILL)
                 self.process.wait(timeout=5)
         self._log.close()
 

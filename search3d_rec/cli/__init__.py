@@ -20,7 +20,9 @@ from search3d_rec.errors import InputError
 log = logging.getLogger("search3d_rec")
 
 # Command modules, in the order `--help` lists them.
-COMMANDS = ("run", "query", "inspect", "bench", "eval", "calibrate", "train", "batch", "index", "search", "view")
+COMMANDS = (
+    "run", "query", "app", "inspect", "bench", "eval", "calibrate", "train", "batch", "index", "search", "view"
+)
 
 
 class _Parser(argparse.ArgumentParser):
