@@ -27,7 +27,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from search3d_rec.cli.common import result_json
@@ -56,6 +56,10 @@ class ViewerLink:
 
 
 class Question(BaseModel):
+    """One question from the page: text and fixed choices, nothing else (no paths, no other fields)."""
+
+    model_config = ConfigDict(extra="forbid")
+
     query: str
     level: Literal["auto", "object", "segment"] | None = None
     mode: Literal["avg", "max", "segment"] | None = None
