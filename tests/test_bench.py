@@ -30,6 +30,8 @@ def test_quick_bench_prints_every_section(capsys):
     fused = report["fused"]
     assert "sensor=kinect" in fused["uri"] and fused["stage 1 geometry s"] > 0  # the pipeline fused the frames
     assert fused["pipeline s (RerunRecorder)"] > 0
+    assert room["session questions"] == 30 and room["session query p50 ms"] > 0  # an interactive session
+    assert room["session first query ms"] > 0 and room["session record p50 ms"] > 0
 
     out = bench.format_report(report)  # what `bench --quick` prints without --json
     for label in ("synthetic render frames/s", "scan folder export frames/s", "scan folder read frames/s",

@@ -10,7 +10,7 @@ import rerun as rr
 from recorders.colors import colormap, palette, rgba32
 from recorders.rerun import paths as P
 from recorders.rerun.scene import boxes3d, layer
-from recorders.rerun.tables import heatmap_legend, markdown, ranking_table, vertex_scores
+from recorders.rerun.tables import heatmap_legend, markdown, ranking_table
 from search3d_rec.hierarchy import Hierarchy
 from search3d_rec.scan import Mesh
 
@@ -22,18 +22,57 @@ TOP_SCORES = 20
 def log_query(
     rec: rr.RecordingStream, result: Any, mesh: Mesh, hierarchy: Hierarchy, rotation: np.ndarray
 ) -> None:
-    """One query at the current time (fixed paths: each query replaces the previous answer): heatmap colours, hit boxes and vertices, ranking, scores, text."""
-    scores = vertex_scores(result, hierarchy)
-    lo, hi = heatmap_range(scores)
-    rec.log(P.SCENE, layer(P.HEATMAP_LAYER, rgba32(colormap(scores, lo, hi))))
-    rec.log(P.QUERY_LEGEND, markdown(heatmap_legend(result, scores, lo, hi)))
-    _log_hits(rec, result.hits[:MAX_HITS], mesh, hierarchy, rotation)
+    """One query at the current time (fixed paths: each query replaces the previous answer): heatmap colours, hit boxes and vertices, ranking, scores, text.
+
+    Colours and the heatmap's range are computed per object / segment and then looked up per vertex, so an
+    answer costs a few passes over the vertices however many there are (the same colours as colouring
+    every vertex's score)."""
+    level, ids = _target_level(result, hierarchy)
+    index, counts = vertex_index(ids, len(level))
+    lo, hi = heatmap_range_of(level, counts)
+    shown = level[counts > 0]
+    c_lo, c_hi = (lo, hi) if lo is not None else (_min_max(shown) if shown.size else (None, None))
+    table = rgba32(colormap(np.concatenate([[np.nan], level]), c_lo, c_hi))
+    rec.log(P.SCENE, layer(P.HEATMAP_LAYER, table[index]))
+    rec.log(P.QUERY_LEGEND, markdown(heatmap_legend(result, shown, lo, hi)))
+    _log_hits(rec, result.hits[:MAX_HITS], mesh, index, rotation)
     rec.log(P.QUERY_RANKING, markdown(ranking_table(result)))
-    level = result.segment_scores if result.target == "segment" else result.object_scores
-    if level is not None and len(level):
-        top = np.sort(np.asarray(level, dtype=np.float64))[::-1][:TOP_SCORES]
+    scores = result.segment_scores if result.target == "segment" else result.object_scores
+    if scores is not None and len(scores):
+        top = np.sort(np.asarray(scores, dtype=np.float64))[::-1][:TOP_SCORES]
         rec.log(P.QUERY_SCORES, rr.BarChart(top))
     rec.log(P.QUERY_TEXT, rr.TextDocument(result.query, media_type=rr.MediaType.TEXT))
+
+
+def _target_level(result: Any, hierarchy: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
+    """(scores of the query's target level as float64, the per-vertex ids of that level)."""
+    if result.target == "segment" and result.segment_scores is not None:
+        return np.asarray(result.segment_scores, np.float64), np.asarray(hierarchy.segment_ids)
+    return np.asarray(result.object_scores, np.float64), np.asarray(hierarchy.object_ids)
+
+
+_INDEX_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def vertex_index(ids: np.ndarray, items: int) -> tuple[np.ndarray, np.ndarray]:
+    """(per vertex: its item's id + 1, or 0 when it has none; vertices per item (items,)). Cached for the
+    last few id arrays, which a session asks about again and again (the array is kept, so its id is not
+    reused while cached)."""
+    key = (id(ids), int(items))
+    hit = _INDEX_CACHE.get(key)
+    if hit is not None and hit[0] is ids:
+        return hit[1], hit[2]
+    index = np.where((ids >= 0) & (ids < items), ids + 1, 0)
+    counts = np.bincount(index, minlength=items + 1)[1:]
+    if len(_INDEX_CACHE) >= 4:
+        _INDEX_CACHE.pop(next(iter(_INDEX_CACHE)))
+    _INDEX_CACHE[key] = (ids, index, counts)
+    return index, counts
+
+
+def _min_max(values: np.ndarray) -> tuple[float, float]:
+    finite = values[np.isfinite(values)]
+    return (float(finite.min()), float(finite.max())) if finite.size else (None, None)
 
 
 def heatmap_range(scores: np.ndarray) -> tuple[float | None, float | None]:
@@ -46,29 +85,43 @@ def heatmap_range(scores: np.ndarray) -> tuple[float | None, float | None]:
     return (lo, hi) if hi > lo else (None, None)
 
 
-def _log_hits(
-    rec: rr.RecordingStream, hits: list, mesh: Mesh, hierarchy: Hierarchy, rotation: np.ndarray
-) -> None:
-    """Boxes upright in the gravity frame, labelled 'label · score', and the hits' vertices."""
+def heatmap_range_of(level: np.ndarray, counts: np.ndarray) -> tuple[float | None, float | None]:
+    """`heatmap_range` of the per-vertex scores, from the item scores and their vertex counts: the median
+    of `counts[k]` copies of `level[k]` (the mean of the two middle values for an even count)."""
+    ok = np.isfinite(level) & (counts > 0)
+    values, weights = level[ok], counts[ok]
+    if not values.size:
+        return None, None
+    order = np.argsort(values, kind="stable")
+    values, ends = values[order], np.cumsum(weights[order])
+    n = int(ends[-1])
+    a, b = values[np.searchsorted(ends, (n - 1) // 2, side="right")], values[np.searchsorted(ends, n // 2, side="right")]
+    lo, hi = float(np.mean([a, b])), float(values[-1])
+    return (lo, hi) if hi > lo else (None, None)
+
+
+def _log_hits(rec: rr.RecordingStream, hits: list, mesh: Mesh, index: np.ndarray, rotation: np.ndarray) -> None:
+    """Boxes upright in the gravity frame, labelled 'label · score', and the hits' vertices. `index`: per
+    vertex its item's id + 1 at the hits' level (0: none; see `vertex_index`)."""
     bright = palette(max(len(hits), 1))
-    hit_ids = np.full(mesh.num_vertices, -1, np.int64)
-    points, point_colors = [], []
-    for rank, hit in reversed(list(enumerate(hits))):  # the best hit wins shared vertices
-        ids = hierarchy.segment_ids if hit.kind == "segment" else hierarchy.object_ids
-        hit_ids[ids == hit.id] = rank
-    for rank in range(len(hits)):
-        verts = mesh.vertices[hit_ids == rank]
-        if len(verts):
-            points.append(verts)
-            point_colors.append(np.tile(bright[rank], (len(verts), 1)))
-    if not points:
+    none = len(hits)
+    rank_of = np.full(int(index.max(initial=0)) + 1, none, np.int64)  # item id + 1 → rank of its hit
+    for rank, hit in reversed(list(enumerate(hits))):  # the best hit wins an item hit twice
+        if hit.id + 1 < len(rank_of):
+            rank_of[hit.id + 1] = rank
+    rank_of[0] = none
+    hit_ids = rank_of[index]
+    chosen = np.flatnonzero(hit_ids < none)
+    if not len(chosen):
         rec.log(P.QUERY_RESULTS, rr.Clear(recursive=False))
         rec.log(P.QUERY_VERTICES, rr.Clear(recursive=False))
         return
-    ranks = np.unique(hit_ids[hit_ids >= 0])
+    order = chosen[np.argsort(hit_ids[chosen], kind="stable")]  # by rank, then by vertex
+    point_ranks, points = hit_ids[order], mesh.vertices[order]
+    ranks = np.flatnonzero(np.bincount(point_ranks, minlength=none))
     _, boxes = boxes3d(
-        mesh.vertices,
-        hit_ids,
+        points,
+        point_ranks,
         rotation,
         labels=[f"#{r + 1} {hits[r].label}" if r < MAX_LABELS else "" for r in ranks],
         colors=bright[ranks],
@@ -76,7 +129,4 @@ def _log_hits(
         show_labels=True,
     )
     rec.log(P.QUERY_RESULTS, boxes)
-    rec.log(
-        P.QUERY_VERTICES,
-        rr.Points3D(np.concatenate(points), colors=rgba32(np.concatenate(point_colors)), radii=0.006),
-    )
+    rec.log(P.QUERY_VERTICES, rr.Points3D(points, colors=rgba32(bright[point_ranks]), radii=0.006))

@@ -138,6 +138,7 @@ def bench_pipeline(scan, encoder, tmp: Path) -> dict:
         recorder.close()
 
     _, rerun_s = _timed(recorded)
+    session = bench_session(s3d, encoder, tmp / "session.rrd")
     out = {f"stage {STAGE_NAMES.get(name, name)} s": seconds for name, seconds in result.timings.items()}
     out.update({
         "segments": result.counts.get("segments"), "merges": result.counts.get("merges", 0),
@@ -145,6 +146,48 @@ def bench_pipeline(scan, encoder, tmp: Path) -> dict:
         "recorder overhead %": 100 * (rerun_s - null_s) / null_s,
         ".rrd MB": rrd.stat().st_size / 1e6, ".s3d MB": s3d.stat().st_size / 1e6,
     })
+    out.update({k: v for k, v in session.items() if k.startswith("session")})
+    return out
+
+
+def session_queries(count: int) -> list[str]:
+    """Distinct questions for a session: part-of-object phrases and object names, interleaved."""
+    from loaders.synthetic import OBJECT_PARTS
+
+    parts = _catalogue_queries(count)
+    names = list(OBJECT_PARTS)
+    return [q for pair in zip(parts, names * (count // max(len(names), 1) + 1), strict=False) for q in pair][:count]
+
+
+def bench_session(scene_path: Path, encoder, rrd: Path, count: int = 30) -> dict:
+    """An interactive session on a scene file, as `query --interactive --out` runs it (the viewer excluded):
+    loading the scene and logging it once, then `count` distinct questions, each text encoding + search +
+    recording to the .rrd. The first question is reported apart from the rest (ms)."""
+    from recorders.rerun.live import LiveQueryRecorder
+    from search3d_rec.cli.session import QuerySession
+    from search3d_rec.scenefile import load_scene
+
+    scene, load_s = _timed(lambda: load_scene(scene_path))
+    recorder = LiveQueryRecorder(rrd)
+    _, show_s = _timed(lambda: recorder.show_scene(scene.mesh, scene.hierarchy))
+    session = QuerySession(scene, encoder, recorder=recorder)
+    totals, parts = [], {"encode": [], "search": [], "record": []}
+    for q in session_queries(count):
+        answer, seconds = _timed(lambda q=q: session.ask(q))
+        totals.append(1000 * seconds)
+        for k in parts:
+            parts[k].append(answer.timings_ms[k])
+    recorder.close()
+    rest = np.asarray(totals[1:])
+    out = {
+        "session scene load s": load_s, "session scene logged once s": show_s,
+        "session first query ms": totals[0],
+        "session query p50 ms": float(np.median(rest)), "session query p95 ms": float(np.percentile(rest, 95)),
+        "session query max ms": float(rest.max()), "session questions": len(totals),
+    }
+    for k, values in parts.items():
+        out[f"session {k} p50 ms"] = float(np.median(values[1:]))
+        out[f"session first {k} ms"] = float(values[0])
     return out
 
 
