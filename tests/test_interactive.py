@@ -205,3 +205,38 @@ def test_run_interactive_answers_after_the_pipeline(tmp_path):
     assert scene.exists()  # the run's files are complete before the prompt opens
     titles = re.findall(r"'([a-z ]+)' \((object|segment) level\)", proc.stdout)
     assert titles == [("wooden", "segment"), ("chair", "object")]
+
+
+def test_connect_streams_each_answer_to_a_running_viewer(small_scene, tmp_path):
+    """`--connect URL`: the answers reach the viewer's gRPC endpoint (here the rerun-sdk's own server,
+    saving what it receives), one entry per answered question on the `query` timeline."""
+    import socket
+    import time
+
+    from recorders.rerun.live import viewer_binary
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    saved = tmp_path / "received.rrd"
+    server = subprocess.Popen([viewer_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                               "--save", str(saved)], env=_env(), stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            with socket.socket() as probe:
+                if probe.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert time.monotonic() < deadline and server.poll() is None, "the viewer's server did not start"
+            time.sleep(0.2)
+        proc = subprocess.run([sys.executable, "-m", "search3d_rec.cli", "query", str(small_scene["scene"]),
+                               "--interactive", "--json", "--connect", f"rerun+http://127.0.0.1:{port}/proxy"],
+                              input="wooden\nblorp\nchair\n", capture_output=True, text=True, env=_env(),
+                              timeout=180)
+        assert proc.returncode == 0, proc.stderr
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    assert sorted(query_timeline(saved)["/world/queries/text"]) == [0, 1]
+    assert texts_of(saved) == ["wooden", "chair"]
