@@ -118,18 +118,20 @@ def test_prompt_in_a_pseudo_terminal(small_scene, tmp_path, capsys):
 
 def test_piped_session_prints_json_lines_and_commits_the_recording(small_scene, tmp_path):
     rrd = tmp_path / "piped.rrd"
-    lines = "wooden\n:top 3\n:mode max\nseat of the chair\n:level sideways\n:help\nchair\n:quit\nlamp\n"
+    lines = b"wooden\n:top 3\n:mode max\nseat of the chair\n:level sideways\n\xff\xfe chair\n:help\nchair\n:quit\nlamp\n"
     proc = subprocess.run([sys.executable, "-m", "search3d_rec.cli", "query", str(small_scene["scene"]),
                            "--interactive", "--json", "--out", str(rrd)],
-                          input=lines, capture_output=True, text=True, env=_env(), timeout=180)
+                          input=lines, capture_output=True, env=_env(), timeout=180)
+    proc.stdout, proc.stderr = proc.stdout.decode(), proc.stderr.decode()
     assert proc.returncode == 0, proc.stderr
     answers = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
-    assert [a["query"] for a in answers] == ["wooden", "seat of the chair", "chair"]  # nothing after :quit
-    assert [a["index"] for a in answers] == [0, 1, 2]
+    # undecodable bytes are read as U+FFFD (punctuation to the demo encoder); nothing after :quit
+    assert [a["query"] for a in answers] == ["wooden", "seat of the chair", "\ufffd\ufffd chair", "chair"]
+    assert [a["index"] for a in answers] == [0, 1, 2, 3]
     assert len(answers[0]["hits"]) == 10 and len(answers[1]["hits"]) == 3
     assert "unknown level 'sideways'" in proc.stderr
     assert ":level" in proc.stdout and ":quit" in proc.stdout  # :help
-    assert sorted(query_timeline(rrd)["/world/queries/text"]) == [0, 1, 2]
+    assert sorted(query_timeline(rrd)["/world/queries/text"]) == [0, 1, 2, 3]
 
 
 @pytest.mark.parametrize(
@@ -139,6 +141,7 @@ def test_piped_session_prints_json_lines_and_commits_the_recording(small_scene, 
         (["--spawn", "--query", "chair"], "add --interactive"),
         ([], "--interactive to ask"),
         (["--interactive", "--spawn", "--port", "0"], "--port must be between"),
+        (["--interactive", "--connect", "rerun+http://127.0.0.1:9/proxy"], "no viewer at"),
     ],
 )
 def test_bad_session_options_are_one_line(small_scene, argv, fragment, capsys):

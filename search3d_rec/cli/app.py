@@ -137,7 +137,10 @@ def run(args: argparse.Namespace) -> int:
         serve(args, session, crops, viewer, title)
     finally:
         if recorder is not None:
-            recorder.close()
+            try:
+                recorder.close()
+            except RuntimeError as err:  # the viewer's stream ended before the page (its process was stopped)
+                log.warning("the viewer's stream ended early: %s", str(err)[:200])
         if viewer is not None:
             viewer.stop()
     return 0

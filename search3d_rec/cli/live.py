@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import re
+import socket
 import sys
 
 from search3d_rec.errors import InputError
@@ -50,6 +51,21 @@ def check_viewer_url(url: str) -> None:
         )
 
 
+def check_viewer_reachable(url: str, timeout: float = 3.0) -> None:
+    """InputError unless something listens at the viewer address (checked before the scene is loaded)."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+    host, port = parts.hostname or "127.0.0.1", parts.port or 9876
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as err:
+        raise InputError(
+            f"no viewer at {url} ({err.strerror or err}); start one with `rerun` (it listens on "
+            "rerun+http://127.0.0.1:9876/proxy) or use --spawn"
+        ) from None
+
+
 def check_live_options(args: argparse.Namespace) -> None:
     """The session's options, before anything is loaded."""
     if (args.spawn or args.connect) and not args.interactive:
@@ -58,6 +74,7 @@ def check_live_options(args: argparse.Namespace) -> None:
         check_port(args.port, "--port")
     if args.connect:
         check_viewer_url(args.connect)
+        check_viewer_reachable(args.connect)
 
 
 def interactive_session(
@@ -71,6 +88,7 @@ def interactive_session(
     `run --interactive` passes none (its files are complete before the prompt opens), its gravity, its
     recording id and the number of queries it answered, so the answers continue its recording's `query`
     timeline in the same viewer."""
+    from search3d_rec.cli.checks import MAX_QUERY_CHARS
     from search3d_rec.cli.prompt import interact
     from search3d_rec.cli.session import QuerySession, Settings
 
@@ -92,5 +110,7 @@ def interactive_session(
             if recorder is not None:
                 recorder.show_scene(scene.mesh, scene.hierarchy, name=name, gravity=gravity)
             settings = Settings(config.level, config.search_mode, config.top)
-            session = QuerySession(scene, encoder, settings, recorder=recorder, first_index=first_index)
+            session = QuerySession(
+                scene, encoder, settings, recorder=recorder, first_index=first_index, max_chars=MAX_QUERY_CHARS
+            )
             return interact(session, as_json=args.json, first=list(queries))

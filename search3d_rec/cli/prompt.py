@@ -75,6 +75,8 @@ def terminal_lines(session: QuerySession) -> Iterator[str]:
 
 
 def piped_lines(stream) -> Iterator[str]:
+    if hasattr(stream, "reconfigure"):
+        stream.reconfigure(errors="replace")  # undecodable bytes become U+FFFD: a refused word, not a crash
     for line in stream:
         yield line.rstrip("\n")
 

@@ -21,7 +21,7 @@ from search3d_rec.cli.common import (
     print_results,
     result_json,
 )
-from search3d_rec.cli.live import CONNECT_HELP, add_live_options, check_viewer_url
+from search3d_rec.cli.live import CONNECT_HELP, add_live_options, check_viewer_reachable, check_viewer_url
 from search3d_rec.errors import InputError
 
 
@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     extra_inputs = check_run_options(args, config)
     if args.connect:
         check_viewer_url(args.connect)
+        check_viewer_reachable(args.connect)
     if args.interactive and args.serve:
         raise InputError("--serve ends with the pipeline; with --interactive use --spawn or --connect URL")
     plan = OutputPlan({"--out": args.out, "--scene-out": args.scene_out}, inputs=[args.input, *extra_inputs])
