@@ -21,7 +21,8 @@ import numpy as np
 from recorders.colors import rgba32
 from recorders.rerun import paths as P
 from recorders.rerun.blueprint import live_query_blueprint
-from recorders.rerun.recorder import RerunRecorder
+from recorders.rerun.queries import log_query
+from recorders.rerun.recorder import RerunRecorder, _timed
 from recorders.rerun.scene import id_colors, layer
 from recorders.rerun.sinks import viewer_command, wait_for_port
 from search3d_rec.gravity import Gravity
@@ -45,6 +46,10 @@ def viewer_binary() -> str:
 class LiveQueryRecorder(RerunRecorder):
     """RerunRecorder for a session of questions on one scene (layout: `blueprint.live_query_blueprint`)."""
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._levels: dict = {}
+
     def _send_blueprint(self) -> None:
         if not self._blueprint_sent:
             self.rec.send_blueprint(live_query_blueprint(self._frame), make_active=True)
@@ -63,14 +68,20 @@ class LiveQueryRecorder(RerunRecorder):
         self.rec.log(P.SCENE, layer(P.SEGMENTS_LAYER, rgba32(colors)), static=True)
         self._info.update(objects=hierarchy.num_objects, segments=hierarchy.num_segments)
         self._log_input_doc()
+        import pyarrow.compute  # noqa: F401 - the first answer's BarChart imports it (≈ 0.15 s): do it now
 
+    @_timed
     def answer(self, index: int, result, mesh: Mesh, hierarchy: Hierarchy) -> None:
-        """One answer at `query` = `index` (the fixed query entities: it replaces the previous one)."""
-        self.on_query(index, result, mesh, hierarchy)  # network sinks are flushed every few ms by the SDK
+        """One answer at `query` = `index` on the query tab's entities (`queries.log_query`, as `on_query`;
+        each answer replaces the previous one). The session's hierarchy is fixed, so the per-vertex lookup
+        of each level is kept between answers. Network sinks are flushed every few ms by the SDK."""
+        self._ensure_scene(mesh)
+        self._at(stage=6, query=index)
+        log_query(self.rec, result, mesh, hierarchy, self.rotation, levels=self._levels)
 
     def summary(self) -> str:
         """The session's own summary: what was asked, and the recorder's cost per event."""
-        calls, secs = self.timings.get("on_query", (0, 0.0))
+        calls, secs = self.timings.get("answer", (0, 0.0))
         return (
             "# search3d-rec query session\n\n"
             f"answers: {int(calls)}, recording them took {secs * 1e3 / max(calls, 1):.2f} ms per answer"

@@ -20,15 +20,27 @@ TOP_SCORES = 20
 
 
 def log_query(
-    rec: rr.RecordingStream, result: Any, mesh: Mesh, hierarchy: Hierarchy, rotation: np.ndarray
+    rec: rr.RecordingStream,
+    result: Any,
+    mesh: Mesh,
+    hierarchy: Hierarchy,
+    rotation: np.ndarray,
+    levels: dict | None = None,
 ) -> None:
     """One query at the current time (fixed paths: each query replaces the previous answer): heatmap colours, hit boxes and vertices, ranking, scores, text.
 
     Colours and the heatmap's range are computed per object / segment and then looked up per vertex, so an
     answer costs a few passes over the vertices however many there are (the same colours as colouring
-    every vertex's score)."""
+    every vertex's score). `levels`: a dict that keeps `vertex_index` per level between the answers of one
+    fixed hierarchy (a session's)."""
     level, ids = _target_level(result, hierarchy)
-    index, counts = vertex_index(ids, len(level))
+    key = (result.target, len(level))
+    if levels is not None and key in levels:
+        index, counts = levels[key]
+    else:
+        index, counts = vertex_index(ids, len(level))
+        if levels is not None:
+            levels[key] = index, counts
     lo, hi = heatmap_range_of(level, counts)
     shown = level[counts > 0]
     c_lo, c_hi = (lo, hi) if lo is not None else (_min_max(shown) if shown.size else (None, None))
@@ -51,23 +63,10 @@ def _target_level(result: Any, hierarchy: Hierarchy) -> tuple[np.ndarray, np.nda
     return np.asarray(result.object_scores, np.float64), np.asarray(hierarchy.object_ids)
 
 
-_INDEX_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
 def vertex_index(ids: np.ndarray, items: int) -> tuple[np.ndarray, np.ndarray]:
-    """(per vertex: its item's id + 1, or 0 when it has none; vertices per item (items,)). Cached for the
-    last few id arrays, which a session asks about again and again (the array is kept, so its id is not
-    reused while cached)."""
-    key = (id(ids), int(items))
-    hit = _INDEX_CACHE.get(key)
-    if hit is not None and hit[0] is ids:
-        return hit[1], hit[2]
+    """(per vertex: its item's id + 1, or 0 when it has none; the vertices of each item, (items,))."""
     index = np.where((ids >= 0) & (ids < items), ids + 1, 0)
-    counts = np.bincount(index, minlength=items + 1)[1:]
-    if len(_INDEX_CACHE) >= 4:
-        _INDEX_CACHE.pop(next(iter(_INDEX_CACHE)))
-    _INDEX_CACHE[key] = (ids, index, counts)
-    return index, counts
+    return index, np.bincount(index, minlength=items + 1)[1:]
 
 
 def _min_max(values: np.ndarray) -> tuple[float, float]:

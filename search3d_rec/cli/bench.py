@@ -162,7 +162,8 @@ def session_queries(count: int) -> list[str]:
 def bench_session(scene_path: Path, encoder, rrd: Path, count: int = 30) -> dict:
     """An interactive session on a scene file, as `query --interactive --out` runs it (the viewer excluded):
     loading the scene and logging it once, then `count` distinct questions, each text encoding + search +
-    recording to the .rrd. The first question is reported apart from the rest (ms)."""
+    recording to the .rrd. The first question is reported apart from the rest (ms); wall time and the
+    process's CPU time (a busy machine inflates the first, not the second)."""
     from recorders.rerun.live import LiveQueryRecorder
     from search3d_rec.cli.session import QuerySession
     from search3d_rec.scenefile import load_scene
@@ -171,9 +172,11 @@ def bench_session(scene_path: Path, encoder, rrd: Path, count: int = 30) -> dict
     recorder = LiveQueryRecorder(rrd)
     _, show_s = _timed(lambda: recorder.show_scene(scene.mesh, scene.hierarchy))
     session = QuerySession(scene, encoder, recorder=recorder)
-    totals, parts = [], {"encode": [], "search": [], "record": []}
+    totals, cpu, parts = [], [], {"encode": [], "search": [], "record": []}
     for q in session_queries(count):
+        c0 = time.process_time()
         answer, seconds = _timed(lambda q=q: session.ask(q))
+        cpu.append(1000 * (time.process_time() - c0))  # every thread of this process, the SDK's included
         totals.append(1000 * seconds)
         for k in parts:
             parts[k].append(answer.timings_ms[k])
@@ -184,6 +187,7 @@ def bench_session(scene_path: Path, encoder, rrd: Path, count: int = 30) -> dict
         "session first query ms": totals[0],
         "session query p50 ms": float(np.median(rest)), "session query p95 ms": float(np.percentile(rest, 95)),
         "session query max ms": float(rest.max()), "session questions": len(totals),
+        "session query CPU p50 ms": float(np.median(cpu[1:])), "session first query CPU ms": cpu[0],
     }
     for k, values in parts.items():
         out[f"session {k} p50 ms"] = float(np.median(values[1:]))

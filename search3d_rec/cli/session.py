@@ -12,6 +12,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from search3d_rec.errors import InputError
 from search3d_rec.retrieval import MODES, TARGETS, QueryResult, Searcher
 
@@ -78,6 +80,8 @@ class QuerySession:
         self.encoder = encoder
         self.settings = (settings or Settings()).checked()
         self.searcher = Searcher(self.hierarchy, encoder, mode=self.settings.mode, top=self.settings.top)
+        index = self.searcher.index  # the first product starts BLAS (≈ 20 ms): at load, not at the first question
+        index.cosines(np.zeros((1, index.dim), np.float32), index.object_matrix, index.object_valid)
         self.recorder = recorder
         self.next_index = int(first_index)
         self.max_chars = max_chars
