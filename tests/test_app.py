@@ -154,3 +154,41 @@ def test_visible_box_projects_and_drops_hidden_points():
     frame.depth[:] = 0  # no depth: every projected point counts
     assert visible_box(np.concatenate([square, hidden]), frame)[2] > 70
     assert visible_box(square - [0.0, 0.0, 3.0], frame) is None  # behind the camera
+
+
+def test_app_options_are_checked_before_anything_starts(small_scene, capsys):
+    import socket
+
+    scene = str(small_scene["scene"])
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cases = [
+            (["--port", str(port)], "cannot be used"),
+            (["--port", "9100", "--viewer-port", "9100"], "must be different ports"),
+            (["--host", "no-such-host.invalid"], "not an address of this machine"),
+            (["--port", "70000"], "between 1 and 65535"),
+            (["--recording", "/no/such/run.rrd"], "not found"),
+            (["--rate", "0"], "--rate must be a positive"),
+        ]
+        for argv, fragment in cases:
+            assert main(["app", scene, *argv]) == 2, argv
+            err = capsys.readouterr().err
+            assert fragment in err and len(err.strip().splitlines()) == 1, (argv, err)
+
+
+def test_another_host_needs_host_and_warns(small_scene, monkeypatch, capsys):
+    import socket
+
+    from search3d_rec.cli import app
+
+    served = {}
+    monkeypatch.setattr(app, "serve", lambda args, session, crops, viewer, title: served.update(host=args.host))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["app", str(small_scene["scene"]), "--no-viewer", "--port", str(port)]) == 0
+    assert "open to every machine" not in capsys.readouterr().err and served["host"] == "127.0.0.1"
+    assert main(["app", str(small_scene["scene"]), "--no-viewer", "--port", str(port), "--host", "0.0.0.0"]) == 0
+    assert "--host 0.0.0.0: the page and the viewer's stream are open to every machine" in capsys.readouterr().err

@@ -150,6 +150,14 @@ def test_bad_session_options_are_one_line(small_scene, argv, fragment, capsys):
     assert fragment in err and len(err.strip().splitlines()) == 1
 
 
+def test_run_interactive_refuses_serve(tmp_path, capsys):
+    argv = ["run", "synthetic:small?seed=1&frames=2", "--interactive", "--serve", "--out", str(tmp_path / "r.rrd"),
+            "--scene-out", str(tmp_path / "r.s3d")]
+    assert main(argv) == 2
+    assert "with --interactive use --spawn or --connect" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
 def test_session_commands_and_settings(small_scene):
     from search3d_rec.cli.session import QuerySession, Settings
     from search3d_rec.encoders import get_encoder

@@ -108,10 +108,11 @@ def run(args: argparse.Namespace) -> int:
             f"scene file {args.scene} not found; write one with `search3d-rec run INPUT --scene-out {args.scene}`"
         )
     if not is_loopback(args.host):
-        log.warning(
-            "--host %s: the page and the viewer's stream are open to every machine that can reach this one; "
-            "anyone there can ask questions and see the scene (there is no login)",
-            args.host,
+        print(  # printed, not logged: --quiet holds warnings back until a command ends, and this one serves
+            f"search3d-rec: warning: --host {args.host}: the page and the viewer's stream are open to every "
+            "machine that can reach this one; anyone there can ask questions and see the scene (there is no login)",
+            file=sys.stderr,
+            flush=True,
         )
     scene = load_scene(args.scene)
     encoder = get_encoder(args.encoder or scene.encoder_name, device=config.device)
