@@ -97,8 +97,8 @@ class SegmentDepth:
         import open3d as o3d
 
         rays = pixel_rays(K, cam_to_world, width, height, self.stride)
-        # one thread: the 2D segmenter runs beside it on the other core (the call holds the GIL anyway)
-        t = self._raycasting().cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy()
+        # every core: the call holds the GIL, so the caller waits for it in any case
+        t = self._raycasting().cast_rays(o3d.core.Tensor(rays), nthreads=0)["t_hit"].numpy()
         t = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
         if self.stride > 1:
             t = np.repeat(np.repeat(t, self.stride, axis=0), self.stride, axis=1)[:height, :width]
