@@ -68,7 +68,10 @@ def imread(path: str | os.PathLike, flags: int) -> tuple[np.ndarray | None, str]
 
     _silence_opencv_logging()
     with _captured_fd2() as said:
-        img = cv2.imread(str(path), flags)
+        try:
+            img = cv2.imread(str(path), flags)
+        except cv2.error as err:  # an impossible header (e.g. 100000×100000 pixels) fails an assertion
+            return None, _opencv_said(err)
     return _judge(img, said[0] if said else "")
 
 
@@ -81,8 +84,18 @@ def imdecode(data: bytes | np.ndarray, flags: int) -> tuple[np.ndarray | None, s
     if buf.size == 0:
         return None, "no image data"
     with _captured_fd2() as said:
-        img = cv2.imdecode(buf, flags)
+        try:
+            img = cv2.imdecode(buf, flags)
+        except cv2.error as err:
+            return None, _opencv_said(err)
     return _judge(img, said[0] if said else "")
+
+
+def _opencv_said(err: Exception) -> str:
+    """The useful part of an OpenCV exception ("pixels <= CV_IO_MAX_IMAGE_PIXELS in function ...")."""
+    text = " ".join(str(err).split())
+    match = re.search(r"\(-\d+:[^)]*\)\s*(.*)", text)
+    return "the header claims an impossible size or format" + (f" ({match.group(1)})" if match else "")
 
 
 def reason(path_name: str, what: str, said: str) -> str:

@@ -110,6 +110,12 @@ def _near_miss(uri: str) -> str:
     return ""
 
 
+POSITIVE_OPTIONS = {  # loader options that only make sense above zero (a division by them follows)
+    "depth_scale": "raw depth units per metre, 1000 for millimetres",
+    "fps": "frames per second, used to synthesise timestamps",
+}
+
+
 def check_options(spec: LoaderSpec, options: dict) -> None:
     """Refuse options the loader does not take, and numbers that are not numbers (before any reading)."""
     params = list(inspect.signature(spec.open).parameters.values())[1:]
@@ -128,17 +134,15 @@ def check_options(spec: LoaderSpec, options: dict) -> None:
         elif isinstance(default, (int, float)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise InputError(f"--opt {key} must be a number, got {_short(value)!r}")
-    scale = options.get("depth_scale")
-    if scale is not None and (
-        isinstance(scale, bool)
-        or not isinstance(scale, (int, float))
-        or not scale > 0
-        or not math.isfinite(scale)
-    ):
-        raise InputError(
-            f"--opt depth_scale must be a positive number (raw depth units per metre, 1000 for "
-            f"millimetres), got {_short(scale)!r}"
-        )
+    for key, meaning in POSITIVE_OPTIONS.items():
+        value = options.get(key)
+        if value is not None and (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not value > 0
+            or not math.isfinite(value)
+        ):
+            raise InputError(f"--opt {key} must be a positive number ({meaning}), got {_short(value)!r}")
 
 
 def _short(value) -> str:

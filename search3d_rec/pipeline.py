@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from search3d_rec import interrupts
 from search3d_rec.arrays import normalize_rows
 from search3d_rec.errors import InputError
 from search3d_rec.hierarchy import Hierarchy
@@ -23,6 +24,8 @@ from search3d_rec.progress import Progress, timed
 from search3d_rec.scan import Frame, Mesh, Scan
 
 log = logging.getLogger("search3d_rec")
+
+MIN_FRAME_SIDE = 8  # pixels: smaller frames hold no usable view (TSDF fusion and crops need more)
 
 
 @dataclass
@@ -142,12 +145,17 @@ def _posed(scan: Scan) -> Scan:
     if not calibrated:
         raise InputError(f"{scan.source}: the camera intrinsics are invalid (fx, fy must be > 0); check the "
                          "intrinsics file")
-    if len(calibrated) == len(scan.infos):
+    sized = [info for info in calibrated if min(info.width, info.height) >= MIN_FRAME_SIDE]
+    if not sized:
+        raise InputError(f"{scan.source}: the frames are {calibrated[0].width}×{calibrated[0].height} pixels; "
+                         f"the method needs frames of at least {MIN_FRAME_SIDE}×{MIN_FRAME_SIDE} pixels")
+    if len(sized) == len(scan.infos):
         return scan
-    log.warning("skipped %d frame(s): %d without a pose, %d with a non-rigid pose, %d with invalid intrinsics",
-                len(scan.infos) - len(calibrated), len(scan.infos) - len(posed), len(posed) - len(rigid),
-                len(rigid) - len(calibrated))
-    return scan.with_infos(calibrated)
+    log.warning("skipped %d frame(s): %d without a pose, %d with a non-rigid pose, %d with invalid intrinsics, "
+                "%d smaller than %d×%d pixels", len(scan.infos) - len(sized), len(scan.infos) - len(posed),
+                len(posed) - len(rigid), len(rigid) - len(calibrated), len(calibrated) - len(sized),
+                MIN_FRAME_SIDE, MIN_FRAME_SIDE)
+    return scan.with_infos(sized)
 
 
 def _teeing_scan(scan: Scan, recorder) -> Scan:
@@ -327,6 +335,7 @@ def run_pipeline(
     with timed(timings, "1 geometry"):
         mesh, source = step_geometry(scan, config, progress)
     counts["vertices"] = mesh.num_vertices
+    interrupts.pause_point("pipeline")
     scan = scan.with_mesh(mesh)
     with timed(timings, "1 gravity"):  # the display's up and the object step's floor; frames stay as input
         gravity = estimate_up(mesh, [info.cam_to_world for info in scan.infos])

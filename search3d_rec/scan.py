@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from search3d_rec.errors import FrameReadError
+from search3d_rec.errors import FrameReadError, InputError
 
 log = logging.getLogger("search3d_rec")
 
@@ -256,6 +256,11 @@ def scale_intrinsics(K: np.ndarray, src_wh: tuple[int, int], dst_wh: tuple[int, 
     Simple form (fx·sx, cx·sx; fy·sy, cy·sy), used everywhere in this project. The reference code passes
     (H, W) to a (W, H) function; we do not copy that bug.
     """
+    if min(src_wh) <= 0 or min(dst_wh) <= 0:
+        raise InputError(
+            f"camera intrinsics given for a {src_wh[0]}×{src_wh[1]} image, used at {dst_wh[0]}×{dst_wh[1]}: "
+            "image sizes must be positive; check the intrinsics file's width and height"
+        )
     sx = dst_wh[0] / src_wh[0]
     sy = dst_wh[1] / src_wh[1]
     out = np.array(K, dtype=np.float64, copy=True)

@@ -8,6 +8,8 @@ Colour comes out as (H, W, 3) uint8 RGB; depth as (H, W) float32 metres with 0 =
 
 from __future__ import annotations
 
+import contextlib
+import io
 import struct
 from dataclasses import dataclass
 
@@ -375,10 +377,28 @@ class MessageDecoders:
     def decode(self, schema, message_encoding: str, data: bytes):
         fn = self._cache.get(schema.id)
         if fn is None:
-            fn = next(
-                (d for fac in self._factories if (d := fac.decoder_for(message_encoding, schema))), None
-            )
-            if fn is None:
-                raise ValueError(f"no decoder for {schema.name} ({message_encoding})")
-            self._cache[schema.id] = fn
+            fn = self._cache[schema.id] = self._decoder(schema, message_encoding)
         return fn(data)
+
+    def _decoder(self, schema, message_encoding: str):
+        """The schema's decoder; for a schema that does not parse, one that raises what the parser said
+        (parsed once; the ROS 2 message parser prints its complaint to stderr, here it is captured)."""
+        said = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(said):
+                fn = next(
+                    (d for fac in self._factories if (d := fac.decoder_for(message_encoding, schema))), None
+                )
+        except Exception as err:  # noqa: BLE001 - a damaged schema is the file's fault: its messages are skipped
+            words = " ".join(said.getvalue().split()) or f"{type(err).__name__}: {err}"
+            fn = _refuse(ValueError(f"schema {schema.name} does not parse ({words[:160]})"))
+        if fn is None:
+            fn = _refuse(ValueError(f"no decoder for {schema.name} ({message_encoding})"))
+        return fn
+
+
+def _refuse(err: Exception):
+    def decode(data: bytes):
+        raise err
+
+    return decode

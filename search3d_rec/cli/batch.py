@@ -9,13 +9,15 @@ on storage every node sees). `--no-ray` (with `--workers 1`) runs in this proces
 A recording whose scene file already carries the same input fingerprint (input size + mtime, pipeline
 settings, encoder) is skipped; `--force` redoes it. Exit code: 0 all done, 2 some input bad, 1 an
 internal error or a recording stopped above --worker-memory (a resource failure, not bad input: it may
-succeed with more memory). Ctrl-C stops the workers; finished outputs stay, no partial file is left.
+succeed with more memory). Ctrl-C (SIGTERM) stops the workers with exit 130 (143); finished outputs stay, no partial file is left.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
+import math
 import os
 import sys
 import time
@@ -23,6 +25,8 @@ import time
 from search3d_rec.cli.batch_worker import Job, Worker, expand_inputs, input_fingerprint, is_done, output_name
 from search3d_rec.cli.common import add_method_options, loader_options, pipeline_config
 from search3d_rec.errors import InputError
+from search3d_rec.interrupts import Terminated
+from search3d_rec.outputs import printable
 
 
 def add_parser(subparsers) -> None:
@@ -121,6 +125,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--no-ray runs in this process: use it with --workers 1 (or leave --workers out)")
     if args.no_ray and args.ray:
         raise InputError("--no-ray and --ray exclude each other")
+    if not math.isfinite(args.worker_memory) or args.worker_memory < 0:
+        raise InputError(
+            f"--worker-memory must be a number of GB >= 0 (0: no bound), got {args.worker_memory:g}"
+        )
+    _check_out_dir(args.out_dir, args.inputs)
     os.makedirs(args.out_dir, exist_ok=True)
     config = _config(args)
     from search3d_rec.pipeline import PipelineConfig, prepare_encoder
@@ -148,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
                 quiet=args.quiet,
             )
     except KeyboardInterrupt as stop:
-        interrupted = True
+        interrupted = 143 if isinstance(stop, Terminated) else 130
         rows += list(stop.args[0]) if stop.args and isinstance(stop.args[0], list) else []
     finally:
         _remove_partials(args.out_dir, jobs)
@@ -157,10 +166,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print_summary(rows, wall)
     if interrupted:
-        print(
-            "search3d-rec: interrupted; finished recordings are kept, rerun to do the rest", file=sys.stderr
-        )
-        return 130
+        how = "terminated (SIGTERM)" if interrupted == 143 else "interrupted"
+        print(f"search3d-rec: {how}; finished recordings are kept, rerun to do the rest", file=sys.stderr)
+        return interrupted
     for row in rows:
         if row["status"] in FAILED:
             print(
@@ -176,12 +184,39 @@ def _reuse(encoder, config: dict, queries: list[str], memory_gb: float) -> Worke
     return Worker(config, queries, memory_gb * 1024 or None, exit_on_limit=False, encoder=encoder)
 
 
+def _check_out_dir(out_dir: str, inputs: list[str]) -> None:
+    """--out-dir is a folder (or a new name) outside every input folder."""
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise InputError(f"--out-dir {printable(out_dir, 120)} exists and is not a folder; choose a folder")
+    real = os.path.realpath(out_dir)
+    for given in inputs:
+        if os.path.isdir(given):
+            folder = os.path.realpath(given)
+            if real == folder or real.startswith(folder.rstrip(os.sep) + os.sep):
+                raise InputError(
+                    f"--out-dir {printable(out_dir, 120)} is inside the input folder {printable(given, 120)}; "
+                    "outputs are never written into an input, choose a folder outside it"
+                )
+
+
 def _remove_partials(out_dir: str, jobs: list[Job]) -> None:
-    """Temporary files of recordings that were cut off (a stopped worker cannot clean up after itself)."""
+    """Temporary files of recordings that were cut off (a stopped worker cannot clean up after itself):
+    only names this tool made (`parse_temp_name`) whose writer is gone or is this process."""
+    from search3d_rec.atomic import parse_temp_name
+    from search3d_rec.outputs import pid_alive
+
+    targets = {f"{job.name}.{ext}" for job in jobs for ext in ("s3d", "rrd")}
+    try:
+        entries = os.listdir(out_dir)
+    except OSError:
+        return
+    for entry in entries:
+        parsed = parse_temp_name(entry)
+        stale = parsed is not None and parsed[0] in targets
+        if stale and (parsed[1] == os.getpid() or not pid_alive(parsed[1])):
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(out_dir, entry))
     for job in jobs:
-        for pattern in (f".{job.name}.s3d.*.tmp", f".{job.name}.rrd.*.tmp", f".{job.name}.over-memory*"):
-            for path in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
-                try:
-                    os.unlink(path)
-                except OSError:
-                    pass
+        for path in glob.glob(os.path.join(glob.escape(out_dir), f".{glob.escape(job.name)}.over-memory*")):
+            with contextlib.suppress(OSError):
+                os.unlink(path)

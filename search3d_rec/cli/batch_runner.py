@@ -68,8 +68,8 @@ def run_in_process(jobs: list[Job], worker: Worker, quiet: bool = False) -> list
             for job in jobs:
                 rows.append(worker.process(job))
                 display.done(rows[-1])
-        except KeyboardInterrupt:
-            raise KeyboardInterrupt(rows) from None
+        except KeyboardInterrupt as interrupt:  # keeps its kind: Ctrl-C or SIGTERM (Terminated)
+            raise type(interrupt)(rows) from None
         finally:
             stop.set()
     return rows
@@ -179,10 +179,10 @@ def run_on_ray(
                         display.done(rows[-1])
                         if pending:
                             submit(i)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as interrupt:
             for actor in actors:
                 ray.kill(actor)
-            raise KeyboardInterrupt(rows) from None
+            raise type(interrupt)(rows) from None
     return rows
 
 

@@ -12,6 +12,7 @@ end the batch, the recording is stopped at its next pipeline event instead.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import gc
@@ -25,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from search3d_rec import interrupts
 from search3d_rec.errors import InputError
 from search3d_rec.scenefile import read_header
 
@@ -285,6 +287,7 @@ class Worker:
         return self.current, self.stage, rss_mb()
 
     def process(self, job: Job) -> dict:
+        interrupts.pause_point("batch-recording")
         self.current, self.stage = job.name, "opening input"
         reset_peak()
         self._peak, self.over_memory_mb, self._job = peak_rss_mb(), None, job
@@ -313,6 +316,7 @@ class Worker:
 
     def _run(self, job: Job) -> dict:
         from loaders import open_scan
+        from search3d_rec.outputs import OutputPlan
         from search3d_rec.pipeline import run_pipeline, write_scene
         from search3d_rec.recorder import NullRecorder
 
@@ -321,34 +325,33 @@ class Worker:
             from loaders.kiss_icp import estimate_poses
 
             scan = estimate_poses(scan)
-        inner, tmp_rrd = NullRecorder(), None
-        if job.record:
-            from recorders.rerun import RerunRecorder
-
-            tmp_rrd = os.path.join(job.out_dir, f".{job.name}.rrd.{os.getpid()}.tmp")
-            inner = RerunRecorder(tmp_rrd, recording_id=job.name)
-        recorder = _StageRecorder(inner, self)
+        outputs = {"scene": job.scene_path, "rrd": job.rrd_path if job.record else None}
+        plan = OutputPlan(outputs, inputs=[job.input]).prepare()  # both renamed together at the end
         try:
-            result = run_pipeline(
-                scan, self.config, recorder=recorder, queries=self.queries, encoder=self.encoder
-            )
-            self.stage = "6 scene file/search"
-            cpu = time.process_time()
-            write_scene(
-                result,
-                job.scene_path,
-                self.encoder,
-                {FINGERPRINT_KEY: job.fingerprint, "batch_input": job.input},
-            )
-            recorder.stage_cpu["6 scene file/search"] = recorder.stage_cpu.get("6 scene file/search", 0.0) + (
-                time.process_time() - cpu
-            )
-            inner.close()
-            if tmp_rrd:
-                os.replace(tmp_rrd, job.rrd_path)
+            inner = NullRecorder()
+            if job.record:
+                from recorders.rerun import RerunRecorder
+
+                inner = RerunRecorder(job.rrd_path, recording_id=job.name, partial=plan.partial("rrd"))
+            recorder = _StageRecorder(inner, self)
+            with inner if job.record else contextlib.nullcontext():  # closes on success, aborts on failure
+                result = run_pipeline(
+                    scan, self.config, recorder=recorder, queries=self.queries, encoder=self.encoder
+                )
+                self.stage = "6 scene file/search"
+                cpu = time.process_time()
+                write_scene(
+                    result,
+                    str(plan.partial("scene")),
+                    self.encoder,
+                    {FINGERPRINT_KEY: job.fingerprint, "batch_input": job.input},
+                )
+                recorder.stage_cpu["6 scene file/search"] = recorder.stage_cpu.get(
+                    "6 scene file/search", 0.0
+                ) + (time.process_time() - cpu)
+            plan.commit(final=False)  # a signal meanwhile stops the batch after both files are in place
         finally:
-            if tmp_rrd and os.path.exists(tmp_rrd):
-                os.unlink(tmp_rrd)
+            plan.discard()
         return {
             "frames": result.counts.get("frames"),
             "objects": result.hierarchy.num_objects,

@@ -8,9 +8,6 @@ mask file's vertex count against a given mesh) are in `check_against_input`.
 from __future__ import annotations
 
 import argparse
-import signal
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 from search3d_rec.errors import InputError
 from search3d_rec.outputs import printable
@@ -73,25 +70,3 @@ def check_against_input(config, scan) -> None:
     check_backend(config.objects, scan.gt, gt_known=True)
     if config.objects.startswith("masks:") and scan.mesh is not None:
         load_mask_file(config.objects[len("masks:") :], scan.mesh.num_vertices)
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised in the main thread like Ctrl-C so that the same clean-up runs."""
-
-
-@contextmanager
-def signals_raise() -> Iterator[None]:
-    """While active, SIGTERM raises `Terminated` (SIGINT already raises KeyboardInterrupt)."""
-
-    def on_term(signum, frame):
-        raise Terminated()
-
-    try:
-        previous = signal.signal(signal.SIGTERM, on_term)
-    except ValueError:  # not the main thread: leave signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)

@@ -25,6 +25,7 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from search3d_rec.cli.checks import check_queries, check_top
+    from search3d_rec.cli.console import flush_stdout
     from search3d_rec.encoders import get_encoder
     from search3d_rec.outputs import OutputPlan
     from search3d_rec.pipeline import answer_queries
@@ -62,5 +63,6 @@ def run(args: argparse.Namespace) -> int:
                 mesh=scene.mesh,
                 recorder=recorder,
             )
-    print_results(results, args.json)
+        print_results(results, args.json)
+        flush_stdout()  # a closed or full standard output fails the command before the commit
     return 0

@@ -53,7 +53,9 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from search3d_rec import interrupts
     from search3d_rec.cli.checks import check_against_input, check_loader_options, check_run_options
+    from search3d_rec.cli.console import flush_stdout
     from search3d_rec.outputs import OutputPlan
     from search3d_rec.pipeline import prepare_encoder, run_pipeline
     from search3d_rec.progress import Progress
@@ -94,20 +96,17 @@ def run(args: argparse.Namespace) -> int:
                     encoder=encoder,
                     scene_out=plan.partial("--scene-out"),
                 )
-    if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
-        summary = {**result.counts, "timings": result.timings}
-        print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
-    elif not args.quiet:
-        print_results(result.query_results, False)
-    if not args.json and not args.quiet:
-        print(format_summary(result, args, time.perf_counter() - started))
-    if args.serve:
+        if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
+            summary = {**result.counts, "timings": result.timings}
+            print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
+        elif not args.quiet:
+            print_results(result.query_results, False)
+        if not args.json and not args.quiet:
+            print(format_summary(result, args, time.perf_counter() - started))
+        flush_stdout()  # a closed or full standard output fails the run before the commit
+    if args.serve:  # after the commit Ctrl-C / SIGTERM are only noted (search3d_rec.interrupts)
         print("serving on 127.0.0.1 — press Ctrl+C to stop", file=sys.stderr)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
+        interrupts.wait_for_stop()
     return 0
 
 

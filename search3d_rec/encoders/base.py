@@ -9,6 +9,7 @@ and again.
 from __future__ import annotations
 
 import logging
+import os
 from abc import ABC, abstractmethod
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -20,6 +21,20 @@ from search3d_rec.errors import InputError
 log = logging.getLogger("search3d_rec")
 
 DEVICES = ("auto", "cpu", "cuda")
+ALLOW_DOWNLOAD = "SEARCH3D_REC_ALLOW_DOWNLOAD"  # "1": model weights may be fetched from the network
+
+
+def downloads_allowed() -> bool:
+    """Model loading is strictly offline unless the user sets SEARCH3D_REC_ALLOW_DOWNLOAD=1 (a robot
+    without network must fail at once, not retry a model hub for half a minute)."""
+    return os.environ.get(ALLOW_DOWNLOAD, "").strip().lower() in ("1", "true", "yes")
+
+
+def go_offline() -> None:
+    """Tell Hugging Face's libraries not to touch the network (read when they are first imported)."""
+    if not downloads_allowed():
+        os.environ["HF_HUB_OFFLINE"] = "1"
+        os.environ["TRANSFORMERS_OFFLINE"] = "1"
 
 
 def check_device(device: str) -> None:

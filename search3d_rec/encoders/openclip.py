@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from search3d_rec.encoders.base import Encoder
+from search3d_rec.encoders.base import Encoder, go_offline
 from search3d_rec.errors import InputError
 
 DEFAULT_MODEL = "ViT-SO400M-14-SigLIP"
@@ -18,6 +18,7 @@ _INSTALL = "install the extra: pip install 'search3d-rec[openclip]'"
 
 
 def _import_open_clip():
+    go_offline()  # weights from the Hugging Face cache only, unless downloads are allowed
     try:
         import open_clip
     except ImportError as err:
@@ -58,8 +59,9 @@ class OpenClipEncoder(Encoder):
     @staticmethod
     def _missing(model: str, pretrained: str | None) -> str:
         return (
-            f"open_clip weights {model}:{pretrained} not found locally and could not be downloaded; "
-            "fetch them once with network access, or use `--encoder demo`, which works offline"
+            f"open_clip weights {model}:{pretrained} not found locally; fetch them once with "
+            f"`SEARCH3D_REC_ALLOW_DOWNLOAD=1 search3d-rec query SCENE --encoder openclip:{model}:{pretrained} "
+            "--query test` on a machine with network access, or use `--encoder demo`, which works offline"
         )
 
     def _embed_images(self, images: list[np.ndarray]) -> torch.Tensor:

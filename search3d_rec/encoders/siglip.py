@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from search3d_rec.encoders.base import Encoder
+from search3d_rec.encoders.base import Encoder, downloads_allowed, go_offline
 from search3d_rec.errors import InputError
 
 if TYPE_CHECKING:
@@ -26,7 +26,8 @@ _WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_m
 
 
 def missing_weights_message(model_id: str) -> str:
-    """The one-line error for a checkpoint that is not available here."""
+    """The one-line error for a checkpoint that is not available here (nothing is downloaded at run time
+    unless SEARCH3D_REC_ALLOW_DOWNLOAD=1)."""
     return (
         f"SigLIP weights for {model_id} not found locally; download them with "
         f"`huggingface-cli download {model_id}` (or pass a local directory), "
@@ -41,6 +42,7 @@ def is_available_locally(model_id: str) -> bool:
         return (path / "config.json").is_file() and any((path / f).is_file() for f in _WEIGHT_FILES)
     if _looks_like_path(model_id):
         return False
+    go_offline()
     from huggingface_hub import try_to_load_from_cache
 
     def cached(name: str) -> bool:
@@ -58,7 +60,7 @@ def _looks_like_path(model_id: str) -> bool:
 
 
 def _offline() -> bool:
-    return os.environ.get("HF_HUB_OFFLINE", "0").lower() in ("1", "true", "yes")
+    return not downloads_allowed() or os.environ.get("HF_HUB_OFFLINE", "0").lower() in ("1", "true", "yes")
 
 
 class SiglipEncoder(Encoder):

@@ -156,3 +156,10 @@ def read(path: str):
     import faiss
 
     return faiss.read_index(path)
+
+
+def read_from(file) -> object:
+    """An index from an open binary file (a reader keeps the file its manifest named, see store.py)."""
+    import faiss
+
+    return faiss.read_index(faiss.PyCallbackIOReader(file.read))

@@ -264,6 +264,11 @@ class FleetSearcher:
         for h, obj in zip(hits, is_object, strict=True):
             m = next(objects) if obj else next(segments)
             item = int(m["object"] if h.kind == "object" else m["segment"])
+            if not 0 <= int(m["recording"]) < len(recordings):
+                raise InputError(
+                    f"{self.index.folder}: the index's {'objects' if obj else 'segments'}.meta is damaged "
+                    "(a row names a recording the manifest does not hold); rebuild it with `index build`"
+                )
             rec = recordings[int(m["recording"])]
             out.append(
                 FleetHit(

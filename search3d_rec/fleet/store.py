@@ -8,7 +8,10 @@
                        `exact_below` rows (retrained with more lists when the table has grown 4×)
 
 The manifest is the truth: it is replaced atomically last, and rows past its counts (left by an
-interrupted `add`) are cut off by the next `add`. A search reads only the rows it scores, with positioned
+interrupted `add`) are cut off by the next `add`. Writers hold the index's lock (`lock.py`) from reading
+the manifest to replacing it, so two `add`s run one after the other; a reader opens the manifest and every
+file it names through one handle on the folder, before any writer could remove them (`FleetIndex.open`),
+so it sees one version of the index whole. A search reads only the rows it scores, with positioned
 reads (sorted, nearby rows in one read), never a whole table and never through a memory map, so its memory
 is the PQ codes plus the candidates however large the tables grow; the pages it reads stay in the kernel's
 page cache, not in the process. `features`/`meta` still map whole tables for offline use (benchmarks).
@@ -16,6 +19,7 @@ page cache, not in the process. `features`/`meta` still map whole tables for off
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -26,9 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from search3d_rec.atomic import atomic_output
+from search3d_rec import interrupts
+from search3d_rec.atomic import atomic_output, temp_name
 from search3d_rec.errors import InputError
 from search3d_rec.fleet import ann
+from search3d_rec.fleet.lock import DEFAULT_WAIT_S, LOCK_FILE, writer_lock
 from search3d_rec.fleet.rows import (
     OBJECT_META,
     SEGMENT_META,
@@ -50,12 +56,19 @@ EXACT_BELOW = 20_000  # rows: below this a table is searched exactly (README: th
 MIN_ANN_ROWS = 2_048  # product quantizers need a few hundred training rows per 256 codes
 READ_GAP = 32 * 1024  # bytes: rows nearer than this in a file are fetched with one read
 RANGE_ROWS = 65_536  # rows per read when a search or the build reads a table range
+OPEN_TRIES = 20  # a reader re-reads the manifest when a writer removed a file it named meanwhile
+
+
+class DamagedIndex(InputError, IndexError):
+    """A row that refers past its table: the index's files were damaged (one line, exit 2)."""
 
 
 class FleetIndex:
     """An opened index: tables read row by row on demand, lazily loaded ANN indexes."""
 
     def __init__(self, folder: str | os.PathLike, manifest: dict) -> None:
+        """An index over `manifest` whose files are opened by path when first read (a writer holding the
+        lock); `open` gives a reader's index, every file already open."""
         self.folder = Path(folder)
         self.manifest = manifest
         self._ann: dict[str, object] = {}
@@ -65,32 +78,56 @@ class FleetIndex:
 
     @classmethod
     def open(cls, folder: str | os.PathLike) -> FleetIndex:
+        """Open an index for reading: the manifest and every file it names are opened through one handle
+        on the folder, so a concurrent `index add` (which may remove a superseded ANN file after its
+        commit) or `index build` (which replaces the folder) cannot give this reader a mix of versions."""
         folder = Path(folder)
-        path = folder / MANIFEST
-        if not path.is_file():
-            raise InputError(
-                f"{folder}: not a fleet index (no {MANIFEST}); make one with `search3d-rec index build`"
-            )
-        try:
-            manifest = json.loads(path.read_text())
-        except (OSError, ValueError) as err:
-            raise InputError(
-                f"{path}: corrupt fleet index manifest ({err}); rebuild with `index build`"
-            ) from None
-        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-            raise InputError(f"{folder}: not a search3d-rec fleet index")
-        if manifest.get("version", 0) > VERSION:
-            raise InputError(
-                f"{folder}: written by a newer search3d-rec (index v{manifest['version']}); upgrade"
-            )
-        index = cls(folder, manifest)
+        for _ in range(OPEN_TRIES):
+            dir_fd = _open_dir(folder)
+            try:
+                manifest = _read_manifest(folder, dir_fd)
+                index = cls(folder, manifest)
+                if index._open_files(dir_fd):
+                    return index
+                index.close()  # an ANN file went away between the manifest and its opening: read again
+            finally:
+                os.close(dir_fd)
+        raise InputError(f"{folder}: the index kept changing while it was opened; try again")
+
+    def _open_files(self, dir_fd: int) -> bool:
+        """Open the tables and ANN files of this manifest relative to `dir_fd`; False if one is gone."""
         for table in META:
-            size = (folder / f"{table}.f16").stat().st_size if (folder / f"{table}.f16").exists() else 0
-            if size < index.rows(table) * index.dim * 2:
-                raise InputError(
-                    f"{folder}: {table}.f16 is shorter than the manifest says; rebuild the index"
-                )
-        return index
+            for suffix, row_bytes in ((".f16", self.dim * 2), (".meta", META[table].itemsize)):
+                name = f"{table}{suffix}"
+                try:
+                    fd = os.open(name, os.O_RDONLY | os.O_CLOEXEC, dir_fd=dir_fd)
+                except FileNotFoundError:
+                    fd = None
+                except OSError as err:
+                    raise InputError(f"{self.folder}: cannot read {name} ({err.strerror or err})") from None
+                size = os.fstat(fd).st_size if fd is not None else 0
+                if size < self.rows(table) * row_bytes:
+                    if fd is not None:
+                        os.close(fd)
+                    raise InputError(
+                        f"{self.folder}: {name} is shorter than the manifest says; rebuild the index"
+                    )
+                if fd is not None:
+                    self._files[name] = open(fd, "rb", buffering=0)  # noqa: SIM115 (kept open)
+        for table, entry in self.manifest.get("ann", {}).items():
+            try:
+                fd = os.open(str(entry["file"]), os.O_RDONLY | os.O_CLOEXEC, dir_fd=dir_fd)
+            except FileNotFoundError:
+                return False
+            except (OSError, KeyError, TypeError) as err:
+                raise InputError(f"{self.folder}: cannot read the ANN index of {table} ({err})") from None
+            self._files[f"ann:{table}"] = open(fd, "rb")  # noqa: SIM115 (kept open)
+        return True
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+        self._files.clear()
 
     @property
     def dim(self) -> int:
@@ -173,7 +210,10 @@ class FleetIndex:
         if not len(rows):
             return np.empty((0, *shape), dtype)
         if rows.min() < 0 or rows.max() >= self.rows(table):
-            raise IndexError(f"{table}: row out of range 0..{self.rows(table) - 1}")
+            raise DamagedIndex(
+                f"{self.folder}: the index is damaged (a row refers to {table} row {int(rows.max())} of "
+                f"{self.rows(table)}); rebuild it with `search3d-rec index build`"
+            )
         row_bytes, name, fd = self._row_bytes(table, suffix), f"{table}{suffix}", self._fd(table, suffix)
         uniq, inverse = np.unique(rows, return_inverse=True)
         buf = np.empty((len(uniq), row_bytes), np.uint8)
@@ -205,13 +245,20 @@ class FleetIndex:
         """(segments,) int64 parent object row of every segment: one small column, read once in chunks."""
         n = self.rows("segments")
         if self._parents is None or len(self._parents) != n:
-            self._parents = np.concatenate(
+            parents = np.concatenate(
                 [np.zeros(0, np.int64)]
                 + [
                     self.read_range("segments", ".meta", a, a + RANGE_ROWS)["parent_row"].astype(np.int64)
                     for a in range(0, n, RANGE_ROWS)
                 ]
             )
+            bad = (parents < 0) | (parents >= self.rows("objects"))
+            if bad.any():
+                raise DamagedIndex(
+                    f"{self.folder}: the index is damaged (segment row {int(np.flatnonzero(bad)[0])} names "
+                    "an object row that does not exist); rebuild it with `search3d-rec index build`"
+                )
+            self._parents = parents
         return self._parents
 
     def augmented(self, table: str, start: int, stop: int) -> np.ndarray:
@@ -239,11 +286,66 @@ class FleetIndex:
         if entry is None:
             return None
         if table not in self._ann:
-            self._ann[table] = ann.read(str(self.folder / entry["file"]))
+            opened = self._files.get(f"ann:{table}")
+            try:
+                if opened is not None:  # a reader's index: the file opened with the manifest
+                    opened.seek(0)
+                    self._ann[table] = ann.read_from(opened)
+                else:
+                    self._ann[table] = ann.read(str(self.folder / entry["file"]))
+            except RuntimeError as err:
+                raise InputError(
+                    f"{self.folder}: the ANN index of {table} is damaged ({' '.join(str(err).split())[:120]}); "
+                    "rebuild the index with `search3d-rec index build`"
+                ) from None
         return self._ann[table]
 
     def ann_entry(self, table: str) -> dict | None:
         return self.manifest.get("ann", {}).get(table)
+
+
+def _open_dir(folder: Path) -> int:
+    try:
+        return os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except (FileNotFoundError, NotADirectoryError):
+        raise InputError(
+            f"{folder}: not a fleet index (no such folder); make one with `search3d-rec index build`"
+        ) from None
+    except OSError as err:
+        raise InputError(f"{folder}: cannot read the index folder ({err.strerror or err})") from None
+
+
+def _read_manifest(folder: Path, dir_fd: int | None = None) -> dict:
+    """The manifest of the index at `folder` (read relative to `dir_fd` when given), checked."""
+    try:
+        fd = os.open(MANIFEST, os.O_RDONLY | os.O_CLOEXEC, dir_fd=dir_fd) if dir_fd is not None else None
+        if fd is None:
+            fd = os.open(folder / MANIFEST, os.O_RDONLY | os.O_CLOEXEC)
+    except (FileNotFoundError, IsADirectoryError):
+        raise InputError(
+            f"{folder}: not a fleet index (no {MANIFEST}); make one with `search3d-rec index build`"
+        ) from None
+    except OSError as err:
+        raise InputError(f"{folder / MANIFEST}: cannot read ({err.strerror or err})") from None
+    try:
+        with open(fd, "rb") as f:
+            manifest = json.loads(f.read())
+    except (OSError, ValueError) as err:
+        raise InputError(
+            f"{folder / MANIFEST}: corrupt fleet index manifest ({err}); rebuild with `index build`"
+        ) from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise InputError(f"{folder}: not a search3d-rec fleet index")
+    if manifest.get("version", 0) > VERSION:
+        raise InputError(f"{folder}: written by a newer search3d-rec (index v{manifest['version']}); upgrade")
+    try:
+        for table in META:
+            int(manifest["rows"][table])
+        int(manifest["encoder"]["dim"])
+        list(manifest["recordings"])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{folder / MANIFEST}: incomplete fleet index manifest; rebuild with `index build`") from None
+    return manifest
 
 
 def _offset(feats: np.ndarray) -> np.ndarray:
@@ -330,7 +432,7 @@ def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 40)
         # a new file per version: the manifest names the one that matches its row counts, so a crash before
         # the manifest is replaced leaves the old pair intact (`write_manifest` removes the superseded file)
         entry["file"] = f"{table}.{rows}.ivfpq"
-        tmp = folder / f".{entry['file']}.{os.getpid()}.tmp"
+        tmp = temp_name(folder / entry["file"], "tmp")
         try:
             ann.write(faiss_index, str(tmp))
             os.replace(tmp, folder / entry["file"])
@@ -341,9 +443,12 @@ def update_ann(folder: Path, manifest: dict, nprobe: int = 32, refine: int = 40)
         log.info("ANN %s: %d rows, %d lists", table, rows, entry["nlist"])
 
 
-def write_manifest(folder: Path, manifest: dict) -> None:
-    """Replace the manifest (the commit point), then remove ANN files it no longer names."""
-    with atomic_output(folder / MANIFEST, "w") as f:
+def write_manifest(folder: Path, manifest: dict, commit: bool = True) -> None:
+    """Replace the manifest, then remove ANN files it no longer names. `commit`: this is the index's
+    commit point (its data on disk first, the rename inside `interrupts.committing`); False for the
+    private folder of a build, which is committed by moving the folder."""
+    guard = interrupts.committing(final=True) if commit else contextlib.nullcontext()
+    with guard, atomic_output(folder / MANIFEST, "w", durable=True) as f:
         json.dump(manifest, f, indent=1)
     named = {entry["file"] for entry in manifest.get("ann", {}).values()}
     for path in Path(folder).glob("*.ivfpq"):
@@ -352,11 +457,25 @@ def write_manifest(folder: Path, manifest: dict) -> None:
 
 
 def add_scenes(
-    folder: str | os.PathLike, scenes: Iterable[str], *, _manifest: dict | None = None
+    folder: str | os.PathLike,
+    scenes: Iterable[str],
+    *,
+    lock_wait_s: float = DEFAULT_WAIT_S,
+    _manifest: dict | None = None,
 ) -> tuple[int, int]:
-    """Append scene files to an index (already there with the same bytes: skipped). Returns (added, skipped)."""
+    """Append scene files to an index (already there with the same bytes: skipped). Returns (added, skipped).
+
+    Holds the index's writer lock (waiting up to `lock_wait_s` for another writer) from reading the
+    manifest to replacing it."""
     folder = Path(folder)
-    manifest = _manifest if _manifest is not None else FleetIndex.open(folder).manifest
+    if _manifest is not None:  # a new index being built in a private folder: nobody else writes there
+        return _add_scenes(folder, list(scenes), _manifest, private=True)
+    _read_manifest(folder)  # a folder that is no index is refused before a lock file is made in it
+    with writer_lock(folder, lock_wait_s):
+        return _add_scenes(folder, list(scenes), _read_manifest(folder), private=False)
+
+
+def _add_scenes(folder: Path, scenes: list[str], manifest: dict, private: bool) -> tuple[int, int]:
     known = {r["name"]: r for r in manifest["recordings"]}
     added = skipped = 0
     for path in scenes:
@@ -380,12 +499,19 @@ def add_scenes(
         added += 1
     if added:
         update_ann(folder, manifest)
-        write_manifest(folder, manifest)
+        write_manifest(folder, manifest, commit=not private)
     return added, skipped
 
 
-def build_index(scenes: list[str], out: str | os.PathLike, *, exact_below: int = EXACT_BELOW) -> FleetIndex:
-    """A new index of `scenes` at `out` (built beside it, then moved into place; an old index is replaced)."""
+def build_index(
+    scenes: list[str],
+    out: str | os.PathLike,
+    *,
+    exact_below: int = EXACT_BELOW,
+    lock_wait_s: float = DEFAULT_WAIT_S,
+) -> FleetIndex:
+    """A new index of `scenes` at `out` (built beside it, then moved into place; an old index is replaced,
+    under its writer lock, so an `index add` running on it finishes first)."""
     if not scenes:
         raise InputError("no scene files given; pass .s3d files written by `run` or `batch`")
     out = Path(out)
@@ -394,6 +520,13 @@ def build_index(scenes: list[str], out: str | os.PathLike, *, exact_below: int =
         raise InputError(f"{out}: folder {parent} does not exist")
     if out.exists() and not (out / MANIFEST).is_file():
         raise InputError(f"{out} exists and is not a fleet index; choose another --out")
+    lock = writer_lock(out, lock_wait_s) if out.exists() else contextlib.nullcontext()
+    with lock:
+        _build_into(scenes, out, parent, exact_below)
+    return FleetIndex.open(out)
+
+
+def _build_into(scenes: list[str], out: Path, parent: Path, exact_below: int) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
     try:
         manifest = _empty_manifest("", 0, exact_below)
@@ -401,15 +534,16 @@ def build_index(scenes: list[str], out: str | os.PathLike, *, exact_below: int =
             for suffix in (".f16", ".meta"):
                 (tmp / f"{table}{suffix}").touch()
         add_scenes(tmp, scenes, _manifest=manifest)
-        write_manifest(tmp, manifest)
+        write_manifest(tmp, manifest, commit=False)
+        (tmp / LOCK_FILE).touch()
         os.chmod(tmp, 0o755)
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=parent))
-            os.replace(out, old / "index")
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        with interrupts.committing(final=True):
+            if out.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=parent))
+                os.replace(out, old / "index")
+                os.replace(tmp, out)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return FleetIndex.open(out)

@@ -70,7 +70,6 @@ def build_base(root: Path) -> dict[str, Path]:
     """The clean inputs every case copies from, written once under `root`."""
     export_scan_folder, export_mcap = _exporters()
     root.mkdir(parents=True, exist_ok=True)
-    scan = room()
     base = {
         "folder": root / "folder",
         "folder_jpg": root / "folder_jpg",
@@ -79,27 +78,60 @@ def build_base(root: Path) -> dict[str, Path]:
         "mcap_jpeg": root / "log_jpeg.mcap",
         "nav_mcap": root / "nav_only.mcap",
         "scene": root / "scene.s3d",
+        "rrd": root / "run.rrd",
+        "redwood": root / "redwood",
     }
+    done = root / ".complete"  # an earlier run under the same root made them all: reuse them
+    if done.is_file():
+        return base
+    for leftover in root.iterdir():
+        shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink()
+    scan = room()
     export_scan_folder(scan, base["folder"], include_mesh=False, color_format="png")
     export_scan_folder(scan, base["folder_jpg"], include_mesh=False, color_format="jpg", jpeg_quality=90)
     export_scan_folder(scan, base["folder_mesh"], include_mesh=True, color_format="png")
     export_mcap(scan, base["mcap"])
     export_mcap(scan, base["mcap_jpeg"], compressed=True)
     write_nav_only_log(base["nav_mcap"])
-    build_scene(base["folder"], base["scene"])
+    write_redwood(base["folder"], base["redwood"])
+    build_scene(base["folder"], base["scene"], base["rrd"])
+    done.write_text("")
     return base
 
 
-def build_scene(folder: Path, out: Path) -> None:
-    """A real scene file from the folder (the demo encoder, no recording)."""
+def build_scene(folder: Path, out: Path, rrd: Path | None = None) -> None:
+    """A real scene file (and its recording) from the folder, with the demo encoder."""
     from search3d_rec.cli import main
 
+    argv = ["--quiet", "run", str(folder), "--encoder", "demo", "--out", str(rrd or ""), "--scene-out", str(out)]
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        code = main(
-            ["--quiet", "run", str(folder), "--encoder", "demo", "--out", "", "--scene-out", str(out)]
-        )
+        code = main(argv)
     if code != 0 or not out.is_file():
         raise RuntimeError(f"could not build the base scene file (exit {code})")
+
+
+def write_redwood(folder: Path, out: Path, size: tuple[int, int] | None = None) -> None:
+    """The scan folder as a Redwood/Open3D folder: color/ depth/ trajectory.log and an Open3D camera JSON
+    (`size` overrides the width and height the JSON claims)."""
+    import json
+
+    (out / "color").mkdir(parents=True)
+    (out / "depth").mkdir()
+    blocks = []
+    ids = sorted(int(p.stem) for p in (folder / "pose").glob("*.txt"))
+    for i in ids:
+        shutil.copyfile(folder / "color" / f"{i}.png", out / "color" / f"{i}.png")
+        shutil.copyfile(folder / "depth" / f"{i}.png", out / "depth" / f"{i}.png")
+        T = np.loadtxt(folder / "pose" / f"{i}.txt")
+        blocks.append(f"{i} {i} {len(ids)}\n" + "\n".join(" ".join(repr(float(v)) for v in row) for row in T))
+    (out / "trajectory.log").write_text("\n".join(blocks) + "\n")
+    K = np.loadtxt(folder / "intrinsic" / "intrinsic_depth.txt")[:3, :3]
+    import cv2
+
+    h, w = cv2.imread(str(folder / "depth" / f"{ids[0]}.png"), cv2.IMREAD_UNCHANGED).shape[:2]
+    width, height = size or (w, h)
+    camera = {"width": width, "height": height, "intrinsic_matrix": K.T.reshape(-1).tolist()}
+    (out / "camera.json").write_text(json.dumps(camera))
 
 
 _ROOMS: dict[str, object] = {}

@@ -4,14 +4,18 @@
 
 Every case names the command line (run from inside its folder), the exit code a user should get, how many
 stderr lines `--quiet` may print, words the line must contain, and which files the command may create or
-remove. The groups follow the reliability review: 1 data loss, 2 late validation, 3 wrong exit code,
+remove. The groups follow the reliability reviews: 1 data loss, 2 late validation, 3 wrong exit code,
 4 leftovers, 5 damaged first MCAP message, 6 codec noise and silent damage, 7 nonsense accepted,
-8 wrong cause named, 9 other hostile inputs. Nothing binary is stored: every file is generated.
+8 wrong cause named, 9 other hostile inputs; then 10 concurrent index writers, 11 output targets that
+are no files or aliases of an input, 12 signals at the commit, 13 clean-up of only this tool's files,
+14 exit codes of unusable inputs, 15 a failing environment, 16 library noise, offline models and `view`,
+17 batch signals. Nothing binary is stored: every file is generated.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -22,12 +26,16 @@ if __package__ in (None, ""):  # run as a script: make the `corpus` package impo
 from corpus import inputs as inp  # noqa: E402
 from corpus.cases_inputs import input_cases  # noqa: E402
 from corpus.cases_outputs import output_cases  # noqa: E402
+from corpus.cases_reliability import reliability_cases  # noqa: E402
 from corpus.setups import Case, dead_pid  # noqa: E402
 
 
 def cases(dead_pid: int) -> list[Case]:
     """Every case of the corpus (files are made by `make_corpus`)."""
-    return output_cases(f".run.rrd.{dead_pid}.partial") + input_cases()
+    from search3d_rec.outputs import partial_name
+
+    stale = partial_name(Path("run.rrd"), dead_pid).name  # a partial this tool wrote for a killed run
+    return output_cases(stale) + input_cases() + reliability_cases()
 
 
 def make_corpus(root: Path) -> list[Case]:
@@ -37,7 +45,12 @@ def make_corpus(root: Path) -> list[Case]:
     out = cases(dead_pid())
     for case in out:
         d = root / case.name
-        d.mkdir(parents=True, exist_ok=True)
+        if d.exists():  # a folder of an earlier run under the same root: made afresh
+            from corpus.harness import restore_permissions
+
+            restore_permissions(d)
+            shutil.rmtree(d)
+        d.mkdir(parents=True)
         if case.setup is not None:
             case.setup(d, base)
     return out

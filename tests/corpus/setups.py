@@ -23,12 +23,22 @@ class Case:
     expect: int
     lines: tuple[int, ...] = (1,)  # allowed number of stderr lines with --quiet
     mentions: tuple[str, ...] = ()  # words (any case) the stderr line must contain
-    outputs: tuple[str, ...] = ()  # files the command may create
+    outputs: tuple[str, ...] = ()  # files the command may create (or change) when it succeeds
+    keeps: tuple[str, ...] = ()  # files a stopped or failed command may still leave (its report)
     removes: tuple[str, ...] = ()  # pre-existing files the command may remove
     stdout_mentions: tuple[str, ...] = ()
     quiet_first: bool = True  # prepend the global --quiet
     pipeline: bool = False  # runs the whole method (seconds, not milliseconds)
     setup: Callable[[Path, dict], None] | None = field(default=None, repr=False)
+    # --- cases that need more than one in-process call (see harness.py)
+    process: bool = False  # run `python -m search3d_rec.cli` as a child process
+    stdout: str = "pipe"  # child's standard output: "pipe", "closed" (reader gone) or "full" (/dev/full)
+    unprivileged: bool = False  # child without the rights that override file permissions (root: no DAC caps)
+    env: dict = field(default_factory=dict)  # extra environment of a child
+    offline: bool = False  # any network connection attempted (in process) is a problem
+    needs: str = ""  # "mknod", "mount" or "viewer": skipped where the machine cannot provide it
+    runner: Callable | None = field(default=None, repr=False)  # (case, folder) -> Outcome, replaces the call
+    check: Callable | None = field(default=None, repr=False)  # (folder, outcome) -> extra problems
 
 
 def cli_run(inp_name: str, *extra: str) -> list[str]:
