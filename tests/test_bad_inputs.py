@@ -16,16 +16,25 @@ def corpus(tmp_path_factory):
     return root, {case.name: case for case in make_corpus(root)}
 
 
+# Of the cases that start child processes (seconds each), these run by default; the rest with -m slow
+# (tests/test_signals.py and tests/test_fleet_concurrency.py cover signals and writers by default).
+DEFAULT_CHILD_CASES = {"query_stdout_closed", "unreadable_input_folder"}
+
+
+def _in_children(case) -> bool:
+    return bool(case.process or case.runner or case.unprivileged or case.stdout != "pipe")
+
+
 def _params():
     for case in _CASES:
-        marks = [pytest.mark.slow] if case.pipeline else []
-        yield pytest.param(case.name, marks=marks, id=case.name)
+        slow = case.pipeline or (_in_children(case) and case.name not in DEFAULT_CHILD_CASES)
+        yield pytest.param(case.name, marks=[pytest.mark.slow] if slow else [], id=case.name)
 
 
 def test_corpus_is_large_and_covers_every_group():
     groups = {case.group.split()[0] for case in _CASES}
-    assert len(_CASES) >= 60
-    assert groups >= {str(g) for g in range(1, 10)}
+    assert len(_CASES) >= 130
+    assert groups >= {str(g) for g in range(1, 18)}
     assert len({case.name for case in _CASES}) == len(_CASES)
 
 
@@ -45,5 +54,7 @@ def test_bad_input(corpus, name):
     root, by_name = corpus
     case = by_name[name]
     outcome = run_case(case, root / name)
+    if outcome.skipped:
+        pytest.skip(outcome.skipped)
     found = problems(case, outcome)
     assert not found, f"{name}: {'; '.join(found)}\nstderr: {outcome.stderr[:2000]}"

@@ -12,6 +12,7 @@ start fails (the viewer's own log lines never reach the terminal).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import shutil
@@ -115,14 +116,16 @@ def stop_viewer(proc: subprocess.Popen) -> None:
         try:
             os.killpg(proc.pid, sig)
         except ProcessLookupError:
-            break
-        try:
+            return
+        with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(5)
-            os.killpg(proc.pid, 0)  # the launcher is gone; is anything of its group left?
-        except subprocess.TimeoutExpired:
-            continue
-        except ProcessLookupError:
-            break
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:  # the viewer binary ends after its launcher
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.05)
 
 
 def open_at_frame(path: str, frame: int, *, port: int = 9876, headless: bool = False):
