@@ -42,8 +42,7 @@ def is_available_locally(model_id: str) -> bool:
         return (path / "config.json").is_file() and any((path / f).is_file() for f in _WEIGHT_FILES)
     if _looks_like_path(model_id):
         return False
-    go_offline()
-    from huggingface_hub import try_to_load_from_cache
+    from huggingface_hub import try_to_load_from_cache  # reads the cache only, never the network
 
     def cached(name: str) -> bool:
         try:
@@ -78,9 +77,11 @@ class SiglipEncoder(Encoder):
     ) -> None:
         super().__init__(device=device, batch_size=batch_size)
         self.model_id = model_id
-        local = is_available_locally(model_id)
         if allow_download is None:
             allow_download = not _offline()
+        if not allow_download:
+            go_offline()  # the hub libraries must not try the network, not even to check for updates
+        local = is_available_locally(model_id)
         is_dir = _looks_like_path(model_id) or Path(model_id).expanduser().exists()
         if not local and (is_dir or not allow_download):
             raise InputError(missing_weights_message(model_id))

@@ -237,18 +237,22 @@ def network_watch() -> list[str]:
         _NET["armed"] = False
 
 
-def viewer_pids() -> set[int]:
-    """Rerun viewer processes of this user now."""
+CASE_ENV = "SEARCH3D_CORPUS_CASE"  # set while a case runs: its processes inherit it, others do not
+
+
+def viewer_pids(token: str) -> set[int]:
+    """Rerun viewer processes started by the running case (they carry its token in their environment)."""
     import psutil
 
     out = set()
-    for proc in psutil.process_iter(["name", "cmdline", "uids"]):
+    for proc in psutil.process_iter(["name", "cmdline"]):
         try:
             cmd = " ".join(proc.info["cmdline"] or [])
-            if proc.info["uids"] and proc.info["uids"].real == os.getuid() and "rerun" in (proc.info["name"] or "") + cmd:
-                if "search3d_rec" not in cmd and "pytest" not in cmd and proc.pid != os.getpid():
-                    out.add(proc.pid)
-        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            if "rerun" not in (proc.info["name"] or "") + cmd or proc.pid == os.getpid():
+                continue
+            if proc.environ().get(CASE_ENV) == token:
+                out.add(proc.pid)
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
             continue
     return out
 
@@ -283,7 +287,24 @@ def run_case(case: Case, folder: Path) -> Outcome:
     why = missing_requirement(case)
     if why:
         return Outcome(case.name, case.expect, "", "", 0.0, skipped=why)
-    viewers = viewer_pids()
+    token = f"{case.name}:{os.getpid()}:{time.time_ns()}"
+    os.environ[CASE_ENV] = token
+    try:
+        outcome = _run_case(case, folder)
+    finally:
+        os.environ.pop(CASE_ENV, None)
+    left = viewer_pids(token)
+    if left:
+        outcome.extra.append(f"left {len(left)} viewer process(es) running")
+        for pid in left:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+    if case.check is not None:
+        outcome.extra.extend(case.check(folder, outcome))
+    return outcome
+
+
+def _run_case(case: Case, folder: Path) -> Outcome:
     if case.runner is not None:
         outcome = case.runner(case, folder)
     else:
@@ -304,14 +325,6 @@ def run_case(case: Case, folder: Path) -> Outcome:
         outcome = Outcome(case.name, code, stderr, stdout, seconds, new, changed, after)
         if case.offline and network:
             outcome.extra.append(f"network access attempted: {network[0][:80]}")
-    left = viewer_pids() - viewers
-    if left:
-        outcome.extra.append(f"left {len(left)} viewer process(es) running")
-        for pid in left:
-            with contextlib.suppress(OSError):
-                os.kill(pid, signal.SIGKILL)
-    if case.check is not None:
-        outcome.extra.extend(case.check(folder, outcome))
     return outcome
 
 
