@@ -13,14 +13,26 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from xml.etree import ElementTree
 
 ROOT = Path(__file__).resolve().parents[1]
 BUSY = "while True:\n    pass\n"
+
+
+def _summary(report: Path) -> str:
+    """"N tests: P passed, F failed, E errors, S skipped" from pytest's JUnit XML report."""
+    try:
+        suite = ElementTree.parse(report).getroot()
+        suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
+        n, f, e, s = (int(suite.get(key, 0)) for key in ("tests", "failures", "errors", "skipped"))
+    except (OSError, ElementTree.ParseError, AttributeError):
+        return "no report"
+    return f"{n} tests: {n - f - e - s} passed, {f} failed, {e} errors, {s} skipped"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,21 +50,20 @@ def main(argv: list[str] | None = None) -> int:
               f"on {os.cpu_count()} CPU core(s)", flush=True)
         for k in range(opts.repeat):
             start = time.perf_counter()
-            run = subprocess.run(
-                [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *pytest_args],
-                cwd=ROOT,
-                env=env,
-                capture_output=True,
-                text=True,
-            )
+            with tempfile.TemporaryDirectory() as tmp:
+                report = Path(tmp) / "report.xml"
+                run = subprocess.run(
+                    [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", f"--junitxml={report}", *pytest_args],
+                    cwd=ROOT,
+                    env=env,
+                    capture_output=True,
+                    text=True,
+                )
+                summary = _summary(report)
             seconds = time.perf_counter() - start
-            summary = next(
-                (ln for ln in reversed(run.stdout.splitlines()) if re.search(r"\d+ (passed|failed|error)", ln)),
-                run.stdout.strip().splitlines()[-1] if run.stdout.strip() else "no output",
-            )
             ok = run.returncode == 0
             passed += ok
-            print(f"run {k + 1:>3}: {'pass' if ok else 'FAIL'}  {seconds:6.1f} s  {summary.strip('= ')}", flush=True)
+            print(f"run {k + 1:>3}: {'pass' if ok else 'FAIL'}  {seconds:6.1f} s  {summary}", flush=True)
             if not ok:
                 print(run.stdout[-3000:], run.stderr[-1000:], sep="\n", flush=True)
     finally:
