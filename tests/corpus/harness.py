@@ -410,7 +410,7 @@ def group_table(results: list[tuple[Case, Outcome, list[str]]]) -> str:
             row[1] += 1
     total = [sum(r[k] for r in rows.values()) for k in range(4)]
     lines = ["| group | cases | as expected | not | skipped |", "|---|---|---|---|---|"]
-    for group, (n, ok, bad, skip) in rows.items():
+    for group, (n, ok, bad, skip) in sorted(rows.items(), key=lambda kv: int(kv[0].split()[0])):
         lines.append(f"| {group} | {n} | {ok} | {bad} | {skip} |")
     lines.append(f"| **all** | {total[0]} | {total[1]} | {total[2]} | {total[3]} |")
     return "\n".join(lines)
