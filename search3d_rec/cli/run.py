@@ -58,7 +58,9 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from search3d_rec import interrupts
     from search3d_rec.cli.checks import check_against_input, check_loader_options, check_run_options
+    from search3d_rec.cli.console import flush_stdout
     from search3d_rec.outputs import OutputPlan
     from search3d_rec.pipeline import prepare_encoder, run_pipeline
     from search3d_rec.progress import Progress
@@ -107,13 +109,14 @@ def run(args: argparse.Namespace) -> int:
                     encoder=encoder,
                     scene_out=plan.partial("--scene-out"),
                 )
-    if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
-        summary = {**result.counts, "timings": result.timings}
-        print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
-    elif not args.quiet:
-        print_results(result.query_results, False)
-    if not args.json and not args.quiet:
-        print(format_summary(result, args, time.perf_counter() - started))
+        if args.json:  # {"summary": counts (with "up", "up_source") and timings, "queries": [...]}
+            summary = {**result.counts, "timings": result.timings}
+            print(dumps({"summary": summary, "queries": [result_json(r) for r in result.query_results]}))
+        elif not args.quiet:
+            print_results(result.query_results, False)
+        if not args.json and not args.quiet:
+            print(format_summary(result, args, time.perf_counter() - started))
+        flush_stdout()  # a closed or full standard output fails the run before the commit
     if args.interactive:  # the run's files are complete; the session answers in the same viewer
         from search3d_rec.cli.live import interactive_session
         from search3d_rec.gravity import estimate_up
@@ -123,13 +126,9 @@ def run(args: argparse.Namespace) -> int:
             args, config, result, encoder, gravity=gravity, name=result.scan.name, recording_id=recording_id,
             first_index=len(args.query),
         )
-    if args.serve:
+    if args.serve:  # after the commit Ctrl-C / SIGTERM are only noted (search3d_rec.interrupts)
         print("serving on 127.0.0.1 — press Ctrl+C to stop", file=sys.stderr)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
+        interrupts.wait_for_stop()
     return 0
 
 
