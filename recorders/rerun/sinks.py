@@ -103,7 +103,7 @@ class Sinks:
         standard output (a Rerun data-loader plugin), and nowhere else. `connect`: also stream to the viewer
         or proxy at this `rerun+http://HOST:PORT/proxy` address."""
         if stdout:
-            self.out = self.partial = self.viewer = self.server = None
+            self.out = self.partial = self.viewer = self.server = self.piped = None
             self.rename = False
             rec.stdout(default_blueprint=blueprint)
             return

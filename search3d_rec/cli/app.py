@@ -151,9 +151,9 @@ def serve(args: argparse.Namespace, session, crops, viewer, title: str) -> None:
     """Run the page until Ctrl-C."""
     import uvicorn
 
-    from search3d_rec.cli.checks import Terminated
     from search3d_rec.cli.webapp.limits import RateLimiter
     from search3d_rec.cli.webapp.server import ViewerLink, create_app
+    from search3d_rec.interrupts import Terminated
 
     link = ViewerLink(viewer.web_url, viewer.grpc_port) if viewer is not None else None
     hosts = [] if is_loopback(args.host) else ["*"] if args.host in ("0.0.0.0", "::") else [args.host]

@@ -14,10 +14,10 @@ import json
 import sys
 from collections.abc import Iterable, Iterator
 
-from search3d_rec.cli.checks import Terminated
 from search3d_rec.cli.common import format_result, result_json
 from search3d_rec.cli.session import COMMANDS, QuerySession
 from search3d_rec.errors import InputError
+from search3d_rec.interrupts import Terminated
 from search3d_rec.jsonable import to_jsonable
 from search3d_rec.retrieval import MODES, TARGETS
 
