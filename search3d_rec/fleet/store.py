@@ -20,6 +20,7 @@ page cache, not in the process. `features`/`meta` still map whole tables for off
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -544,6 +545,13 @@ def _build_into(scenes: list[str], out: Path, parent: Path, exact_below: int) ->
                 os.replace(tmp, out)
                 shutil.rmtree(old, ignore_errors=True)
             else:
-                os.replace(tmp, out)
+                try:
+                    os.replace(tmp, out)
+                except OSError as err:  # another build created `out` since it was checked
+                    if err.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                        raise
+                    raise InputError(
+                        f"{out} was created by another `index build` meanwhile; rerun to replace it"
+                    ) from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
