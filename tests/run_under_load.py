@@ -3,7 +3,7 @@
     python tests/run_under_load.py --load 4 --repeat 10 tests/test_signals.py -m ""
     python tests/run_under_load.py --repeat 20 tests/test_fleet_concurrency.py -m ""
 
-`--load N` starts N busy-loop processes (one Python loop each, at normal priority) for the whole session,
+`--load N` starts N busy-loop processes (one Python loop each, at normal priority) for the whole run,
 so timing-sensitive code meets a machine with more runnable work than cores; they are stopped at the end.
 Each repetition is a fresh `pytest` process; its outcome line and duration are printed, then the tally.
 Arguments after the options go to pytest unchanged (`-m ""` includes the tests marked slow).
