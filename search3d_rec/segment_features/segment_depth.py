@@ -2,8 +2,8 @@
 sensor's depth.
 
 Why: the default segmenter cuts regions at depth steps and creases, and real depth (quantised disparity,
-axial noise, holes at edges and in projector shadows) breaks both cues. Measured on Kinect-model frames of
-held-out rooms, the holes bridge depth steps (a pixel without depth has no depth term, so regions bleed
+axial noise, holes at edges and in projector shadows) breaks both cues. Measured on Kinect-model frames
+(README, "Parts on realistic depth"), the holes bridge depth steps (a pixel without depth has no depth term, so regions bleed
 through the speckle at every discontinuity) and the noise turns per-pixel normals random (median error
 52° at 1-px differences), so regions fragment. The mesh — given, or TSDF-fused from the same frames, which
 averages the noise away — has neither problem and is already in the frame's coordinates.
@@ -116,4 +116,5 @@ class SegmentDepth:
         return np.where(missed, self.filled(frame.depth), rendered).astype(np.float32)
 
     def filled(self, depth: np.ndarray) -> np.ndarray:
+        """The sensor's depth with its small holes filled (unchanged when `fill_px` is 0)."""
         return fill_holes(depth, self.fill_px) if self.fill_px else depth
