@@ -245,7 +245,7 @@ def input_cases() -> list[Case]:
     add(Case("rrd_cut_in_data_run", g, cli_run("log.rrd"), 2, mentions=("cut off",),
              setup=copy_of("rrd", then=lambda p: inp.truncate_file(p, 0.3))))
     add(Case("rrd_cut_in_footer_inspect", g, ["inspect", "log.rrd"], 0, lines=(1,), mentions=("footer",),
-             setup=copy_of("rrd", then=lambda p: inp.truncate_file(p, 0.7))))
+             setup=copy_of("rrd", then=lambda p: inp.drop_tail(p, 8))))
     add(Case("bag_random_bytes_run", g, cli_run("log.bag"), 2, mentions=("ros 1 bag",),
              setup=a_file("log.bag", np.random.default_rng(1).integers(0, 256, 4096, dtype=np.uint8).tobytes())))
     # 9 other hostile inputs

@@ -312,6 +312,13 @@ def truncate_file(path: Path, fraction: float) -> None:
     path.write_bytes(data[: max(1, int(len(data) * fraction))])
 
 
+def drop_tail(path: Path, count: int) -> None:
+    """Cut the last `count` bytes (an .rrd's end-of-stream footer is the last few bytes: the messages
+    before it stay whole, whatever the recording's size)."""
+    data = path.read_bytes()
+    path.write_bytes(data[: max(1, len(data) - count)])
+
+
 def corrupt_jpeg_scan(path: Path) -> None:
     """Overwrite bytes in the entropy-coded data after the start-of-scan marker ("Corrupt JPEG data")."""
     data = bytearray(path.read_bytes())
